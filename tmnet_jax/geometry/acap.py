@@ -54,6 +54,7 @@ class _Operators:
     acap_weight: np.ndarray  # (E,) sqrt(sexp(cot)) for the deformation gradient
     cot_weight: np.ndarray  # (E,) template cotangent weights for the Poisson system
     rest_edges: np.ndarray  # (E, 3) p_j - p_i of the template
+    rest_normals: np.ndarray  # (N, 3) scaled template vertex normals
     rest_inverse: np.ndarray  # (N, 3, 3) (sum w e e^T + n n^T)^-1
     poisson_rhs: sp.csr_matrix  # (3N, 9E): maps per-edge (T_i + T_j) to b (see _poisson_rhs)
     solve: object  # factorised L[1:, 1:]
@@ -96,7 +97,7 @@ def _operators(box: TemplateBox) -> _Operators:
     cols = 9 * k[:, None, None] + 3 * np.arange(3)[None, :, None] + np.arange(3)[None, None, :]
     vals = (0.5 * cot)[:, None, None] * np.broadcast_to(d[:, None, :], (len(k), 3, 3))
     rhs = sp.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * n, 9 * len(k)))
-    return _Operators(src, dst, acap_w, cot, e, rest_inverse, rhs, solve, n)
+    return _Operators(src, dst, acap_w, cot, e, normals, rest_inverse, rhs, solve, n)
 
 
 def _check_vertices(box_vertices: np.ndarray, box: TemplateBox) -> np.ndarray:
@@ -115,24 +116,50 @@ def deformation_gradients(box_vertices: np.ndarray, box: TemplateBox) -> np.ndar
     n = ops.num_vertices
     e_def = v[ops.dst] - v[ops.src]
     normals_def = _scaled_normals(v, box.faces, ops.src, ops.dst, n)
-    normals_rest = _scaled_normals(box.vertices, box.faces, ops.src, ops.dst, n)
     lhs = _outer_sum(e_def, ops.rest_edges, ops.acap_weight, ops.src, n)
-    lhs += normals_def[:, :, None] * normals_rest[:, None, :]
+    lhs += normals_def[:, :, None] * ops.rest_normals[:, None, :]
     return lhs @ ops.rest_inverse
 
 
+def _reject(x: np.ndarray, unit: np.ndarray) -> np.ndarray:
+    """x minus its component along the unit vectors `unit` (..., 3)."""
+    return x - (x * unit).sum(-1, keepdims=True) * unit
+
+
+def _unit_or(x: np.ndarray, fallback: np.ndarray, eps) -> np.ndarray:
+    """x normalised, or `fallback` normalised where |x| <= eps (rank-deficient T)."""
+    length = np.linalg.norm(x, axis=-1, keepdims=True)
+    chosen = np.where(length > eps, x, fallback)
+    return chosen / np.maximum(np.linalg.norm(chosen, axis=-1, keepdims=True), 1e-300)
+
+
+def _any_orthogonal(u: np.ndarray) -> np.ndarray:
+    """A unit vector orthogonal to each unit vector u (..., 3)."""
+    axis = np.eye(3)[np.argmin(np.abs(u), axis=-1)]
+    return _unit_or(np.cross(u, axis), axis, 0.0)
+
+
 def polar_decomposition(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """T (..., 3, 3) = R S with R a rotation and S symmetric (SVD; det R < 0 fixed
-    by negating the smallest singular value's column)."""
-    u, sigma, vt = np.linalg.svd(t)
-    flip = np.linalg.det(u @ vt) < 0
-    u = u.copy()
-    sigma = sigma.copy()
-    u[flip, :, 2] *= -1.0
-    sigma[flip, 2] *= -1.0
-    r = u @ vt
-    s = np.einsum("...ji,...j,...jk->...ik", vt, sigma, vt)
-    return r, s
+    """T (..., 3, 3) = R S with R a proper rotation and S symmetric.
+
+    From the eigen-decomposition T^T T = V diag(sigma^2) V^T (the SVD's V and
+    singular values): u_k = T v_k / sigma_k for the two largest, u_3 = u_1 x u_2,
+    so det R = +1; when det T < 0 this negates the smallest singular value, as
+    the SVD recipe of DESIGN 3.3 does. Robust to a rank-deficient T.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    _, v = np.linalg.eigh(np.swapaxes(t, -1, -2) @ t)  # ascending eigenvalues
+    v = v[..., ::-1]  # descending: v_1 largest
+    v[..., :, 2] *= np.where(np.linalg.det(v) < 0, -1.0, 1.0)[..., None]
+    tv = t @ v
+    eps = 1e-12 * np.maximum(np.linalg.norm(t, axis=(-2, -1)), 1e-300)[..., None]
+    u1 = _unit_or(tv[..., :, 0], v[..., :, 0], eps)
+    u2 = _unit_or(_reject(tv[..., :, 1], u1), _reject(v[..., :, 1], u1), eps)
+    u2 = _unit_or(u2, _any_orthogonal(u1), 1e-6)
+    u = np.stack([u1, u2, np.cross(u1, u2)], axis=-1)
+    r = u @ np.swapaxes(v, -1, -2)
+    s = np.swapaxes(r, -1, -2) @ t
+    return r, 0.5 * (s + np.swapaxes(s, -1, -2))
 
 
 def rotation_log(r: np.ndarray) -> np.ndarray:
@@ -186,14 +213,27 @@ def features_to_gradients(features: np.ndarray) -> np.ndarray:
     return r @ s
 
 
+def _poisson_solve(features: np.ndarray, ops: _Operators) -> np.ndarray:
+    """Vertices (N, 3), vertex mean at the origin, whose edges best match T = R S of `features`."""
+    t = features_to_gradients(features)
+    m = t[ops.src] + t[ops.dst]
+    b = (ops.poisson_rhs @ m.reshape(-1)).reshape(-1, 3)
+    p = np.zeros((ops.num_vertices, 3))
+    for c in range(3):
+        p[1:, c] = ops.solve(b[1:, c])
+    return p - p.mean(0)
+
+
 def reconstruct_vertices(
-    features: np.ndarray, category: str = "chair", center=None, box: TemplateBox | None = None
+    features: np.ndarray, category: str = "chair", center=None, box: TemplateBox | None = None, refine: int = 1
 ) -> np.ndarray:
     """Vertices (N, 3) from features (N, 9) (un-normalised).
 
     The shape is placed so that its vertex mean is `center` (3,), or the origin
     when `center` is None. The template's Laplacian is factorised once and
-    reused; a call costs a few milliseconds.
+    reused. `refine` fixed-point steps p <- p + P(f) - P(acap(p)) (P = the
+    Poisson solve) remove part of the bias of the per-vertex gradient fit
+    (about a third of the error per step; ~10 ms each); 0 gives the plain solve.
     """
     box = box if box is not None else template_box(category)
     ops = _operators(box)
@@ -202,15 +242,12 @@ def reconstruct_vertices(
         raise ShapeError(f"features must have shape ({ops.num_vertices}, 9) for this template, got {f.shape}")
     if not np.all(np.isfinite(f)):
         raise ShapeError("features contain NaN or infinite values")
-    t = features_to_gradients(f)
-    m = t[ops.src] + t[ops.dst]
-    b = (ops.poisson_rhs @ m.reshape(-1)).reshape(-1, 3)
-    p = np.zeros((ops.num_vertices, 3))
-    for c in range(3):
-        p[1:, c] = ops.solve(b[1:, c])
-    p -= p.mean(0)
+    target = _poisson_solve(f, ops)
+    p = target
+    for _ in range(max(int(refine), 0)):
+        p = p + target - _poisson_solve(acap_features(p, box=box), ops)
     if center is not None:
-        p += np.asarray(center, dtype=np.float64).reshape(3)
+        p = p + np.asarray(center, dtype=np.float64).reshape(3)
     return p
 
 

@@ -69,3 +69,18 @@ def thick_ring(outer: float = 0.5, inner: float = 0.25, height: float = 0.4, cen
     m.apply_transform(rot)
     m.apply_translation(center)
     return _mesh(m, "thick_ring")
+
+
+def combine(meshes: list[Mesh], name: str) -> Mesh:
+    """One mesh made of several (e.g. the slats of a chair back as one part)."""
+    vertices, faces, offset = [], [], 0
+    for m in meshes:
+        vertices.append(m.vertices)
+        faces.append(m.faces + offset)
+        offset += len(m.vertices)
+    return validate_mesh(np.concatenate(vertices), np.concatenate(faces), name)
+
+
+def translated(mesh: Mesh, offset, name: str | None = None) -> Mesh:
+    """A copy of `mesh` moved by `offset` (3,)."""
+    return Mesh(mesh.vertices + np.asarray(offset, dtype=np.float64), mesh.faces, name or mesh.source)

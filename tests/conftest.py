@@ -1,0 +1,44 @@
+"""Shared fixtures: analytic registration targets and their registrations (computed once)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tmnet_jax.geometry import primitives as P
+from tmnet_jax.geometry.box import template_box
+from tmnet_jax.geometry.registration import register_to_mesh
+
+
+def _place(mesh, scale, offset, rotation_deg=0.0):
+    """Scale about the origin, rotate about y, then move: an off-axis, resized copy."""
+    a = np.deg2rad(rotation_deg)
+    rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    from tmnet_jax.geometry.mesh_io import validate_mesh
+
+    return validate_mesh((mesh.vertices * scale) @ rot.T + np.asarray(offset), mesh.faces, mesh.source)
+
+
+# (name, mesh): each analytic target at several sizes and off-axis positions.
+TARGETS = [
+    ("tapered_bent_box", P.tapered_bent_box(), [(1.0, (0, 0, 0)), (0.05, (2.0, -1.0, 0.5)), (30.0, (-40.0, 10.0, 25.0))]),
+    ("cylinder", P.cylinder(), [(1.0, (0, 0, 0)), (0.2, (0.7, 0.3, -1.2)), (12.0, (5.0, 5.0, 5.0))]),
+    ("curved_slab", P.curved_slab(), [(1.0, (0, 0, 0)), (0.3, (-1.0, 2.0, 0.0)), (8.0, (3.0, -6.0, 9.0))]),
+    ("thick_ring", P.thick_ring(), [(1.0, (0, 0, 0)), (0.1, (1.5, 0.2, -0.3)), (20.0, (-7.0, 3.0, 11.0))]),
+]
+
+
+@pytest.fixture(scope="session")
+def chair_box():
+    return template_box("chair")
+
+
+@pytest.fixture(scope="session")
+def registered_targets(chair_box):
+    """[(label, target Mesh, registered vertices (2168, 3))] for every target placement."""
+    out = []
+    for name, mesh, placements in TARGETS:
+        for k, (scale, offset) in enumerate(placements):
+            target = _place(mesh, scale, offset, rotation_deg=0.0)
+            out.append((f"{name}@{scale}", target, register_to_mesh(target, chair_box).vertices))
+    return out

@@ -1,0 +1,107 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tmnet_jax.cli import build_parser
+from tmnet_jax.geometry import primitives as P
+from tmnet_jax.geometry.mesh_io import save_mesh
+from tmnet_jax.pipeline.represent import load_geometry
+
+
+def tmnet(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "tmnet_jax.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+
+
+def test_every_subcommand_has_help():
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    assert {"demo", "represent", "register", "categories"} <= set(commands)
+    for name in commands:
+        result = tmnet(name, "--help")
+        assert result.returncode == 0 and "usage: tmnet" in result.stdout, name
+
+
+def test_categories_lists_grids():
+    out = tmnet("categories").stdout
+    assert "chair: grid 20x20x20, 2168 vertices, 4332 triangles" in out
+    assert "car: grid 41x41x41, 9602 vertices, 19200 triangles" in out
+    assert "plane: grid 20x14x50, 3632 vertices, 7260 triangles" in out
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("", "bad.obj"),
+        ("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "degenerate"),
+        ("v 0 0 0\nv 1 0 0\nv inf 1 0\nf 1 2 3\n", "NaN or infinite"),
+    ],
+)
+def test_register_bad_mesh_is_one_line_without_traceback(tmp_path, content, message):
+    bad = tmp_path / "bad.obj"
+    bad.write_text(content)
+    result = tmnet("register", bad, "--out", tmp_path / "box.obj")
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(bad) in lines[0] and message in lines[0]
+
+
+def test_unknown_category_on_the_cli(tmp_path):
+    mesh = P.box()
+    save_mesh(tmp_path / "p.obj", mesh.vertices, mesh.faces)
+    result = tmnet("register", tmp_path / "p.obj", "--category", "sofa", "--out", tmp_path / "b.obj")
+    assert result.returncode == 2 and "unknown category 'sofa'" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_register_writes_box_and_numbers(tmp_path):
+    mesh = P.cylinder(0.1, 0.5)
+    save_mesh(tmp_path / "leg.obj", mesh.vertices, mesh.faces)
+    result = tmnet("register", tmp_path / "leg.obj", "--out", tmp_path / "leg_box.ply", "--json", tmp_path / "leg.json")
+    assert result.returncode == 0, result.stderr
+    stats = json.loads((tmp_path / "leg.json").read_text())
+    assert stats["chamfer"] < 0.01 and stats["roundtrip_error"] < 2e-3
+    assert (tmp_path / "leg_box.ply").stat().st_size > 0
+
+
+def test_represent_skips_a_bad_shape_and_goes_on(tmp_path):
+    good = tmp_path / "raw" / "good_chair"
+    bad = tmp_path / "raw" / "bad_chair"
+    good.mkdir(parents=True)
+    bad.mkdir(parents=True)
+    seat = P.box((0.5, 0.05, 0.5), center=(0, 0.45, 0))
+    leg = P.cylinder(0.02, 0.43, center=(0.2, 0.215, 0.2))
+    save_mesh(good / "seat.obj", seat.vertices, seat.faces)
+    save_mesh(good / "leg_ver_2.obj", leg.vertices, leg.faces)
+    (bad / "seat.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    out = tmp_path / "out"
+    result = tmnet("represent", good, bad, "--category", "chair", "--out", out, "--iterations", "10", "--quiet")
+    assert result.returncode == 0, result.stderr
+    assert "skipped" in result.stderr and "degenerate" in result.stderr and "Traceback" not in result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert [d["name"] for d in report["done"]] == ["good_chair"]
+    assert report["failed"][0]["name"] == "bad_chair" and "degenerate" in report["failed"][0]["reason"]
+    geometry = load_geometry(out / "good_chair" / "geometry.npz")
+    assert list(geometry["part_names"]) == ["seat", "leg_ver_2"]
+    assert geometry["vertices"].shape == (2, 2168, 3) and geometry["features"].shape == (2, 2168, 9)
+    assert geometry["structure"].shape == (8, 25)
+    assert (out / "good_chair" / "boxes" / "seat.obj").exists()
+
+
+@pytest.mark.slow
+def test_demo_end_to_end(tmp_path):
+    out = tmp_path / "demo"
+    result = tmnet("demo", "--out", out)
+    assert result.returncode == 0, result.stderr
+    assert str(out) in result.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert {s["name"] for s in summary["shapes"]} == {"simple_chair", "slatted_armchair", "round_table"}
+    assert summary["max_chamfer"] < 0.01
+    for shape in summary["shapes"]:
+        folder = out / shape["name"]
+        assert (folder / "boxes.obj").exists() and (folder / "geometry.npz").exists()
+        assert len(list((folder / "boxes").glob("*.obj"))) == shape["num_parts"]
+        g = load_geometry(folder / "geometry.npz")
+        assert np.isfinite(g["vertices"]).all() and np.isfinite(g["features"]).all()

@@ -1,0 +1,153 @@
+"""The `tmnet` command: a thin layer over the pipeline functions.
+
+Errors on bad input (tmnet_jax.errors.TmnetError) are printed as one line,
+without a traceback, and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from tmnet_jax import __version__
+from tmnet_jax.errors import TmnetError
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from tmnet_jax.pipeline.demo import run_demo
+
+    summary = run_demo(args.out, progress=not args.quiet)
+    print(
+        f"box representations of {len(summary['shapes'])} built-in shapes written to {summary['out']}/ "
+        f"(mean Chamfer {summary['mean_chamfer']:.4%} of part diagonal, "
+        f"mean feature round-trip error {summary['mean_roundtrip_error']:.2e}, "
+        f"{summary['total_seconds']:.1f} s); numbers in {Path(summary['out']) / 'summary.json'}"
+    )
+    return 0
+
+
+def _registration_config(args: argparse.Namespace):
+    from tmnet_jax.geometry.registration import RegistrationConfig
+
+    return RegistrationConfig(
+        iterations=args.iterations, oriented=args.oriented, w_coverage=0.0 if args.authors_energy else RegistrationConfig.w_coverage
+    )
+
+
+def _cmd_represent(args: argparse.Namespace) -> int:
+    from tmnet_jax.geometry.categories import get_category
+    from tmnet_jax.pipeline.represent import represent_folders
+
+    get_category(args.category)
+    report = represent_folders([Path(f) for f in args.shapes], args.category, Path(args.out), _registration_config(args), progress=not args.quiet)
+    for item in report.done:
+        print(f"{item['name']}: {item['num_parts']} parts, mean Chamfer {item['mean_chamfer']:.4%}")
+    for item in report.failed:
+        print(f"skipped {item['path']}: {item['reason']}", file=sys.stderr)
+    print(f"{len(report.done)} shapes written to {args.out}/, {len(report.failed)} skipped; report in {Path(args.out) / 'report.json'}")
+    return 0 if report.done or not report.failed else 1
+
+
+def _cmd_register(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from tmnet_jax.geometry.box import template_box
+    from tmnet_jax.geometry.mesh_io import load_mesh, save_mesh
+    from tmnet_jax.geometry.shape import register_part
+    from tmnet_jax.fileio import atomic_write_json
+
+    box = template_box(args.category)
+    mesh = load_mesh(args.mesh)
+    part = register_part(Path(args.mesh).stem, mesh, box, _registration_config(args))
+    out = Path(args.out)
+    save_mesh(out, part.vertices, np.asarray(box.faces))
+    stats = {
+        "mesh": str(args.mesh),
+        "box": str(out),
+        "chamfer": part.chamfer.symmetric,
+        "chamfer_box_to_part": part.chamfer.a_to_b,
+        "chamfer_part_to_box": part.chamfer.b_to_a,
+        "roundtrip_error": part.roundtrip_error,
+        "seconds": part.seconds,
+    }
+    if args.json:
+        atomic_write_json(args.json, stats)
+    print(json.dumps(stats, indent=2))
+    return 0
+
+
+def _cmd_categories(args: argparse.Namespace) -> int:
+    from tmnet_jax.geometry.box import template_box
+    from tmnet_jax.geometry.categories import CATEGORIES
+
+    for cat in CATEGORIES.values():
+        box = template_box(cat.name)
+        print(
+            f"{cat.name}: grid {'x'.join(map(str, cat.grid))}, {len(box.vertices)} vertices, {len(box.faces)} triangles, "
+            f"{cat.channels} channels, structure code {cat.structure_size}; parts (seed first): {', '.join(cat.parts)}"
+        )
+    return 0
+
+
+def _add_registration_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--oriented", action="store_true", help="start from an oriented instead of an axis-aligned box")
+    p.add_argument("--iterations", type=int, default=40, help="registration iterations (default 40)")
+    p.add_argument(
+        "--authors-energy", action="store_true", help="use exactly the authors' energy (no target-to-box coverage term)"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tmnet", description="TM-NET textured mesh generation in JAX.")
+    parser.add_argument("--version", action="version", version=f"tmnet-jax {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("demo", help="run the main job on the embedded default data", description=(
+        "Build the box representation of the built-in shapes and write meshes, arrays and numbers."))
+    p.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("represent", help="box representation of raw shape folders", description=(
+        "Register every part of each raw shape folder (one mesh file per part, named by the category's part list), "
+        "compute ACAP features and structure codes, and write them under OUT/<shape>/. A shape that fails is "
+        "skipped and listed in OUT/report.json."))
+    p.add_argument("shapes", nargs="+", help="raw shape folders")
+    p.add_argument("--category", required=True, help="chair, table, car or plane")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_registration_flags(p)
+    p.set_defaults(func=_cmd_represent)
+
+    p = sub.add_parser("register", help="register the template box to one part mesh", description=(
+        "Fit and non-rigidly register the category's template box to MESH; write the registered box mesh and print "
+        "its fit (Chamfer relative to the part's diagonal), feature round-trip error and timings."))
+    p.add_argument("mesh", help="part mesh file (OBJ, PLY, GLB, OFF, STL ...)")
+    p.add_argument("--category", default="chair", help="chair, table, car or plane (default chair)")
+    p.add_argument("--out", required=True, help="registered box mesh to write (suffix picks the format)")
+    p.add_argument("--json", help="also write the numbers to this JSON file")
+    _add_registration_flags(p)
+    p.set_defaults(func=_cmd_register)
+
+    p = sub.add_parser("categories", help="list categories, their part lists and box grids")
+    p.set_defaults(func=_cmd_categories)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except TmnetError as exc:
+        print(f"tmnet: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tmnet: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Data: shape formats, built-in and procedural shapes, importers and loaders."""

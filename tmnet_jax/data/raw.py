@@ -1,0 +1,41 @@
+"""The raw shape format: a folder per shape holding one mesh file per semantic part,
+named after the category's part list (`back.obj`, `seat.obj`, `leg_ver_1.obj` ...).
+Any mesh format trimesh reads works (OBJ, PLY, GLB, glTF, OFF, STL)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tmnet_jax.errors import InvalidMeshError
+from tmnet_jax.geometry.categories import get_category
+from tmnet_jax.geometry.mesh_io import Mesh, load_mesh
+
+MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
+
+
+def part_files(folder: str | Path, category: str) -> dict[str, Path]:
+    """{part name: mesh file} found in a shape folder (parts of the category only).
+
+    Raises InvalidMeshError when the folder is missing, holds no part of the
+    category, or holds two files for one part.
+    """
+    folder = Path(folder)
+    cat = get_category(category)
+    if not folder.is_dir():
+        raise InvalidMeshError(str(folder), "shape folder does not exist")
+    found: dict[str, Path] = {}
+    for path in sorted(folder.iterdir()):
+        if path.suffix.lower() in MESH_SUFFIXES and path.stem in cat.parts:
+            if path.stem in found:
+                raise InvalidMeshError(str(path), f"second mesh file for part {path.stem!r} (first: {found[path.stem].name})")
+            found[path.stem] = path
+    if not found:
+        raise InvalidMeshError(
+            str(folder), f"no part mesh found; expected files named after the {cat.name} parts: {', '.join(cat.parts)}"
+        )
+    return found
+
+
+def load_raw_shape(folder: str | Path, category: str) -> dict[str, Mesh]:
+    """Load every part mesh of a raw shape folder: {part name: Mesh}."""
+    return {part: load_mesh(path) for part, path in part_files(folder, category).items()}

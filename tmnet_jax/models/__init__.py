@@ -1,0 +1,1 @@
+"""Models (built by later issues; see README's roadmap)."""

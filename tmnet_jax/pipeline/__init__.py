@@ -1,0 +1,1 @@
+"""Pipelines: the jobs behind the CLI (representation, demo; later generate, texture, evaluate)."""

@@ -1,0 +1,1 @@
+"""Sampling (built by later issues; see README's roadmap)."""

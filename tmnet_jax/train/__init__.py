@@ -1,0 +1,1 @@
+"""Train (built by later issues; see README's roadmap)."""
