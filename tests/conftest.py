@@ -7,6 +7,7 @@ import pytest
 
 from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.box import template_box
+from tmnet_jax.geometry.mesh_io import validate_mesh
 from tmnet_jax.geometry.registration import register_to_mesh
 
 
@@ -14,17 +15,16 @@ def _place(mesh, scale, offset, rotation_deg=0.0):
     """Scale about the origin, rotate about y, then move: an off-axis, resized copy."""
     a = np.deg2rad(rotation_deg)
     rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    from tmnet_jax.geometry.mesh_io import validate_mesh
-
     return validate_mesh((mesh.vertices * scale) @ rot.T + np.asarray(offset), mesh.faces, mesh.source)
 
 
-# (name, mesh): each analytic target at several sizes and off-axis positions.
+# (name, mesh, [(scale, offset, rotation about y in degrees)]): each analytic target
+# at several sizes, off-origin positions and orientations.
 TARGETS = [
-    ("tapered_bent_box", P.tapered_bent_box(), [(1.0, (0, 0, 0)), (0.05, (2.0, -1.0, 0.5)), (30.0, (-40.0, 10.0, 25.0))]),
-    ("cylinder", P.cylinder(), [(1.0, (0, 0, 0)), (0.2, (0.7, 0.3, -1.2)), (12.0, (5.0, 5.0, 5.0))]),
-    ("curved_slab", P.curved_slab(), [(1.0, (0, 0, 0)), (0.3, (-1.0, 2.0, 0.0)), (8.0, (3.0, -6.0, 9.0))]),
-    ("thick_ring", P.thick_ring(), [(1.0, (0, 0, 0)), (0.1, (1.5, 0.2, -0.3)), (20.0, (-7.0, 3.0, 11.0))]),
+    ("tapered_bent_box", P.tapered_bent_box(), [(1.0, (0, 0, 0), 0), (0.05, (2.0, -1.0, 0.5), 0), (30.0, (-40.0, 10.0, 25.0), 30)]),
+    ("cylinder", P.cylinder(), [(1.0, (0, 0, 0), 0), (0.2, (0.7, 0.3, -1.2), 0), (12.0, (5.0, 5.0, 5.0), 45)]),
+    ("curved_slab", P.curved_slab(), [(1.0, (0, 0, 0), 0), (0.3, (-1.0, 2.0, 0.0), 0), (8.0, (3.0, -6.0, 9.0), 25)]),
+    ("thick_ring", P.thick_ring(), [(1.0, (0, 0, 0), 0), (0.1, (1.5, 0.2, -0.3), 0), (20.0, (-7.0, 3.0, 11.0), 40)]),
 ]
 
 
@@ -38,7 +38,7 @@ def registered_targets(chair_box):
     """[(label, target Mesh, registered vertices (2168, 3))] for every target placement."""
     out = []
     for name, mesh, placements in TARGETS:
-        for k, (scale, offset) in enumerate(placements):
-            target = _place(mesh, scale, offset, rotation_deg=0.0)
-            out.append((f"{name}@{scale}", target, register_to_mesh(target, chair_box).vertices))
+        for scale, offset, degrees in placements:
+            target = _place(mesh, scale, offset, rotation_deg=degrees)
+            out.append((f"{name}@x{scale},{degrees}deg", target, register_to_mesh(target, chair_box).vertices))
     return out
