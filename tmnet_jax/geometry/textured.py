@@ -1,0 +1,147 @@
+"""Textured triangle meshes: the one in-memory form that baking, export and the
+renderer share, for input shapes and box representations alike.
+
+Colors are RGBA floats in [0, 1]. Texture coordinates follow glTF / OBJ: u to
+the right, v up, so texel row = (1 - v) * H. A face's color comes from, in
+order of preference: its material's image at the interpolated UV (times the
+material color), the interpolated vertex colors, the material color.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tmnet_jax.errors import ShapeError
+from tmnet_jax.geometry.mesh_io import Mesh, validate_mesh
+
+
+@dataclass(frozen=True, eq=False)
+class Material:
+    """A material: `color` (4,) RGBA factor in [0, 1] and an optional `image`
+    (H, W, 4) uint8 RGBA texture (its alpha is respected)."""
+
+    name: str = "material"
+    color: np.ndarray = field(default_factory=lambda: np.ones(4))
+    image: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class TexturedMesh:
+    """A triangle mesh with its color sources.
+
+    vertices (N, 3) float64; faces (F, 3) int64; uv (N, 2) per-vertex texture
+    coordinates or None; vertex_colors (N, 4) float in [0, 1] or None;
+    face_material (F,) int64 index into `materials`.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    materials: tuple[Material, ...]
+    face_material: np.ndarray
+    uv: np.ndarray | None = None
+    vertex_colors: np.ndarray | None = None
+    source: str = "<mesh>"
+
+    def __post_init__(self):
+        n, f = len(self.vertices), len(self.faces)
+        if self.uv is not None and self.uv.shape != (n, 2):
+            raise ShapeError(f"{self.source}: uv must have shape ({n}, 2), got {self.uv.shape}")
+        if self.vertex_colors is not None and self.vertex_colors.shape != (n, 4):
+            raise ShapeError(f"{self.source}: vertex colors must have shape ({n}, 4), got {self.vertex_colors.shape}")
+        if self.face_material.shape != (f,):
+            raise ShapeError(f"{self.source}: face_material must have shape ({f},), got {self.face_material.shape}")
+        if f and (self.face_material.min() < 0 or self.face_material.max() >= len(self.materials)):
+            raise ShapeError(f"{self.source}: face material index out of range")
+
+    @property
+    def mesh(self) -> Mesh:
+        """The geometry alone."""
+        return Mesh(self.vertices, self.faces, self.source)
+
+    @classmethod
+    def plain(cls, mesh: Mesh, color=(0.8, 0.8, 0.8, 1.0)) -> "TexturedMesh":
+        """An untextured mesh with one material color."""
+        return cls(mesh.vertices, mesh.faces, (Material("plain", np.asarray(color, float)),), np.zeros(len(mesh.faces), np.int64), source=mesh.source)
+
+    def color_at(self, face_index: np.ndarray, barycentric: np.ndarray) -> np.ndarray:
+        """RGBA (M, 4) in [0, 1] at points given by face indices (M,) and barycentric coordinates (M, 3)."""
+        face_index = np.asarray(face_index, dtype=np.int64)
+        bary = np.asarray(barycentric, dtype=np.float64)
+        out = np.empty((len(face_index), 4))
+        corners = self.faces[face_index]  # (M, 3)
+        material_of = self.face_material[face_index]
+        for m, material in enumerate(self.materials):
+            sel = np.flatnonzero(material_of == m)
+            if sel.size == 0:
+                continue
+            if material.image is not None and self.uv is not None:
+                uv = np.einsum("mk,mkc->mc", bary[sel], self.uv[corners[sel]])
+                rgba = sample_bilinear(material.image, uv)
+            elif self.vertex_colors is not None:
+                rgba = np.einsum("mk,mkc->mc", bary[sel], self.vertex_colors[corners[sel]])
+            else:
+                rgba = np.ones((sel.size, 4))
+            out[sel] = rgba * np.asarray(material.color, dtype=np.float64)
+        return np.clip(out, 0.0, 1.0)
+
+
+def concatenate(meshes: list[TexturedMesh], source: str = "<scene>") -> TexturedMesh:
+    """Concatenate textured meshes into one (vertex colors / uv filled in where missing)."""
+    if not meshes:
+        raise ShapeError("nothing to concatenate")
+    vertices, faces, face_material, materials, uv, colors = [], [], [], [], [], []
+    any_uv = any(m.uv is not None for m in meshes)
+    any_colors = any(m.vertex_colors is not None for m in meshes)
+    v_off = 0
+    for m in meshes:
+        vertices.append(m.vertices)
+        faces.append(m.faces + v_off)
+        face_material.append(m.face_material + len(materials))
+        n = len(m.vertices)
+        if any_uv:
+            uv.append(m.uv if m.uv is not None else np.zeros((n, 2)))
+        if any_colors:
+            colors.append(m.vertex_colors if m.vertex_colors is not None else np.ones((n, 4)))
+        materials.extend(m.materials)
+        v_off += n
+    # A mesh without vertex colors gets white ones: white x material color is its old color.
+    return TexturedMesh(
+        np.concatenate(vertices),
+        np.concatenate(faces),
+        tuple(materials),
+        np.concatenate(face_material),
+        np.concatenate(uv) if any_uv else None,
+        np.concatenate(colors) if any_colors else None,
+        source,
+    )
+
+
+def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup (M, 4) in [0, 1] of an RGBA uint8/float image (H, W, 4) at UVs (M, 2), wrapping (repeat)."""
+    img = np.asarray(image)
+    scale = 255.0 if img.dtype == np.uint8 else 1.0
+    h, w = img.shape[:2]
+    x = np.asarray(uv[:, 0], dtype=np.float64) * w - 0.5
+    y = (1.0 - np.asarray(uv[:, 1], dtype=np.float64)) * h - 0.5
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    x0 = x0.astype(np.int64)
+    y0 = y0.astype(np.int64)
+    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
+    x0, y0 = x0 % w, y0 % h
+    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    out = (top * (1 - fy) + bottom * fy) / scale
+    if out.shape[1] == 3:
+        out = np.concatenate([out, np.ones((len(out), 1))], 1)
+    return out
+
+
+def validated(textured: TexturedMesh) -> TexturedMesh:
+    """Check the geometry (InvalidMeshError naming the source) and return the mesh unchanged."""
+    validate_mesh(textured.vertices, textured.faces, textured.source)
+    return textured
