@@ -20,8 +20,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     summary = run_demo(args.out, progress=not args.quiet)
     print(
-        f"box representations of {len(summary['shapes'])} built-in shapes written to {summary['out']}/ "
-        f"(mean Chamfer {summary['mean_chamfer']:.4%} of part diagonal, "
+        f"textured box representations of {len(summary['shapes'])} built-in shapes written to {summary['out']}/ "
+        f"(12-view SSIM {summary['mean_ssim']:.4f}, mean Chamfer {summary['mean_chamfer']:.4%} of part diagonal, "
         f"mean feature round-trip error {summary['mean_roundtrip_error']:.2e}, "
         f"{summary['total_seconds']:.1f} s); numbers in {Path(summary['out']) / 'summary.json'}"
     )
@@ -78,6 +78,55 @@ def _cmd_register(args: argparse.Namespace) -> int:
     return 0
 
 
+def _split_config(args: argparse.Namespace):
+    from tmnet_jax.geometry.parts import SplitConfig
+
+    return SplitConfig(mode=args.parts, max_parts=args.max_parts)
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from tmnet_jax.data.shapes import load_textured_shape
+    from tmnet_jax.geometry.render import contact_sheet, render_views, save_png
+
+    parts = load_textured_shape(Path(args.path), _split_config(args))
+    images = render_views(list(parts.values()), views=args.views, size=args.size)
+    out = Path(args.out)
+    for k, image in enumerate(images):
+        save_png(out / f"view_{k:02d}.png", image)
+    save_png(out / "contact_sheet.png", contact_sheet(images, columns=min(6, len(images))))
+    print(f"{len(images)} views of {args.path} ({len(parts)} parts) written to {out}/ (contact_sheet.png)")
+    return 0
+
+
+def _cmd_eval_representation(args: argparse.Namespace) -> int:
+    from tmnet_jax.geometry.baking import BakeConfig
+    from tmnet_jax.geometry.categories import get_category
+    from tmnet_jax.pipeline.fidelity import RepresentationConfig, evaluate_representation
+
+    get_category(args.category)
+    config = RepresentationConfig(
+        category=args.category,
+        registration=_registration_config(args),
+        bake=BakeConfig(l=args.l, alpha_threshold=args.alpha_threshold),
+        split=_split_config(args),
+        views=args.views,
+        size=args.size,
+    )
+    report = evaluate_representation(args.path, config, json_out=args.json, out_dir=args.out, progress=not args.quiet)
+    for shape in report["shapes"]:
+        print(f"{shape['name']}: SSIM {shape['ssim']:.4f}, seam {shape['seam']:.4f}, Chamfer {shape['chamfer']:.4%}, {shape['num_parts']} parts")
+    for item in report["failed"]:
+        print(f"skipped {item['path']}: {item['reason']}", file=sys.stderr)
+    print(f"mean SSIM {report['mean_ssim']:.4f} over {report['num_shapes']} shapes; {len(report['failed'])} skipped; JSON in {args.json}")
+    return 0 if report["shapes"] or not report["failed"] else 1
+
+
+def _add_split_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--parts", choices=["components", "groups"], default="components",
+                   help="how a single mesh file becomes parts (default: connected components)")
+    p.add_argument("--max-parts", type=int, default=16, help="merge the smallest pieces beyond this many parts (default 16)")
+
+
 def _cmd_categories(args: argparse.Namespace) -> int:
     from tmnet_jax.geometry.box import template_box
     from tmnet_jax.geometry.categories import CATEGORIES
@@ -105,7 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     p = sub.add_parser("demo", help="run the main job on the embedded default data", description=(
-        "Build the box representation of the built-in shapes and write meshes, arrays and numbers."))
+        "Build the textured box representation of the built-in shapes (registration, features, structure codes, "
+        "baked RGBA atlases), export GLB and OBJ, render 12 views and write the numbers."))
     p.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_demo)
@@ -130,6 +180,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="also write the numbers to this JSON file")
     _add_registration_flags(p)
     p.set_defaults(func=_cmd_register)
+
+    p = sub.add_parser("render", help="render a mesh or shape from the evaluation viewpoints", description=(
+        "Ray-trace a mesh file or shape folder (one mesh per part, or one mesh whose components are the parts) "
+        "from VIEWS viewpoints around it, normalised to the unit cube, with alpha transparency; writes "
+        "view_NN.png and contact_sheet.png."))
+    p.add_argument("path", help="mesh file or shape folder")
+    p.add_argument("--views", type=int, default=12, help="number of viewpoints (12: evaluation protocol; 6: generation figure)")
+    p.add_argument("--size", type=int, default=256, help="image width and height in pixels (default 256)")
+    p.add_argument("--out", required=True, help="output folder")
+    _add_split_flags(p)
+    p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser("eval", help="evaluation commands")
+    eval_sub = p.add_subparsers(dest="eval_command", metavar="WHAT", required=True)
+    p = eval_sub.add_parser("representation", help="fidelity of the textured box representation", description=(
+        "For a shape (mesh file or folder) or a folder of shapes: register a box to every part, bake its RGBA "
+        "atlas, render input and boxes from the same viewpoints and report SSIM (representation fidelity), seam "
+        "consistency and registration Chamfer. Shapes that fail are skipped and listed."))
+    p.add_argument("path", help="shape, or folder of shapes")
+    p.add_argument("--json", required=True, help="write the report here")
+    p.add_argument("--out", help="also write each shape's boxes (GLB, OBJ) and contact sheets here")
+    p.add_argument("--category", default="chair", help="whose template box grid to use (default chair)")
+    p.add_argument("--views", type=int, default=12, help="viewpoints (default 12)")
+    p.add_argument("--size", type=int, default=256, help="render size (default 256)")
+    p.add_argument("--l", type=int, default=256, help="atlas patch size in texels (default 256)")
+    p.add_argument("--alpha-threshold", type=float, default=0.02,
+                   help="texels farther than this fraction of the part diagonal from its surface are transparent")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_split_flags(p)
+    _add_registration_flags(p)
+    p.set_defaults(func=_cmd_eval_representation)
 
     p = sub.add_parser("categories", help="list categories, their part lists and box grids")
     p.set_defaults(func=_cmd_categories)

@@ -60,6 +60,24 @@ def round_table() -> tuple[str, dict[str, Mesh]]:
     return "round_table", parts
 
 
+# Material colors (RGBA in [0, 1]) of the built-in shapes' parts, by part-name prefix.
+PART_COLORS = {
+    "back": (0.62, 0.16, 0.12, 1.0),
+    "seat": (0.85, 0.62, 0.25, 1.0),
+    "leg": (0.28, 0.18, 0.10, 1.0),
+    "hand": (0.45, 0.30, 0.18, 1.0),
+    "surface": (0.70, 0.52, 0.32, 1.0),
+    "left_leg": (0.25, 0.25, 0.28, 1.0),
+    "right_leg": (0.25, 0.25, 0.28, 1.0),
+}
+
+
+def part_color(part: str) -> tuple[float, float, float, float]:
+    """The built-in material color of a part (longest matching name prefix)."""
+    matches = [k for k in PART_COLORS if part.startswith(k)]
+    return PART_COLORS[max(matches, key=len)] if matches else (0.7, 0.7, 0.7, 1.0)
+
+
 BUILTIN_SHAPES: dict[str, tuple[str, Callable[[], tuple[str, dict[str, Mesh]]]]] = {
     "simple_chair": ("chair", simple_chair),
     "slatted_armchair": ("chair", slatted_armchair),

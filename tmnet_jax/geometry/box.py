@@ -116,6 +116,18 @@ class TemplateBox:
     def num_vertices(self) -> int:
         return len(self.vertices)
 
+    def patch_vertex_grid(self, patch: int) -> np.ndarray:
+        """(nt, ns) vertex indices of a patch's lattice: row k = patch coordinate t = k/(nt-1), column = s."""
+        return _patch_vertex_grid(self, patch)
+
+    def uv_split(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Topology with one vertex per (vertex, texture coordinate) pair, for export and rendering.
+
+        Returns (vertex_index (M,), uv (M, 2) normalised glTF UVs, faces (F, 3) into the M
+        split vertices). Vertices are duplicated only along the atlas cuts.
+        """
+        return _uv_split(self)
+
     def uv_normalized(self) -> np.ndarray:
         """(F, 3, 2) glTF/OBJ texture coordinates in [0, 1] (v up)."""
         h, w = self.atlas_shape
@@ -123,6 +135,32 @@ class TemplateBox:
         out[..., 0] = self.uv[..., 0] / w
         out[..., 1] = 1.0 - self.uv[..., 1] / h
         return out
+
+
+@lru_cache(maxsize=None)
+def _patch_vertex_grid(box: "TemplateBox", patch: int) -> np.ndarray:
+    axis_s, axis_t = _patch_axes(patch)
+    g = np.array(box.grid)
+    ns, nt = box.grid[axis_s], box.grid[axis_t]
+    ss, tt = np.meshgrid(np.linspace(0.0, 1.0, ns), np.linspace(0.0, 1.0, nt))
+    lattice = np.rint(patch_point(patch, ss, tt) * (g - 1)).astype(np.int64)
+    key = lambda lat: (lat[..., 0] * g[1] + lat[..., 1]) * g[2] + lat[..., 2]  # noqa: E731
+    order = np.argsort(key(box.lattice))
+    grid = order[np.searchsorted(key(box.lattice)[order], key(lattice))]
+    return _readonly(grid)
+
+
+@lru_cache(maxsize=None)
+def _uv_split(box: "TemplateBox") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    corners_v = box.faces.reshape(-1)
+    corners_uv = box.uv_normalized().reshape(-1, 2)
+    keys = np.concatenate([corners_v[:, None].astype(np.float64), np.round(corners_uv, 9)], axis=1)
+    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    return (
+        _readonly(unique[:, 0].astype(np.int64)),
+        _readonly(unique[:, 1:]),
+        _readonly(inverse.reshape(-1, 3).astype(np.int64)),
+    )
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:

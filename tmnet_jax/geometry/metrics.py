@@ -56,3 +56,10 @@ def chamfer_distance(va, fa, vb, fb, samples: int = 10000, seed: int = 0) -> Cha
     pa = sample_surface(va, fa, samples, seed)
     pb = sample_surface(vb, fb, samples, seed + 1)
     return Chamfer(float(point_to_mesh_distance(pa, vb, fb).mean()), float(point_to_mesh_distance(pb, va, fa).mean()))
+
+
+def render_ssim(a: np.ndarray, b: np.ndarray) -> float:
+    """SSIM (scikit-image, per channel averaged) between two uint8 renders (H, W, 3)."""
+    from skimage.metrics import structural_similarity
+
+    return float(structural_similarity(np.asarray(a), np.asarray(b), channel_axis=-1, data_range=255))
