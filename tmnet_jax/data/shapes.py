@@ -6,13 +6,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from tmnet_jax.data.raw import MESH_SUFFIXES
 from tmnet_jax.errors import InvalidMeshError
 from tmnet_jax.geometry.parts import SplitConfig, split_into_parts
 from tmnet_jax.geometry.textured import TexturedMesh, concatenate
 from tmnet_jax.geometry.textured_io import load_textured
-
-MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
-
 
 def mesh_files(folder: Path) -> list[Path]:
     """Mesh files directly inside a folder, sorted by name."""

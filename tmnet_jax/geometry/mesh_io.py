@@ -88,6 +88,16 @@ def validate_mesh(vertices, faces, source: str = "<mesh>") -> Mesh:
     return Mesh(np.ascontiguousarray(v), np.ascontiguousarray(f[keep]), source)
 
 
+def existing_file(path: str | os.PathLike) -> Path:
+    """The path of an existing regular file; InvalidMeshError naming it otherwise."""
+    path = Path(path)
+    if not path.exists():
+        raise InvalidMeshError(str(path), "file does not exist")
+    if path.is_dir():
+        raise InvalidMeshError(str(path), "is a folder, not a mesh file")
+    return path
+
+
 def load_mesh(path: str | os.PathLike) -> Mesh:
     """Read a mesh file (OBJ, PLY, STL, OFF, GLB/glTF ...) as one validated triangle mesh.
 
@@ -96,12 +106,8 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     """
     import trimesh
 
-    path = Path(path)
+    path = existing_file(path)
     source = str(path)
-    if not path.exists():
-        raise InvalidMeshError(source, "file does not exist")
-    if path.is_dir():
-        raise InvalidMeshError(source, "is a folder, not a mesh file")
     try:
         loaded = trimesh.load(path, force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types for unreadable files

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from tmnet_jax.errors import InvalidMeshError
-from tmnet_jax.geometry.mesh_io import validate_mesh
+from tmnet_jax.geometry.mesh_io import existing_file, validate_mesh
 from tmnet_jax.geometry.textured import Material, TexturedMesh
 
 
@@ -142,17 +142,14 @@ def load_textured(path: str | os.PathLike, split_objects: bool = False) -> list[
     """Read a textured mesh file as [(geometry name, TexturedMesh)] in world coordinates.
 
     OBJ files give one geometry per material (named after it), or per object /
-    group and material with `split_objects`; glTF one per node. Raises InvalidMeshError naming the file when it is missing,
-    unreadable, or holds no usable triangle.
+    group and material with `split_objects`; glTF one per node. Raises
+    InvalidMeshError naming the file when it is missing, unreadable, or holds
+    no usable triangle.
     """
     import trimesh
 
-    path = Path(path)
+    path = existing_file(path)
     source = str(path)
-    if not path.exists():
-        raise InvalidMeshError(source, "file does not exist")
-    if path.is_dir():
-        raise InvalidMeshError(source, "is a folder, not a mesh file")
     if path.suffix.lower() == ".obj":
         for mtl, name in missing_obj_textures(path):
             warnings.warn(f"{mtl}: texture image {name!r} not found; using the material color", TextureWarning, stacklevel=2)
