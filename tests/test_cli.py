@@ -99,9 +99,22 @@ def test_demo_end_to_end(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert {s["name"] for s in summary["shapes"]} == {"simple_chair", "slatted_armchair", "round_table"}
     assert summary["max_chamfer"] < 0.01
+    assert summary["mean_ssim"] >= 0.9
     for shape in summary["shapes"]:
         folder = out / shape["name"]
-        assert (folder / "boxes.obj").exists() and (folder / "geometry.npz").exists()
+        assert shape["ssim"] >= 0.9, shape["name"]
+        for name in ("boxes.obj", "boxes.mtl", "boxes.glb", "geometry.npz", "input.png", "boxes.png"):
+            assert (folder / name).exists(), name
         assert len(list((folder / "boxes").glob("*.obj"))) == shape["num_parts"]
         g = load_geometry(folder / "geometry.npz")
         assert np.isfinite(g["vertices"]).all() and np.isfinite(g["features"]).all()
+    # the slatted back is one part: its gaps are transparent texels of its atlas
+    assert summary["shapes"][1]["transparent_fraction"]["back"] > 0.01
+
+
+def test_missing_texture_warning_on_the_cli(tmp_path):
+    (tmp_path / "q.obj").write_text("mtllib q.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\nf 1/1 2/2 3/3\n")
+    (tmp_path / "q.mtl").write_text("newmtl m\nKd 1 0 0\nmap_Kd lost.png\n")
+    result = tmnet("render", tmp_path / "q.obj", "--views", "1", "--size", "16", "--out", tmp_path / "r")
+    assert result.returncode == 0, result.stderr
+    assert "tmnet: warning:" in result.stderr and "lost.png" in result.stderr and "Traceback" not in result.stderr
