@@ -128,6 +128,19 @@ def _add_split_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-parts", type=int, default=16, help="merge the smallest pieces beyond this many parts (default 16)")
 
 
+def _cmd_data_synth(args: argparse.Namespace) -> int:
+    from tmnet_jax.data.synth import synthesize
+    from tmnet_jax.progress import Progress
+
+    if args.num < 1:
+        raise TmnetError(f"--num must be at least 1, got {args.num}")
+    bar = Progress(args.num, f"synth {args.category}", enabled=not args.quiet)
+    written = synthesize(args.category, args.num, args.seed, args.out, progress=lambda name: bar.update(shape=name))
+    bar.close()
+    print(f"{len(written)} procedural {args.category}s (seed {args.seed}) in {args.out}/")
+    return 0
+
+
 def _cmd_categories(args: argparse.Namespace) -> int:
     from tmnet_jax.geometry.box import template_box
     from tmnet_jax.geometry.categories import CATEGORIES
@@ -212,6 +225,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_split_flags(p)
     _add_registration_flags(p)
     p.set_defaults(func=_cmd_eval_representation)
+
+    p = sub.add_parser("data", help="data set commands")
+    data_sub = p.add_subparsers(dest="data_command", metavar="WHAT", required=True)
+    p = data_sub.add_parser("synth", help="write a procedural textured furniture data set", description=(
+        "Write NUM procedural textured chairs or tables as raw shape folders (one OBJ + MTL + PNG per part, and "
+        "shape.json) under OUT. Deterministic per seed; shapes already in OUT are kept, so an interrupted run resumes."))
+    p.add_argument("--category", choices=["chair", "table"], required=True)
+    p.add_argument("--num", type=int, required=True, help="number of shapes")
+    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument("--out", required=True, help="output folder (the raw data set)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_data_synth)
 
     p = sub.add_parser("categories", help="list categories, their part lists and box grids")
     p.set_defaults(func=_cmd_categories)
