@@ -141,6 +141,51 @@ def _cmd_data_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_data_prepare(args: argparse.Namespace) -> int:
+    from tmnet_jax.data.prepare import PrepareConfig, prepare, raw_shapes
+    from tmnet_jax.geometry.baking import BakeConfig
+    from tmnet_jax.geometry.categories import get_category
+    from tmnet_jax.progress import Progress
+
+    get_category(args.category)
+    if args.workers < 1:
+        raise TmnetError(f"--workers must be at least 1, got {args.workers}")
+    config = PrepareConfig(
+        category=args.category, test_fraction=args.test_fraction, split_seed=args.split_seed,
+        registration=_registration_config(args), bake=BakeConfig(l=args.l, alpha_threshold=args.alpha_threshold),
+    )
+    total = len(raw_shapes(Path(args.raw)))
+    bar = Progress(total, "prepare", enabled=not args.quiet)
+    def progress(name, reason):
+        bar.update(shape=name)
+        if reason is not None:
+            print(f"tmnet: skipped {name}: {reason}", file=sys.stderr)
+
+    result = prepare(args.raw, args.out, config, workers=args.workers, progress=progress)
+    bar.close()
+    print(
+        f"{result['done']} shapes in {args.out}/ ({result['new']} new, {result['skipped']} already done, "
+        f"{len(result['failed'])} failed, {result['seconds']:.1f} s); failures in {Path(args.out) / 'report.json'}"
+    )
+    return 0 if result["done"] else 1
+
+
+def _cmd_data_info(args: argparse.Namespace) -> int:
+    from tmnet_jax.data.dataset import Dataset
+
+    info = Dataset.open(args.dataset).info()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"{info['root']}: {info['category']} data set, format {info['format_version']}, atlas l = {info['l']}, "
+          f"{info['template_vertices']}-vertex boxes")
+    print(f"  {info['shapes']} shapes: {info['train']} train, {info['test']} test; {info['failed']} failed in report.json")
+    print("  parts present: " + ", ".join(f"{k} {v}" for k, v in info["part_counts"].items()))
+    r = info["ranges"]
+    print(f"  feature ranges (train): log R [{r['rot_min']:.4f}, {r['rot_max']:.4f}], S [{r['scale_min']:.4f}, {r['scale_max']:.4f}]")
+    return 0
+
+
 def _cmd_categories(args: argparse.Namespace) -> int:
     from tmnet_jax.geometry.box import template_box
     from tmnet_jax.geometry.categories import CATEGORIES
@@ -237,6 +282,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (the raw data set)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_data_synth)
+
+    p = data_sub.add_parser("prepare", help="turn raw shape folders into a training data set", description=(
+        "Register, featurise, bake and analyse every raw shape folder of RAW into DATASET (see README: data set "
+        "format). Parallel over shapes; a second run skips finished shapes; a shape that fails is skipped and "
+        "listed with its reason in DATASET/report.json; a kill at any moment leaves a valid data set."))
+    p.add_argument("raw", help="raw data folder: one sub-folder per shape, one mesh file per part")
+    p.add_argument("--category", required=True, help="chair, table, car or plane")
+    p.add_argument("--out", required=True, help="data set folder")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    p.add_argument("--l", type=int, default=256, help="atlas patch size in texels (default 256)")
+    p.add_argument("--alpha-threshold", type=float, default=0.02, help="transparency distance, fraction of part diagonal")
+    p.add_argument("--test-fraction", type=float, default=0.1, help="share of shapes in the test split (default 0.1)")
+    p.add_argument("--split-seed", type=int, default=0, help="seed of the train/test assignment (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_registration_flags(p)
+    p.set_defaults(func=_cmd_data_prepare)
+
+    p = data_sub.add_parser("info", help="summarise a prepared data set")
+    p.add_argument("dataset", help="data set folder")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=_cmd_data_info)
 
     p = sub.add_parser("categories", help="list categories, their part lists and box grids")
     p.set_defaults(func=_cmd_categories)

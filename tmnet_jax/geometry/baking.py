@@ -132,8 +132,11 @@ def bake_patches(
     threshold = config.alpha_threshold * diag
     query = _SurfaceQuery(part)
     dist, face, closest = query.closest(flat)
-    rgba = query.colors(face, closest)
     near = dist <= threshold
+    rgba = np.zeros((len(flat), 4))
+    # Colors only where a surface is near: the other texels become transparent and
+    # are filled from their opaque neighbours below.
+    rgba[near] = query.colors(face[near], closest[near])
     if config.use_shape_fallback and shape is not None and not near.all():
         miss = np.flatnonzero(~near)
         s_query = _SurfaceQuery(shape)

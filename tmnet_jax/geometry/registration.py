@@ -158,6 +158,15 @@ def register_to_mesh(
     target: Mesh, box: TemplateBox, config: RegistrationConfig = RegistrationConfig()
 ) -> RegistrationResult:
     """Register a template box to a validated target mesh; see `register_box`."""
+    from threadpoolctl import threadpool_limits
+
+    # The solves are many small vector operations: BLAS threads only contend
+    # (4x slower on a busy 2-core machine), so registration runs on one.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _register(target, box, config)
+
+
+def _register(target: Mesh, box: TemplateBox, config: RegistrationConfig) -> RegistrationResult:
     import igl
 
     v_world = target.vertices

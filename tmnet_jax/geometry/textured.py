@@ -120,22 +120,24 @@ def concatenate(meshes: list[TexturedMesh], source: str = "<scene>") -> Textured
 
 def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Bilinear lookup (M, 4) in [0, 1] of an RGBA uint8/float image (H, W, 4) at UVs (M, 2), wrapping (repeat)."""
+    import cv2
+
     img = np.asarray(image)
     scale = 255.0 if img.dtype == np.uint8 else 1.0
     h, w = img.shape[:2]
+    # Texel centers sit at integer coordinates for cv2: x = u W - 1/2, y = (1 - v) H - 1/2.
     x = np.asarray(uv[:, 0], dtype=np.float64) * w - 0.5
     y = (1.0 - np.asarray(uv[:, 1], dtype=np.float64)) * h - 0.5
-    x0 = np.floor(x)
-    y0 = np.floor(y)
-    fx = (x - x0)[:, None]
-    fy = (y - y0)[:, None]
-    x0 = x0.astype(np.int64)
-    y0 = y0.astype(np.int64)
-    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
-    x0, y0 = x0 % w, y0 % h
-    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
-    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
-    out = (top * (1 - fy) + bottom * fy) / scale
+    # Wrap into [0, W) x [0, H) in float64 first: float32 maps lose precision far from the origin.
+    m = len(x)
+    cols = 4096  # cv2 maps must be smaller than 32767 in each dimension: lay them out as rows
+    rows = -(-m // cols)
+    pad = rows * cols - m
+    x = np.pad(np.mod(x, w), (0, pad)).astype(np.float32).reshape(rows, cols)
+    y = np.pad(np.mod(y, h), (0, pad)).astype(np.float32).reshape(rows, cols)
+    src = img.astype(np.float32)  # float output: no rounding to 1/255 steps
+    out = cv2.remap(src, x, y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    out = out.reshape(rows * cols, -1)[:m].astype(np.float64) / scale
     if out.shape[1] == 3:
         out = np.concatenate([out, np.ones((len(out), 1))], 1)
     return out

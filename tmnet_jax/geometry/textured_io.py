@@ -37,8 +37,22 @@ def _texture_name(argument: str) -> str:
     return " ".join(tokens[i:])
 
 
-def missing_obj_textures(obj_path: Path) -> list[tuple[Path, str]]:
-    """(mtl file, image name) for every `map_Kd` image an OBJ's MTL files name but that does not exist."""
+def _image_problem(path: Path) -> str | None:
+    """Why an image file cannot be used, or None when it can."""
+    from PIL import Image
+
+    if not path.exists():
+        return "not found"
+    try:
+        with Image.open(path) as image:
+            image.load()
+    except Exception as exc:  # PIL raises many types for broken files
+        return f"unreadable ({type(exc).__name__})"
+    return None
+
+
+def unusable_obj_textures(obj_path: Path) -> list[tuple[Path, str, str]]:
+    """(mtl file, image name, problem) for every `map_Kd` image of an OBJ's MTL files that is missing or unreadable."""
     missing = []
     try:
         lines = obj_path.read_text(errors="replace").splitlines()
@@ -54,8 +68,9 @@ def missing_obj_textures(obj_path: Path) -> list[tuple[Path, str]]:
             match = _MAP_KD.match(mline)
             if match:
                 name = _texture_name(match.group(1)).replace("\\", "/")
-                if not (mtl.parent / name).exists():
-                    missing.append((mtl, name))
+                problem = _image_problem(mtl.parent / name)
+                if problem is not None:
+                    missing.append((mtl, name, problem))
     return missing
 
 
@@ -151,8 +166,8 @@ def load_textured(path: str | os.PathLike, split_objects: bool = False) -> list[
     path = existing_file(path)
     source = str(path)
     if path.suffix.lower() == ".obj":
-        for mtl, name in missing_obj_textures(path):
-            warnings.warn(f"{mtl}: texture image {name!r} not found; using the material color", TextureWarning, stacklevel=2)
+        for mtl, name, problem in unusable_obj_textures(path):
+            warnings.warn(f"{mtl}: texture image {name!r} {problem}; using the material color", TextureWarning, stacklevel=2)
     kwargs = {"split_object": True, "group_material": False} if (split_objects and path.suffix.lower() == ".obj") else {}
     try:
         with warnings.catch_warnings():
@@ -172,12 +187,12 @@ def load_textured(path: str | os.PathLike, split_objects: bool = False) -> list[
             items.append((str(node), geometry))
     elif isinstance(loaded, trimesh.Trimesh):
         items.append((path.stem, loaded))
-    out = []
+    out, problems = [], []
     for name, geometry in items:
         try:
             out.append((name, _convert(geometry, name, source)))
-        except InvalidMeshError:
-            continue  # an empty or degenerate sub-mesh of a valid file is skipped
+        except InvalidMeshError as exc:  # an empty or degenerate sub-mesh of a valid file is skipped
+            problems.append(exc.problem)
     if not out:
-        raise InvalidMeshError(source, "file holds no usable triangle mesh")
+        raise InvalidMeshError(source, problems[0] if problems else "file holds no usable triangle mesh")
     return out

@@ -1,0 +1,129 @@
+"""The prepared data set on disk (what `tmnet data prepare` writes and the loaders read).
+
+    DATASET/manifest.json            format_version, category, parts, template, l, splits, ranges, config
+    DATASET/report.json              shapes that failed, with their reasons
+    DATASET/shapes/<name>/geometry.npz
+        part_names (n,)             the category's part list
+        exists (n,) uint8           which parts the shape has
+        vertices (n, N, 3) float32  registered boxes, world units (zeros for absent parts)
+        features (n, N, 9) float32  raw ACAP features (normalise with the manifest's ranges)
+        structure (n, 2n+9) float32 structure codes
+    DATASET/shapes/<name>/atlas_<part>.png   RGBA atlas (3l x 4l) of each present part
+    DATASET/shapes/<name>/summary.json       per-shape numbers (feature ranges, fit, timings)
+
+Every file is written atomically and a shape folder appears only when complete,
+so a data set is valid at every moment. Nothing is loaded with pickle.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tmnet_jax.errors import TmnetError
+from tmnet_jax.geometry.acap import FeatureNormalizer
+
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+class DatasetError(TmnetError, ValueError):
+    """A data set folder that is missing, of another format version, or damaged."""
+
+
+def read_png_rgba(path: Path) -> np.ndarray:
+    """(H, W, 4) uint8 RGBA from a PNG; DatasetError naming the file when unreadable."""
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None or image.ndim != 3 or image.shape[2] != 4:
+        raise DatasetError(f"{path}: not a readable RGBA PNG")
+    return cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA)
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A prepared data set: its folder and manifest."""
+
+    root: Path
+    manifest: dict
+
+    @classmethod
+    def open(cls, root: str | Path) -> "Dataset":
+        """Open a data set folder; DatasetError if it is not one."""
+        root = Path(root)
+        path = root / MANIFEST
+        if not path.exists():
+            raise DatasetError(f"{root}: no {MANIFEST}; not a prepared data set (run `tmnet data prepare`)")
+        try:
+            manifest = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+        if manifest.get("format_version") != FORMAT_VERSION:
+            raise DatasetError(f"{path}: format version {manifest.get('format_version')!r}, this tmnet reads {FORMAT_VERSION}")
+        return cls(root, manifest)
+
+    @property
+    def category(self) -> str:
+        return self.manifest["category"]
+
+    @property
+    def parts(self) -> list[str]:
+        return list(self.manifest["parts"])
+
+    @property
+    def l(self) -> int:
+        return int(self.manifest["l"])
+
+    def split(self, name: str) -> list[str]:
+        """Shape names of a split ("train" or "test")."""
+        try:
+            return list(self.manifest["splits"][name])
+        except KeyError:
+            raise DatasetError(f"{self.root}: no split {name!r}; splits: {', '.join(self.manifest['splits'])}") from None
+
+    @property
+    def shapes(self) -> list[str]:
+        return sorted(self.manifest["splits"]["train"] + self.manifest["splits"]["test"])
+
+    @property
+    def normalizer(self) -> FeatureNormalizer:
+        """Feature normalisation fitted on the training split."""
+        return FeatureNormalizer.from_dict(self.manifest["ranges"])
+
+    def geometry(self, shape: str) -> dict[str, np.ndarray]:
+        """The arrays of one shape (see the module docstring)."""
+        path = self.root / "shapes" / shape / "geometry.npz"
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                return {k: data[k] for k in data.files}
+        except (OSError, ValueError) as exc:
+            raise DatasetError(f"{path}: cannot read ({exc})") from None
+
+    def atlas(self, shape: str, part: str) -> np.ndarray:
+        """(3l, 4l, 4) uint8 RGBA atlas of one part."""
+        return read_png_rgba(self.root / "shapes" / shape / f"atlas_{part}.png")
+
+    def info(self) -> dict:
+        """A summary for `tmnet data info`."""
+        counts = np.zeros(len(self.parts), dtype=np.int64)
+        for shape in self.shapes:
+            counts += self.geometry(shape)["exists"].astype(np.int64)
+        report_path = self.root / "report.json"
+        failed = json.loads(report_path.read_text()).get("failed", []) if report_path.exists() else []
+        return {
+            "root": str(self.root),
+            "format_version": self.manifest["format_version"],
+            "category": self.category,
+            "shapes": len(self.shapes),
+            "train": len(self.split("train")),
+            "test": len(self.split("test")),
+            "failed": len(failed),
+            "l": self.l,
+            "template_vertices": self.manifest["template"]["vertices"],
+            "part_counts": dict(zip(self.parts, counts.tolist())),
+            "ranges": self.manifest["ranges"],
+        }
