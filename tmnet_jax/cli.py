@@ -90,7 +90,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from tmnet_jax.geometry.render import contact_sheet, render_views, save_png
 
     parts = load_textured_shape(Path(args.path), _split_config(args))
-    images = render_views(list(parts.values()), views=args.views, size=args.size)
+    meshes = list(parts.values())
+    if args.color_parts:
+        from tmnet_jax.pipeline.labels import label_meshes
+
+        meshes = label_meshes(parts)
+    images = render_views(meshes, views=args.views, size=args.size)
     out = Path(args.out)
     for k, image in enumerate(images):
         save_png(out / f"view_{k:02d}.png", image)
@@ -186,6 +191,20 @@ def _cmd_data_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_data_import_sh3f(args: argparse.Namespace) -> int:
+    from tmnet_jax.data.sh3f_import import import_sh3f
+
+    total = 0
+    for library in args.libraries:
+        report = import_sh3f(library, args.category, args.out)
+        total += len(report["imported"])
+        for item in report["skipped"]:
+            print(f"tmnet: skipped {Path(library).name} #{item['index']} {item['name']!r}: {item['reason']}", file=sys.stderr)
+        print(f"{Path(library).name}: {len(report['imported'])} {args.category}s imported, {len(report['skipped'])} skipped")
+    print(f"{total} {args.category}s in {args.out}/ (names, creators and licenses in each folder's source.json)")
+    return 0
+
+
 def _cmd_categories(args: argparse.Namespace) -> int:
     from tmnet_jax.geometry.box import template_box
     from tmnet_jax.geometry.categories import CATEGORIES
@@ -248,6 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--views", type=int, default=12, help="number of viewpoints (12: evaluation protocol; 6: generation figure)")
     p.add_argument("--size", type=int, default=256, help="image width and height in pixels (default 256)")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--color-parts", action="store_true", help="flat colors by part name instead of textures (label check)")
     _add_split_flags(p)
     p.set_defaults(func=_cmd_render)
 
@@ -298,6 +318,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress output")
     _add_registration_flags(p)
     p.set_defaults(func=_cmd_data_prepare)
+
+    p = data_sub.add_parser("import-sh3f", help="import chairs or tables from Sweet Home 3D libraries", description=(
+        "Select a category's models from .sh3f furniture libraries, split each into pieces and name them by "
+        "geometric rules (seat, back, legs, arms; surface, legs), and write raw shape folders with each model's "
+        "name, creator and license. Archive entries with absolute paths or '..' are refused."))
+    p.add_argument("libraries", nargs="+", help=".sh3f library files")
+    p.add_argument("--category", choices=["chair", "table"], required=True)
+    p.add_argument("--out", required=True, help="raw data folder to write")
+    p.set_defaults(func=_cmd_data_import_sh3f)
 
     p = data_sub.add_parser("info", help="summarise a prepared data set")
     p.add_argument("dataset", help="data set folder")

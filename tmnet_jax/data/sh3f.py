@@ -63,7 +63,8 @@ def _unescape(s: str) -> str:
 
 @dataclass(frozen=True)
 class CatalogEntry:
-    """One model of a library: catalog index, id, name, category, model path inside the archive, creator, license, tags."""
+    """One model of a library: catalog index, id, name, category, model path inside the archive,
+    creator, license, tags, and `model_rotation` (9 numbers of a row-major 3x3 matrix, or "")."""
 
     index: int
     id: str
@@ -73,6 +74,7 @@ class CatalogEntry:
     creator: str
     license: str
     tags: str
+    model_rotation: str = ""
 
     @property
     def folder(self) -> str:
@@ -98,7 +100,9 @@ def read_catalog(library: str | Path) -> list[CatalogEntry]:
     entries = []
     for i in indices:
         get = lambda key: props.get(f"{key}#{i}", "")  # noqa: E731
-        entries.append(CatalogEntry(i, get("id"), get("name"), get("category"), get("model"), get("creator"), license_text, get("tags")))
+        entries.append(CatalogEntry(
+            i, get("id"), get("name"), get("category"), get("model"), get("creator"), license_text, get("tags"), get("modelRotation")
+        ))
     return entries
 
 
