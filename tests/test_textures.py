@@ -134,7 +134,7 @@ def test_bake_reproduces_a_known_texture(chair_box):
     patches = bake_patches(v, chair_box, part, config=config)
     assert patches.shape == (6, 32, 32, 4) and patches.dtype == np.uint8
     assert (patches[..., 3] == 255).all()  # a solid box has no holes
-    points, _ = texel_points(v, chair_box, 32)
+    points = texel_points(v, chair_box, 32)
     lo, hi = part.vertices.min(0), part.vertices.max(0)
     expected = (points - lo) / (hi - lo)
     assert np.abs(patches[..., :3] / 255.0 - expected).mean() < 0.01

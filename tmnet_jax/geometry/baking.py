@@ -63,17 +63,20 @@ def _texel_barycentrics(box: TemplateBox, patch: int, l: int) -> tuple[np.ndarra
     return corners, np.where(lower[:, None], bary_lower, bary_upper)
 
 
-def texel_points(box_vertices: np.ndarray, box: TemplateBox, l: int) -> tuple[np.ndarray, np.ndarray]:
-    """3-D point and unit normal of every patch texel on the registered box: two (6, l, l, 3) arrays."""
+def texel_points(box_vertices: np.ndarray, box: TemplateBox, l: int, with_normals: bool = False):
+    """3-D point of every patch texel on the registered box (6, l, l, 3); with
+    `with_normals`, also the interpolated unit box normals (6, l, l, 3)."""
     v = np.asarray(box_vertices, dtype=np.float64)
-    normals = vertex_normals(v, np.asarray(box.faces))
+    normals = vertex_normals(v, np.asarray(box.faces)) if with_normals else None
     points, out_normals = [], []
     for p in range(NUM_PATCHES):
         corners, bary = _texel_barycentrics(box, p, l)
         points.append(np.einsum("mk,mkc->mc", bary, v[corners]))
-        n = np.einsum("mk,mkc->mc", bary, normals[corners])
-        out_normals.append(n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300))
-    return np.stack(points).reshape(6, l, l, 3), np.stack(out_normals).reshape(6, l, l, 3)
+        if with_normals:
+            n = np.einsum("mk,mkc->mc", bary, normals[corners])
+            out_normals.append(n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300))
+    points = np.stack(points).reshape(6, l, l, 3)
+    return (points, np.stack(out_normals).reshape(6, l, l, 3)) if with_normals else points
 
 
 class _SurfaceQuery:
@@ -126,7 +129,7 @@ def bake_patches(
 ) -> np.ndarray:
     """Bake a part onto its registered box: six RGBA patches (6, l, l, 4) uint8."""
     l = config.l
-    points, _ = texel_points(box_vertices, box, l)
+    points = texel_points(box_vertices, box, l)
     flat = points.reshape(-1, 3)
     diag = float(np.linalg.norm(part.vertices.max(0) - part.vertices.min(0)))
     threshold = config.alpha_threshold * diag

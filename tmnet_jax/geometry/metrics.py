@@ -32,6 +32,23 @@ def point_to_mesh_distance(points: np.ndarray, vertices: np.ndarray, faces: np.n
     return np.sqrt(np.maximum(sq, 0.0))
 
 
+class SurfaceDistance:
+    """Distances to one triangle mesh, with its AABB tree built once for many queries."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        import igl
+
+        self.v = np.ascontiguousarray(vertices, dtype=np.float64)
+        self.f = np.ascontiguousarray(faces, dtype=np.int64)
+        self.tree = igl.AABB()
+        self.tree.init(self.v, self.f)
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """Euclidean distance (M,) from points (M, 3) to the surface."""
+        sq, _, _ = self.tree.squared_distance(self.v, self.f, np.ascontiguousarray(points, dtype=np.float64))
+        return np.sqrt(np.maximum(sq, 0.0))
+
+
 @dataclass(frozen=True)
 class Chamfer:
     """Mean surface-to-surface distances in world units.

@@ -214,7 +214,7 @@ def _register(target: Mesh, box: TemplateBox, config: RegistrationConfig) -> Reg
         w = x[3 * problem.n :].reshape(-1, 3)
         step = float(np.linalg.norm(z_new - z, axis=1).mean())
         z = z_new
-        rest = np.einsum("kab,kb->ka", rodrigues(w[problem.dst]), rest)
+        rest = np.einsum("kab,kb->ka", rodrigues(w)[problem.dst], rest)  # one rotation per vertex, gathered per edge
         w_rigid *= config.rigid_decay if it <= config.rigid_decay_iterations else config.rigid_decay_late
         if step < config.stall_step:
             w_rigid *= config.stall_decay

@@ -23,7 +23,7 @@ import numpy as np
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.geometry.categories import Category, get_category
 from tmnet_jax.geometry.mesh_io import Mesh
-from tmnet_jax.geometry.metrics import point_to_mesh_distance
+from tmnet_jax.geometry.metrics import SurfaceDistance
 
 
 @dataclass(frozen=True)
@@ -88,16 +88,13 @@ def _reflect(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
     return points - 2.0 * (points @ normal + d)[:, None] * normal
 
 
-def _min_distance(a: Mesh, b: Mesh) -> float:
-    return float(min(point_to_mesh_distance(a.vertices, b.vertices, b.faces).min(),
-                     point_to_mesh_distance(b.vertices, a.vertices, a.faces).min()))
+def _min_distance(a: Mesh, b: Mesh, dist_a: SurfaceDistance, dist_b: SurfaceDistance) -> float:
+    return float(min(dist_b(a.vertices).min(), dist_a(b.vertices).min()))
 
 
-def _mirror_error(a: Mesh, b: Mesh, plane: np.ndarray) -> float:
+def _mirror_error(a: Mesh, b: Mesh, dist_a: SurfaceDistance, dist_b: SurfaceDistance, plane: np.ndarray) -> float:
     """Mean distance between part a mirrored in `plane` and part b (both directions)."""
-    ab = point_to_mesh_distance(_reflect(a.vertices, plane), b.vertices, b.faces).mean()
-    ba = point_to_mesh_distance(_reflect(b.vertices, plane), a.vertices, a.faces).mean()
-    return float(0.5 * (ab + ba))
+    return float(0.5 * (dist_b(_reflect(a.vertices, plane)).mean() + dist_a(_reflect(b.vertices, plane)).mean()))
 
 
 def structure_codes(
@@ -121,13 +118,14 @@ def structure_codes(
     diag = float(np.linalg.norm(hi - lo))
     mid = 0.5 * (lo + hi)
     centers = {i: m.vertices.mean(0) for i, m in present}
+    surfaces = {i: SurfaceDistance(m.vertices, m.faces) for i, m in present}
     codes = np.zeros((cat.num_parts, layout.size))
     for i, mesh in present:
         codes[i, layout.exists] = 1.0
         codes[i, layout.center] = centers[i]
     for a_pos, (i, mi) in enumerate(present):
         for j, mj in present[a_pos + 1 :]:
-            if _min_distance(mi, mj) > config.contact * diag:
+            if _min_distance(mi, mj, surfaces[i], surfaces[j]) > config.contact * diag:
                 continue
             lower, upper = (i, j) if centers[i][1] <= centers[j][1] else (j, i)
             codes[lower, layout.supports.start + upper] = 1.0
@@ -137,7 +135,7 @@ def structure_codes(
         for plane in planes:
             mirrored_center = _reflect(centers[i][None], plane)[0]
             partners = [
-                (_mirror_error(mi, mj, plane), j)
+                (_mirror_error(mi, mj, surfaces[i], surfaces[j], plane), j)
                 for j, mj in present
                 if j != i and np.linalg.norm(mirrored_center - centers[j]) <= 0.25 * diag  # cheap pre-filter
             ]
