@@ -14,8 +14,6 @@ from __future__ import annotations
 import hashlib
 import io
 import os
-import shutil
-import tempfile
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -28,7 +26,7 @@ import numpy as np
 from tmnet_jax.data.dataset import FORMAT_VERSION, MANIFEST
 from tmnet_jax.data.raw import part_files
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_write_bytes, atomic_write_json
+from tmnet_jax.fileio import atomic_folder, atomic_write_bytes, atomic_write_json
 from tmnet_jax.geometry.acap import ROTATION_CHANNELS, SCALE_CHANNELS, FeatureNormalizer, acap_features
 from tmnet_jax.geometry.baking import BakeConfig, bake_patches
 from tmnet_jax.geometry.box import patches_to_atlas, template_box
@@ -108,21 +106,13 @@ def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig) -> dict:
         "scale_range": [float(all_f[:, SCALE_CHANNELS].min()), float(all_f[:, SCALE_CHANNELS].max())],
         "seconds": {k: round(v, 3) for k, v in seconds.items()} | {"total": round(time.perf_counter() - start, 3)},
     }
-    tmp = Path(tempfile.mkdtemp(prefix=f".{raw.name}.", dir=out_shapes))
-    try:
+    with atomic_folder(out_shapes / raw.name) as tmp:
         buffer = io.BytesIO()
         np.savez_compressed(buffer, part_names=np.array(cat.parts), exists=exists, vertices=vertices, features=features, structure=structure)
         atomic_write_bytes(tmp / "geometry.npz", buffer.getvalue())
         for part, atlas in atlases.items():
             atomic_write_bytes(tmp / f"atlas_{part}.png", encode_png(atlas))
         atomic_write_json(tmp / "summary.json", summary)
-        final = out_shapes / raw.name
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return summary
 
 

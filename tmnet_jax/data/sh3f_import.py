@@ -23,7 +23,6 @@ the model's name, creator and license (source.json) and the labelling
 from __future__ import annotations
 
 import re
-import shutil
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -34,7 +33,7 @@ import numpy as np
 from tmnet_jax.data.sh3f import CatalogEntry, extract_folder, read_catalog
 from tmnet_jax.data.shapes import load_textured_shape
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_write_json
+from tmnet_jax.fileio import atomic_folder, atomic_write_json
 from tmnet_jax.geometry.export import export_obj
 from tmnet_jax.geometry.parts import SplitConfig
 from tmnet_jax.geometry.textured import TexturedMesh, concatenate
@@ -201,19 +200,17 @@ def import_model(archive: zipfile.ZipFile, entry: CatalogEntry, category: str, o
             pieces_meshes = [_rotated(m, entry.model_rotation) for m in pieces_meshes]
         pieces = _pieces(pieces_meshes)
         labels = label_chair(pieces) if category == "chair" else label_table(pieces)
-        final_tmp = Path(scratch) / "shape"
-        for part, indices in labels.items():
-            group = [pieces_meshes[i] for i in indices]
-            export_obj({part: concatenate(group, source=part) if len(group) > 1 else group[0]}, final_tmp, stem=part)
-        atomic_write_json(final_tmp / "source.json", {
-            "library": library_name, "index": entry.index, "id": entry.id, "name": entry.name, "catalog_category": entry.category,
-            "model": entry.model, "creator": entry.creator, "license": entry.license, "tags": entry.tags,
-        })
-        atomic_write_json(final_tmp / "labels.json", {"category": category, "pieces": len(pieces), "parts": labels})
         final = out / slug
-        if final.exists():
-            shutil.rmtree(final)
-        final_tmp.rename(final)
+        with atomic_folder(final) as shape_dir:
+            for part, indices in labels.items():
+                group = [pieces_meshes[i] for i in indices]
+                export_obj({part: concatenate(group, source=part) if len(group) > 1 else group[0]}, shape_dir, stem=part)
+            atomic_write_json(shape_dir / "source.json", {
+                "library": library_name, "index": entry.index, "id": entry.id, "name": entry.name,
+                "catalog_category": entry.category, "model": entry.model, "creator": entry.creator,
+                "license": entry.license, "tags": entry.tags,
+            })
+            atomic_write_json(shape_dir / "labels.json", {"category": category, "pieces": len(pieces), "parts": labels})
     return final
 
 

@@ -20,9 +20,6 @@ right_leg* at x > 0, numbered front to back.
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,7 +28,7 @@ import numpy as np
 from tmnet_jax.data import uv_primitives as U
 from tmnet_jax.data.materials import shape_textures
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_write_json
+from tmnet_jax.fileio import atomic_folder, atomic_write_json
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import export_obj
 from tmnet_jax.geometry.textured import Material, TexturedMesh
@@ -243,8 +240,7 @@ def make_shape(category: str, seed: int, index: int, texture_size: int = 256) ->
 def write_shape(shape: SynthShape, out: Path, seed: int, index: int) -> Path:
     """Write a shape folder atomically: built in a temporary folder, then renamed into place."""
     final = out / shape.name
-    tmp = Path(tempfile.mkdtemp(prefix=f".{shape.name}.", dir=out))
-    try:
+    with atomic_folder(final) as tmp:
         for name, part in shape.parts.items():
             export_obj({name: part}, tmp, stem=name)
         atomic_write_json(tmp / "shape.json", {
@@ -252,12 +248,6 @@ def write_shape(shape: SynthShape, out: Path, seed: int, index: int) -> Path:
             "style": shape.style, "materials": shape.materials, "params": shape.params,
             "parts": list(shape.parts),
         })
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return final
 
 
