@@ -1,14 +1,19 @@
-"""Shared fixtures: analytic registration targets and their registrations (computed once)."""
+"""Shared fixtures: analytic registration targets and their registrations (computed once),
+a small prepared data set; and 4 simulated CPU devices for the multi-device tests."""
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import jax
 
-from tmnet_jax.geometry import primitives as P
-from tmnet_jax.geometry.box import template_box
-from tmnet_jax.geometry.mesh_io import validate_mesh
-from tmnet_jax.geometry.registration import register_to_mesh
+jax.config.update("jax_num_cpu_devices", 4)  # before any JAX computation creates the backend
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from tmnet_jax.geometry import primitives as P  # noqa: E402
+from tmnet_jax.geometry.box import template_box  # noqa: E402
+from tmnet_jax.geometry.mesh_io import validate_mesh  # noqa: E402
+from tmnet_jax.geometry.registration import register_to_mesh  # noqa: E402
 
 
 def _place(mesh, scale, offset, rotation_deg=0.0):
@@ -42,3 +47,19 @@ def registered_targets(chair_box):
             target = _place(mesh, scale, offset, rotation_deg=degrees)
             out.append((f"{name}@x{scale},{degrees}deg", target, register_to_mesh(target, chair_box).vertices))
     return out
+
+
+@pytest.fixture(scope="session")
+def prepared_tables(tmp_path_factory):
+    """A prepared data set of 6 procedural tables at l = 32 (fast settings)."""
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.data.prepare import PrepareConfig, prepare
+    from tmnet_jax.data.synth import synthesize
+    from tmnet_jax.geometry.baking import BakeConfig
+    from tmnet_jax.geometry.registration import RegistrationConfig
+
+    root = tmp_path_factory.mktemp("prepared")
+    synthesize("table", 6, 21, root / "raw")
+    config = PrepareConfig("table", test_fraction=0.2, registration=RegistrationConfig(iterations=8), bake=BakeConfig(l=32))
+    prepare(root / "raw", root / "dataset", config)
+    return Dataset.open(root / "dataset")
