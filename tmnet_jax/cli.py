@@ -175,6 +175,18 @@ def _cmd_data_prepare(args: argparse.Namespace) -> int:
     return 0 if result["done"] else 1
 
 
+def _cmd_data_import_tmnet(args: argparse.Namespace) -> int:
+    from tmnet_jax.data.tmnet_layout import import_tmnet, read_template_vertices
+    from tmnet_jax.geometry.categories import get_category
+
+    get_category(args.category)
+    result = import_tmnet(args.src, args.category, read_template_vertices(args.template), args.out, l=args.l)
+    for item in result["failed"]:
+        print(f"tmnet: skipped {item['name']}: {item['reason']}", file=sys.stderr)
+    print(f"{result['done']} shapes imported into {args.out}/, {len(result['failed'])} skipped (listed in report.json)")
+    return 0 if result["done"] else 1
+
+
 def _cmd_data_info(args: argparse.Namespace) -> int:
     from tmnet_jax.data.dataset import Dataset
 
@@ -327,6 +339,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--category", choices=["chair", "table"], required=True)
     p.add_argument("--out", required=True, help="raw data folder to write")
     p.set_defaults(func=_cmd_data_import_sh3f)
+
+    p = data_sub.add_parser("import-tmnet", help="import data in the authors' TM-NET layout", description=(
+        "Import SRC/<id>/<id>_<part>.mat (fmlogdr, fms), <id>_<part>.png or _patch1..6.png and optional code.mat "
+        "into a prepared data set. Their vertex order is mapped to ours by position on the grid, using their "
+        "template box mesh (--template)."))
+    p.add_argument("src", help="folder of <id> shape folders")
+    p.add_argument("--category", required=True, help="chair, table, car or plane")
+    p.add_argument("--template", required=True, help="the authors' template box mesh (e.g. their box OBJ), in their vertex order")
+    p.add_argument("--out", required=True, help="data set folder to write")
+    p.add_argument("--l", type=int, default=256, help="atlas patch size of the data (default 256: 1024 x 768 atlases)")
+    p.set_defaults(func=_cmd_data_import_tmnet)
 
     p = data_sub.add_parser("info", help="summarise a prepared data set")
     p.add_argument("dataset", help="data set folder")
