@@ -100,3 +100,36 @@ def test_batches_are_sharded_over_the_mesh(prepared_tables):
     features = batch["features"]
     assert features.shape == (8, 2168, 9) and features.sharding == sharding
     assert [s.data.shape for s in features.addressable_shards] == [(2, 2168, 9)] * 4
+
+
+def test_structure_with_part_latents(prepared_tables, tmp_path):
+    shapes = prepared_tables.split("train")
+    latents = {s: np.full((9, 4), float(k), np.float32) for k, s in enumerate(shapes)}
+    np.savez(tmp_path / "latents.npz", **latents)
+    source = StructureSource(prepared_tables, "train", latents=tmp_path / "latents.npz")
+    ex = source[1]
+    assert ex["latents"].shape == (9, 4)
+    np.testing.assert_array_equal(ex["latents"][ex["exists"] == 1], 1.0)
+    np.testing.assert_array_equal(ex["latents"][ex["exists"] == 0], 0.0)  # absent parts carry no latent
+    np.savez(tmp_path / "partial.npz", **{shapes[0]: latents[shapes[0]]})
+    with pytest.raises(DatasetError, match="no part latents"):
+        StructureSource(prepared_tables, "train", latents=tmp_path / "partial.npz")
+
+
+def test_index_map_source(tmp_path):
+    from tmnet_jax.data.loaders import IndexMapSource
+
+    rng = np.random.default_rng(0)
+    for k in range(3):
+        np.savez(tmp_path / f"shape_{k}.npz", parts=np.array([0, 1, 5]), top=rng.integers(0, 256, (3, 96, 16)),
+                 bottom=rng.integers(0, 256, (3, 192, 32)), condition=rng.normal(size=(3, 64)))
+    all_parts = IndexMapSource(tmp_path)
+    assert len(all_parts) == 9
+    ex = all_parts[4]
+    assert ex["top"].shape == (96, 16) and ex["bottom"].shape == (192, 32) and ex["condition"].shape == (64,)
+    seed_only = IndexMapSource(tmp_path, parts=[0])
+    assert len(seed_only) == 3 and all(int(seed_only[i]["part"]) == 0 for i in range(3))
+    batch = next(Loader(seed_only, LoaderConfig(batch_size=2, seed=0), 0, 1))
+    assert batch["top"].shape == (2, 96, 16) and batch["top"].dtype == np.int32
+    with pytest.raises(DatasetError, match="tmnet encode"):
+        IndexMapSource(tmp_path / "missing")

@@ -1,4 +1,5 @@
-"""Loaders for the training stages: part features, structure codes, texture patches.
+"""Loaders for the training stages: part features, structure codes (with part latents),
+texture patches, index maps.
 
 Each source is map-style and reads one example from disk when asked (nothing
 holds the data set in memory). A `Loader` streams this host's share of the
@@ -14,6 +15,7 @@ Built on grain's MapDataset (shuffle, repeat, batch, checkpointable iterators).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -60,17 +62,31 @@ class PartFeatureSource:
 
 
 class StructureSource:
-    """Whole shapes for the SP-VAE: {"structure": (n, 2n+9) float32, "exists": (n,) float32}."""
+    """Whole shapes for the SP-VAE: {"structure": (n, 2n+9) float32, "exists": (n,) float32}
+    and, with `latents`, {"latents": (n, d) float32} (zeros for absent parts).
 
-    def __init__(self, dataset: Dataset, split: str = "train"):
+    latents: a .npz file mapping shape name -> (n, d) part latents (what the
+    PartVAE stage writes), opened lazily (np.load reads one array per access).
+    """
+
+    def __init__(self, dataset: Dataset, split: str = "train", latents: str | Path | None = None):
         self.dataset, self.shapes = dataset, dataset.split(split)
+        self._latents = np.load(Path(latents), allow_pickle=False) if latents is not None else None
+        if self._latents is not None:
+            missing = [s for s in self.shapes if s not in self._latents.files]
+            if missing:
+                raise DatasetError(f"{latents}: no part latents for {len(missing)} shapes, e.g. {missing[0]!r}")
 
     def __len__(self) -> int:
         return len(self.shapes)
 
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
-        g = self.dataset.geometry(self.shapes[index])
-        return {"structure": g["structure"].astype(np.float32), "exists": g["exists"].astype(np.float32)}
+        shape = self.shapes[index]
+        g = self.dataset.geometry(shape)
+        out = {"structure": g["structure"].astype(np.float32), "exists": g["exists"].astype(np.float32)}
+        if self._latents is not None:
+            out["latents"] = self._latents[shape].astype(np.float32) * out["exists"][:, None]
+        return out
 
 
 class TexturePatchSource:
@@ -87,6 +103,42 @@ class TexturePatchSource:
         atlas = self.dataset.atlas(shape, self.dataset.parts[part])
         patches = atlas_to_patches(atlas).astype(np.float32) / 127.5 - 1.0
         return {"patches": patches, "part": np.int32(part)}
+
+
+class IndexMapSource:
+    """TextureVAE index maps of single parts, for the PixelSNAIL priors.
+
+    Reads ENCODED/<shape>.npz files (as `tmnet encode` writes them): `parts`
+    (P,) int part indices, `top` (P, Ht, Wt) and `bottom` (P, Hb, Wb) integer
+    index maps of the six patches stacked vertically, and optional `condition`
+    (P, C) float vectors. Examples: {"top", "bottom", "part"[, "condition"]};
+    `parts` restricts to some part indices (e.g. the seed part only).
+    """
+
+    def __init__(self, encoded: str | Path, shapes: list[str] | None = None, parts: list[int] | None = None):
+        self.root = Path(encoded)
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: no encoded index maps (run `tmnet encode`)")
+        names = shapes if shapes is not None else sorted(p.stem for p in self.root.glob("*.npz"))
+        self.items = []
+        for name in names:
+            with np.load(self.root / f"{name}.npz", allow_pickle=False) as data:
+                part_ids = data["parts"].astype(np.int64)
+            self.items += [(name, k) for k, p in enumerate(part_ids) if parts is None or p in parts]
+        if not self.items:
+            raise DatasetError(f"{self.root}: no index maps of the requested parts")
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        name, k = self.items[index]
+        with np.load(self.root / f"{name}.npz", allow_pickle=False) as data:
+            out = {"top": data["top"][k].astype(np.int32), "bottom": data["bottom"][k].astype(np.int32),
+                   "part": np.int32(data["parts"][k])}
+            if "condition" in data.files:
+                out["condition"] = data["condition"][k].astype(np.float32)
+        return out
 
 
 @dataclass(frozen=True)
