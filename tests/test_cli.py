@@ -110,6 +110,8 @@ def test_demo_end_to_end(tmp_path):
         assert np.isfinite(g["vertices"]).all() and np.isfinite(g["features"]).all()
     # the slatted back is one part: its gaps are transparent texels of its atlas
     assert summary["shapes"][1]["transparent_fraction"]["back"] > 0.01
+    assert summary["dataset"]["info"]["shapes"] == 4 and not summary["dataset"]["prepare"]["failed"]
+    assert (out / "dataset_chairs" / "manifest.json").exists() and len(list((out / "raw_chairs").iterdir())) == 4
 
 
 def test_missing_texture_warning_on_the_cli(tmp_path):

@@ -26,6 +26,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         f"mean feature round-trip error {summary['mean_roundtrip_error']:.2e}, "
         f"{summary['total_seconds']:.1f} s); numbers in {Path(summary['out']) / 'summary.json'}"
     )
+    if summary["dataset"]:
+        info = summary["dataset"]["info"]
+        print(f"procedural chairs in {summary['out']}/raw_chairs/, prepared data set in {info['root']}/ "
+              f"({info['shapes']} shapes: {info['train']} train, {info['test']} test)")
     return 0
 
 
@@ -245,7 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="run the main job on the embedded default data", description=(
         "Build the textured box representation of the built-in shapes (registration, features, structure codes, "
-        "baked RGBA atlases), export GLB and OBJ, render 12 views and write the numbers."))
+        "baked RGBA atlases), export GLB and OBJ, render 12 views and write the numbers; then synthesize procedural "
+        "chairs and prepare them into a training data set."))
     p.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_demo)

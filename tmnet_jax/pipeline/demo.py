@@ -28,11 +28,27 @@ from tmnet_jax.pipeline.represent import write_box_shape
 from tmnet_jax.progress import Progress
 
 
-def run_demo(out_dir: str | Path, shapes: list[str] | None = None, progress: bool = True, views: int = 12, size: int = 256) -> dict:
-    """Build, bake, export, render and score the built-in shapes; returns the summary dict.
+def demo_dataset(out_dir: Path, num: int = 4, workers: int = 2, progress: bool = True) -> dict:
+    """Synthesize `num` procedural chairs into OUT/raw_chairs and prepare them into OUT/dataset_chairs."""
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.data.prepare import PrepareConfig, prepare
+    from tmnet_jax.data.synth import synthesize
+
+    synthesize("chair", num, 0, out_dir / "raw_chairs")
+    bar = Progress(num, "prepare chairs", enabled=progress, min_interval=0.0)
+    result = prepare(out_dir / "raw_chairs", out_dir / "dataset_chairs", PrepareConfig("chair"), workers=workers,
+                     progress=lambda name, reason: bar.update(shape=name))
+    bar.close()
+    return {"prepare": {k: result[k] for k in ("done", "failed", "seconds")}, "info": Dataset.open(out_dir / "dataset_chairs").info()}
+
+
+def run_demo(out_dir: str | Path, shapes: list[str] | None = None, progress: bool = True, views: int = 12, size: int = 256,
+             synthetic: int = 4) -> dict:
+    """Build, bake, export, render and score the built-in shapes, and synthesize and prepare
+    `synthetic` procedural chairs; returns the summary dict.
 
     Writes OUT/<shape>/ (boxes, geometry.npz, boxes.glb, boxes.obj, input.png,
-    boxes.png, summary.json) and OUT/summary.json.
+    boxes.png, summary.json), OUT/raw_chairs/, OUT/dataset_chairs/ and OUT/summary.json.
     """
     out_dir = Path(out_dir)
     names = shapes or list(BUILTIN_SHAPES)
@@ -59,9 +75,11 @@ def run_demo(out_dir: str | Path, shapes: list[str] | None = None, progress: boo
     all_chamfer = [p["chamfer"] for s in made for p in s["parts"].values()]
     all_error = [p["roundtrip_error"] for s in made for p in s["parts"].values()]
     reg_seconds = [p["seconds"]["registration"] for s in made for p in s["parts"].values()]
+    data = demo_dataset(out_dir, synthetic, progress=progress) if synthetic else None
     result = {
         "out": str(out_dir),
         "shapes": made,
+        "dataset": data,
         "mean_ssim": round(float(np.mean([s["ssim"] for s in made])), 5),
         "mean_chamfer": round(float(np.mean(all_chamfer)), 6),
         "max_chamfer": round(float(np.max(all_chamfer)), 6),
