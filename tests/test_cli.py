@@ -15,13 +15,24 @@ def tmnet(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "tmnet_jax.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
 
 
+def _command_paths(parser, prefix=()):
+    """Every (sub)command path of an argparse parser, e.g. ("data", "prepare")."""
+    paths = []
+    for action in parser._actions:
+        if action.__class__.__name__ == "_SubParsersAction":
+            for name, sub in action.choices.items():
+                paths.append(prefix + (name,))
+                paths += _command_paths(sub, prefix + (name,))
+    return paths
+
+
 def test_every_subcommand_has_help():
-    parser = build_parser()
-    commands = parser._subparsers._group_actions[0].choices
-    assert {"demo", "represent", "register", "categories"} <= set(commands)
-    for name in commands:
-        result = tmnet(name, "--help")
-        assert result.returncode == 0 and "usage: tmnet" in result.stdout, name
+    paths = _command_paths(build_parser())
+    assert {("demo",), ("represent",), ("register",), ("render",), ("categories",), ("eval", "representation"),
+            ("data", "synth"), ("data", "prepare"), ("data", "info"), ("data", "import-sh3f"), ("data", "import-tmnet")} <= set(paths)
+    for path in paths:
+        result = tmnet(*path, "--help")
+        assert result.returncode == 0 and "usage: tmnet" in result.stdout, path
 
 
 def test_categories_lists_grids():
