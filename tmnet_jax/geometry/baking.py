@@ -20,6 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from tmnet_jax.geometry.box import NUM_PATCHES, TemplateBox, patches_to_atlas
+from tmnet_jax.geometry.metrics import SurfaceDistance
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.geometry.topology import vertex_normals
 
@@ -79,22 +80,12 @@ def texel_points(box_vertices: np.ndarray, box: TemplateBox, l: int, with_normal
     return (points, np.stack(out_normals).reshape(6, l, l, 3)) if with_normals else points
 
 
-class _SurfaceQuery:
-    """Closest points and colors on one textured mesh (AABB tree built once)."""
+class _SurfaceQuery(SurfaceDistance):
+    """Closest points and their colors on one textured mesh."""
 
     def __init__(self, mesh: TexturedMesh):
-        import igl
-
+        super().__init__(mesh.vertices, mesh.faces)
         self.mesh = mesh
-        self.v = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
-        self.f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
-        self.tree = igl.AABB()
-        self.tree.init(self.v, self.f)
-
-    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(distance (M,), face (M,), closest point (M, 3))."""
-        sq, face, closest = self.tree.squared_distance(self.v, self.f, np.ascontiguousarray(points))
-        return np.sqrt(np.maximum(sq, 0.0)), face, closest
 
     def colors(self, face: np.ndarray, points: np.ndarray) -> np.ndarray:
         """RGBA (M, 4) at surface points (M, 3) lying on faces (M,)."""

@@ -20,20 +20,8 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: in
     return (1 - s) * t[:, 0] + s * (1 - r2) * t[:, 1] + s * r2 * t[:, 2]
 
 
-def point_to_mesh_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Euclidean distance (M,) from each point (M, 3) to the nearest point of a triangle mesh."""
-    import igl
-
-    sq, _, _ = igl.point_mesh_squared_distance(
-        np.ascontiguousarray(points, dtype=np.float64),
-        np.ascontiguousarray(vertices, dtype=np.float64),
-        np.ascontiguousarray(faces, dtype=np.int64),
-    )
-    return np.sqrt(np.maximum(sq, 0.0))
-
-
 class SurfaceDistance:
-    """Distances to one triangle mesh, with its AABB tree built once for many queries."""
+    """Closest points on one triangle mesh (libigl AABB tree, built once for many queries)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
         import igl
@@ -43,10 +31,19 @@ class SurfaceDistance:
         self.tree = igl.AABB()
         self.tree.init(self.v, self.f)
 
+    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For points (M, 3): distance (M,), face index (M,) and closest surface point (M, 3)."""
+        sq, face, closest = self.tree.squared_distance(self.v, self.f, np.ascontiguousarray(points, dtype=np.float64))
+        return np.sqrt(np.maximum(sq, 0.0)), face, closest
+
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """Euclidean distance (M,) from points (M, 3) to the surface."""
-        sq, _, _ = self.tree.squared_distance(self.v, self.f, np.ascontiguousarray(points, dtype=np.float64))
-        return np.sqrt(np.maximum(sq, 0.0))
+        return self.closest(points)[0]
+
+
+def point_to_mesh_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Euclidean distance (M,) from each point (M, 3) to the nearest point of a triangle mesh."""
+    return SurfaceDistance(vertices, faces)(points)
 
 
 @dataclass(frozen=True)

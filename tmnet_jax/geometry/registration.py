@@ -26,7 +26,7 @@ import scipy.sparse.linalg as spla
 from tmnet_jax.geometry.box import TemplateBox, template_box
 from tmnet_jax.geometry.fitting import BoxFrame, fit_box
 from tmnet_jax.geometry.mesh_io import Mesh, validate_mesh
-from tmnet_jax.geometry.metrics import sample_surface
+from tmnet_jax.geometry.metrics import SurfaceDistance, sample_surface
 from tmnet_jax.geometry.topology import BlockPattern, directed_edges, rodrigues, skew
 
 
@@ -167,15 +167,12 @@ def register_to_mesh(
 
 
 def _register(target: Mesh, box: TemplateBox, config: RegistrationConfig) -> RegistrationResult:
-    import igl
-
     v_world = target.vertices
     center = 0.5 * (v_world.min(0) + v_world.max(0))
     scale = 1.0 / target.diagonal
     tv = np.ascontiguousarray((v_world - center) * scale)
     tf = np.ascontiguousarray(target.faces)
-    tree = igl.AABB()
-    tree.init(tv, tf)
+    surface = SurfaceDistance(tv, tf)
     face_normals = _face_normals(tv, tf)
     samples = None
     if config.w_coverage > 0:
@@ -192,8 +189,8 @@ def _register(target: Mesh, box: TemplateBox, config: RegistrationConfig) -> Reg
     result = RegistrationResult(vertices=z, frame=frame)
     x = np.zeros(6 * problem.n)
     for it in range(1, config.iterations + 1):
-        sq, face_idx, closest = tree.squared_distance(tv, tf, z)
-        result.mean_distance.append(float(np.sqrt(sq).mean()) / scale)
+        distance, face_idx, closest = surface.closest(z)
+        result.mean_distance.append(float(distance.mean()) / scale)
         w_point = config.w_point if it < config.point_switch else config.w_point_late
         coverage = None
         if samples is not None:
