@@ -1,0 +1,297 @@
+"""TextureVAE: a two-level VQ-VAE-2 over the six RGBA patches of a part (DESIGN.md 5).
+
+Flax NNX modules with a pure boundary. The codebooks are `Codebook` variables,
+kept out of the optimizer (split the model with `nnx.Param` for gradients and
+`Codebook` for the EMA state). The forward pass does not change them: it
+returns per-level assignment statistics (counts and sums) that a training step
+reduces across devices (`lax.psum`) and feeds to the pure `ema_update`, and
+encoder outputs for `reseed_dead_codes`. Quantisation uses the straight-through
+estimator and a commitment loss with weight beta.
+
+Shapes: patches (B, 6, l, l, C) in [-1, 1] (C = 4 RGBA, 3 for cars); the
+network runs on the B*6 patches (NHWC). With the defaults (l = 256, three
+bottom and one top downsampling) the bottom index map is 32 x 32 and the top
+one 16 x 16 per patch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+from tmnet_jax.geometry.box import seam_texel_indices
+
+
+@dataclass(frozen=True)
+class TextureVAEConfig:
+    """Sizes and loss weights of the TextureVAE.
+
+    channels: in / out image channels (4 RGBA; 3 for cars).
+    hidden: channels of the bottom encoder's stride-2 convolutions, one per
+        downsampling (the authors': 32, 64, 128 -> 256 px becomes 32 x 32).
+    top_downsamples: stride-2 convolutions from the bottom to the top level.
+    res_channels, res_blocks: the residual blocks after each encoder.
+    n_codes, code_dim: codebook size and dimension (both levels).
+    decay, eps: EMA codebook decay and Laplace smoothing.
+    beta: commitment loss weight. seam_weight: weight of the seam loss.
+    dead_threshold: codes whose EMA count falls below this are re-seeded.
+    """
+
+    channels: int = 4
+    hidden: tuple[int, ...] = (32, 64, 128)
+    top_downsamples: int = 1
+    res_channels: int = 32
+    res_blocks: int = 2
+    n_codes: int = 256
+    code_dim: int = 64
+    decay: float = 0.99
+    eps: float = 1e-5
+    beta: float = 0.25
+    seam_weight: float = 1.0
+    dead_threshold: float = 1e-2
+
+    def grid(self, l: int) -> tuple[int, int]:
+        """(bottom, top) index-map size for patches of l x l texels."""
+        bottom = l // 2 ** len(self.hidden)
+        return bottom, bottom // 2**self.top_downsamples
+
+
+# ReLU networks keep their activation scale with He initialisation; with the default
+# LeCun init the encoder output shrinks ~16x through the stack and every vector
+# falls into one code at the start (codebook collapse).
+_HE = nnx.initializers.he_normal()
+
+
+def _conv(a: int, b: int, kernel: int, rngs: nnx.Rngs, stride: int = 1, padding=None) -> nnx.Conv:
+    pad = (kernel - 1) // 2 if padding is None else padding
+    return nnx.Conv(a, b, (kernel, kernel), strides=(stride, stride), padding=pad, kernel_init=_HE, rngs=rngs)
+
+
+def _up(a: int, b: int, rngs: nnx.Rngs) -> nnx.ConvTranspose:
+    return nnx.ConvTranspose(a, b, (4, 4), strides=(2, 2), padding="SAME", kernel_init=_HE, rngs=rngs)
+
+
+class Codebook(nnx.Variable):
+    """EMA codebook state (kept out of the optimizer)."""
+
+
+class ResBlock(nnx.Module):
+    """x + conv1x1(relu(conv3x3(relu(x))))."""
+
+    def __init__(self, channels: int, res_channels: int, rngs: nnx.Rngs):
+        self.conv1 = _conv(channels, res_channels, 3, rngs)
+        self.conv2 = _conv(res_channels, channels, 1, rngs)
+
+    def __call__(self, x):
+        return x + self.conv2(jax.nn.relu(self.conv1(jax.nn.relu(x))))
+
+
+class Encoder(nnx.Module):
+    """Stride-2 4x4 convolutions (one per entry of `widths`), a 3x3 conv, residual blocks."""
+
+    def __init__(self, in_ch: int, widths: tuple[int, ...], res_channels: int, res_blocks: int, rngs: nnx.Rngs):
+        chans = (in_ch,) + tuple(widths)
+        self.down = nnx.List([_conv(a, b, 4, rngs, stride=2, padding=1) for a, b in zip(chans[:-1], chans[1:])])
+        self.conv = _conv(chans[-1], chans[-1], 3, rngs)
+        self.res = nnx.List([ResBlock(chans[-1], res_channels, rngs) for _ in range(res_blocks)])
+
+    def __call__(self, x):
+        for conv in self.down:
+            x = jax.nn.relu(conv(x))
+        x = self.conv(x)
+        for block in self.res:
+            x = block(x)
+        return jax.nn.relu(x)
+
+
+class Decoder(nnx.Module):
+    """3x3 conv, residual blocks, then stride-2 transposed convolutions up to `out_ch`."""
+
+    def __init__(self, in_ch: int, width: int, out_ch: int, ups: int, res_channels: int, res_blocks: int, rngs: nnx.Rngs):
+        self.conv = _conv(in_ch, width, 3, rngs)
+        self.res = nnx.List([ResBlock(width, res_channels, rngs) for _ in range(res_blocks)])
+        widths = [max(width // 2**k, 8) for k in range(ups)] + [out_ch]
+        self.up = nnx.List([_up(a, b, rngs) for a, b in zip(widths[:-1], widths[1:])])
+
+    def __call__(self, x):
+        x = self.conv(x)
+        for block in self.res:
+            x = block(x)
+        x = jax.nn.relu(x)
+        for k, conv in enumerate(self.up):
+            x = conv(x)
+            if k < len(self.up) - 1:
+                x = jax.nn.relu(x)
+        return x
+
+
+class Quantizer(nnx.Module):
+    """Nearest-code vector quantisation with an EMA codebook (n_codes x code_dim)."""
+
+    def __init__(self, n_codes: int, code_dim: int, rngs: nnx.Rngs):
+        embed = jax.random.normal(rngs.params(), (n_codes, code_dim))  # as rosinality; unused codes are re-seeded
+        self.embed = Codebook(embed)
+        self.cluster_size = Codebook(jnp.zeros((n_codes,)))
+        self.embed_avg = Codebook(embed)
+
+    def __call__(self, z):
+        """z (..., D) -> (straight-through z_q, indices (...), commitment mse, counts (K,), sums (K, D))."""
+        embed = self.embed[...]
+        flat = z.reshape(-1, z.shape[-1])
+        dist = (flat**2).sum(1, keepdims=True) - 2 * flat @ embed.T + (embed**2).sum(1)[None]
+        idx = jnp.argmin(dist, axis=1)
+        onehot = jax.nn.one_hot(idx, embed.shape[0], dtype=flat.dtype)
+        z_q = embed[idx].reshape(z.shape)
+        commitment = jnp.mean((jax.lax.stop_gradient(z_q) - z) ** 2)
+        z_st = z + jax.lax.stop_gradient(z_q - z)
+        counts = onehot.sum(0)
+        sums = onehot.T @ jax.lax.stop_gradient(flat)
+        return z_st, idx.reshape(z.shape[:-1]), commitment, counts, sums
+
+    def lookup(self, idx):
+        """Code vectors (..., D) of indices (...)."""
+        return self.embed[...][idx]
+
+
+def ema_update(cluster_size, embed_avg, counts, sums, decay: float, eps: float):
+    """The EMA codebook update (closed form, as in VQ-VAE-2):
+
+        N <- decay N + (1 - decay) counts;  m <- decay m + (1 - decay) sums
+        e_k = m_k / ((N_k + eps) / (sum N + K eps) * sum N)
+
+    cluster_size (K,), embed_avg (K, D), counts (K,), sums (K, D) ->
+    (cluster_size, embed_avg, embed). Pass psum-reduced counts and sums in a
+    data-parallel step.
+    """
+    cluster_size = decay * cluster_size + (1.0 - decay) * counts
+    embed_avg = decay * embed_avg + (1.0 - decay) * sums
+    n = cluster_size.sum()
+    k = cluster_size.shape[0]
+    smoothed = (cluster_size + eps) / (n + k * eps) * n
+    return cluster_size, embed_avg, embed_avg / smoothed[:, None]
+
+
+def reseed_dead_codes(cluster_size, embed_avg, embed, candidates, key, threshold: float):
+    """Replace codes with an EMA count below `threshold` by random candidate vectors (M, D)
+    (encoder outputs of the batch): the code, its EMA sum and a count of 1."""
+    dead = cluster_size < threshold
+    pick = jax.random.randint(key, (embed.shape[0],), 0, candidates.shape[0])
+    fresh = candidates[pick]
+    embed = jnp.where(dead[:, None], fresh, embed)
+    embed_avg = jnp.where(dead[:, None], fresh, embed_avg)
+    cluster_size = jnp.where(dead, 1.0, cluster_size)
+    return cluster_size, embed_avg, embed
+
+
+@dataclass
+class LevelStats:
+    """What one forward pass saw at one level: code counts (K,), code sums (K, D), encoder outputs (M, D)."""
+
+    counts: jax.Array
+    sums: jax.Array
+    z: jax.Array
+
+
+jax.tree_util.register_dataclass(LevelStats, data_fields=["counts", "sums", "z"], meta_fields=[])
+
+
+@dataclass
+class Encoded:
+    """Encoding of N patches: index maps and the continuous pre-quantisation maps z_e."""
+
+    top: jax.Array  # (N, Ht, Wt) int
+    bottom: jax.Array  # (N, Hb, Wb) int
+    z_e_top: jax.Array  # (N, Ht, Wt, D)
+    z_e_bottom: jax.Array  # (N, Hb, Wb, D)
+
+
+jax.tree_util.register_dataclass(Encoded, data_fields=["top", "bottom", "z_e_top", "z_e_bottom"], meta_fields=[])
+
+
+class TextureVAE(nnx.Module):
+    """Two-level VQ-VAE-2 (rosinality's structure): bottom and top encoders, a top
+    decoder feeding the bottom quantiser, and a decoder from both levels."""
+
+    def __init__(self, config: TextureVAEConfig, rngs: nnx.Rngs):
+        c = config
+        self.config = c
+        top_width = c.hidden[-1]
+        self.enc_b = Encoder(c.channels, c.hidden, c.res_channels, c.res_blocks, rngs)
+        self.enc_t = Encoder(top_width, (top_width,) * c.top_downsamples, c.res_channels, c.res_blocks, rngs)
+        self.pre_t = _conv(top_width, c.code_dim, 1, rngs)
+        self.quant_t = Quantizer(c.n_codes, c.code_dim, rngs)
+        self.dec_t = Decoder(c.code_dim, top_width, c.code_dim, c.top_downsamples, c.res_channels, c.res_blocks, rngs)
+        self.pre_b = _conv(top_width + c.code_dim, c.code_dim, 1, rngs)
+        self.quant_b = Quantizer(c.n_codes, c.code_dim, rngs)
+        self.up_t = nnx.List([_up(c.code_dim, c.code_dim, rngs) for _ in range(c.top_downsamples)])
+        self.dec = Decoder(2 * c.code_dim, top_width, c.channels, len(c.hidden), c.res_channels, c.res_blocks, rngs)
+
+    def _encode(self, x):
+        h_b = self.enc_b(x)
+        z_t = self.pre_t(self.enc_t(h_b))
+        q_t, i_t, c_t, n_t, s_t = self.quant_t(z_t)
+        z_b = self.pre_b(jnp.concatenate([h_b, self.dec_t(q_t)], axis=-1))
+        q_b, i_b, c_b, n_b, s_b = self.quant_b(z_b)
+        stats = (LevelStats(n_t, s_t, z_t.reshape(-1, z_t.shape[-1])), LevelStats(n_b, s_b, z_b.reshape(-1, z_b.shape[-1])))
+        return q_t, q_b, Encoded(i_t, i_b, z_t, z_b), c_t + c_b, stats
+
+    def decode(self, q_top, q_bottom):
+        """Patches (N, l, l, C) from quantised (or interpolated z_e) maps (N, Ht, Wt, D), (N, Hb, Wb, D)."""
+        up = q_top
+        for conv in self.up_t:
+            up = conv(up)
+        return self.dec(jnp.concatenate([up, q_bottom], axis=-1))
+
+    def decode_codes(self, top, bottom):
+        """Patches (N, l, l, C) from index maps (N, Ht, Wt), (N, Hb, Wb)."""
+        return self.decode(self.quant_t.lookup(top), self.quant_b.lookup(bottom))
+
+    def encode(self, patches) -> Encoded:
+        """Index maps and z_e of patches (N, l, l, C)."""
+        return self._encode(patches)[2]
+
+    def __call__(self, patches):
+        """patches (B, 6, l, l, C) -> (reconstruction (B, 6, l, l, C), commitment loss, (top, bottom) LevelStats)."""
+        b = patches.shape[0]
+        x = patches.reshape((-1,) + patches.shape[2:])
+        q_t, q_b, _, commitment, stats = self._encode(x)
+        recon = self.decode(q_t, q_b)
+        return recon.reshape(patches.shape), commitment, stats
+
+
+def seam_loss(patches):
+    """Mean |difference| over the 12 seam border pairs of parts' patches (B, 6, l, l, C)."""
+    l = patches.shape[-2]
+    idx_a, idx_b = (jnp.asarray(i) for i in seam_texel_indices(l))
+    flat = patches.reshape(patches.shape[:-4] + (6 * l * l, patches.shape[-1]))
+    return jnp.mean(jnp.abs(flat[..., idx_a, :] - flat[..., idx_b, :]))
+
+
+def texture_losses(recon, target, commitment, config: TextureVAEConfig) -> dict[str, jax.Array]:
+    """L1 reconstruction, seam and commitment losses and their weighted total."""
+    l1 = jnp.mean(jnp.abs(recon - target))
+    seam = seam_loss(recon)
+    total = l1 + config.seam_weight * seam + config.beta * commitment
+    return {"loss": total, "l1": l1, "seam": seam, "commitment": commitment}
+
+
+def apply_codebook_updates(model: TextureVAE, stats, key, reseed: bool = True) -> None:
+    """EMA-update both codebooks in place from (already reduced) LevelStats; optionally re-seed dead codes."""
+    c = model.config
+    for quant, level, k in zip((model.quant_t, model.quant_b), stats, jax.random.split(key, 2)):
+        n, m, e = ema_update(quant.cluster_size[...], quant.embed_avg[...], level.counts, level.sums, c.decay, c.eps)
+        if reseed:
+            n, m, e = reseed_dead_codes(n, m, e, level.z, k, c.dead_threshold)
+        quant.cluster_size[...] = n
+        quant.embed_avg[...] = m
+        quant.embed[...] = e
+
+
+def perplexity(counts) -> jax.Array:
+    """exp(entropy) of a code-usage histogram (K,): the effective number of codes used."""
+    p = counts / jnp.maximum(counts.sum(), 1e-12)
+    return jnp.exp(-jnp.sum(jnp.where(p > 0, p * jnp.log(jnp.where(p > 0, p, 1.0)), 0.0)))
