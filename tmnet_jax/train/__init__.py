@@ -1,1 +1,1 @@
-"""Train (built by later issues; see README's roadmap)."""
+"""Training: typed run configs (config.py); the data-parallel stack (mesh, steps, checkpoints, loops) follows."""

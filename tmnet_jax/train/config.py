@@ -1,0 +1,179 @@
+"""Typed run configs: a config file fully describes a run.
+
+A config file is a Python file in `configs/` whose `get_config()` returns a
+`RunConfig` (like the Flax examples and big_vision, but with typed, frozen
+dataclasses). `override(config, ["texture_vae.n_codes=128", "texture_train.steps=50"])`
+changes fields from the command line: values are parsed by the field's type,
+unknown keys are errors that list the valid ones. `to_dict` / `from_dict`
+give the resolved config as JSON (written to RUN/<stage>/config.json).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import types
+import typing
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from tmnet_jax.errors import TmnetError
+from tmnet_jax.models.texture_vae import TextureVAEConfig
+
+
+class ConfigError(TmnetError, ValueError):
+    """A config file, key or value that cannot be used."""
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    """The optax optimizer of a stage.
+
+    name: "adam" or "adamw". learning_rate: peak learning rate.
+    schedule: "constant" or "cosine" (decay to 0 over the stage's steps).
+    warmup_steps: linear warm-up from 0. clip_norm: global-norm gradient clipping (0 = off).
+    weight_decay: for adamw.
+    """
+
+    name: str = "adam"
+    learning_rate: float = 3e-4
+    schedule: str = "constant"
+    warmup_steps: int = 0
+    clip_norm: float = 0.0
+    weight_decay: float = 0.0
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """How long and how a training stage runs.
+
+    batch_size: global batch (parts for the TextureVAE), divisible by the device count.
+    steps: optimizer steps. seed: parameter / data-order seed.
+    log_every, checkpoint_every: in steps. keep_checkpoints: the last K are kept.
+    """
+
+    batch_size: int = 8
+    steps: int = 1000
+    seed: int = 0
+    log_every: int = 10
+    checkpoint_every: int = 200
+    keep_checkpoints: int = 3
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A whole run.
+
+    name: a label for the run. category: chair, table, car or plane.
+    l: atlas patch size in texels (must match the data set).
+    texture_vae: the TextureVAE's sizes and losses; texture_train and
+    texture_optimizer: its stage.
+    """
+
+    name: str = "run"
+    category: str = "chair"
+    l: int = 256
+    texture_vae: TextureVAEConfig = field(default_factory=TextureVAEConfig)
+    texture_train: StageConfig = field(default_factory=StageConfig)
+    texture_optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+
+
+def load_config(path: str | Path) -> RunConfig:
+    """Run a config file's `get_config()`; ConfigError naming the file when it is missing or wrong."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{path}: config file does not exist")
+    spec = importlib.util.spec_from_file_location(f"tmnet_config_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:  # a config file is Python: report what went wrong in it
+        raise ConfigError(f"{path}: cannot load ({type(exc).__name__}: {exc})") from None
+    if not hasattr(module, "get_config"):
+        raise ConfigError(f"{path}: defines no get_config()")
+    config = module.get_config()
+    if not isinstance(config, RunConfig):
+        raise ConfigError(f"{path}: get_config() must return a RunConfig, got {type(config).__name__}")
+    return config
+
+
+def _field_types(cls) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in fields(cls)}
+
+
+def _parse(text: str, kind, key: str):
+    origin = typing.get_origin(kind)
+    if kind is bool:
+        if text.lower() in ("1", "true", "yes", "on"):
+            return True
+        if text.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ConfigError(f"{key}: expected true or false, got {text!r}")
+    if origin in (tuple, list):
+        (item_type, *_rest) = typing.get_args(kind) or (str,)
+        items = [t for t in text.strip("()[] ").split(",") if t.strip()]
+        return tuple(_parse(t.strip(), item_type, key) for t in items)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(kind) if a is not type(None)]
+        if text.lower() in ("none", "null") and len(args) < len(typing.get_args(kind)):
+            return None
+        return _parse(text, args[0], key)
+    try:
+        return kind(text)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key}: expected {getattr(kind, '__name__', kind)}, got {text!r}") from None
+
+
+def _set(obj, path: list[str], text: str, full_key: str):
+    types_ = _field_types(type(obj))
+    name = path[0]
+    if name not in types_:
+        raise ConfigError(f"unknown config key {full_key!r}: {type(obj).__name__} has {', '.join(types_)}")
+    if len(path) == 1:
+        if is_dataclass(getattr(obj, name)):
+            raise ConfigError(f"{full_key} is a group; set one of its fields, e.g. {full_key}.{fields(getattr(obj, name))[0].name}=...")
+        return replace(obj, **{name: _parse(text, types_[name], full_key)})
+    child = getattr(obj, name)
+    if not is_dataclass(child):
+        raise ConfigError(f"unknown config key {full_key!r}: {name} has no fields")
+    return replace(obj, **{name: _set(child, path[1:], text, full_key)})
+
+
+def override(config: RunConfig, assignments: list[str]) -> RunConfig:
+    """Apply `key.sub=value` assignments (typed by the fields); ConfigError for unknown keys or bad values."""
+    for assignment in assignments:
+        if "=" not in assignment:
+            raise ConfigError(f"override {assignment!r} must look like key=value")
+        key, text = assignment.split("=", 1)
+        config = _set(config, key.strip().split("."), text.strip(), key.strip())
+    return config
+
+
+def to_dict(config) -> dict:
+    """The config as plain JSON-ready data."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def _build(cls, data: dict, where: str):
+    types_ = _field_types(cls)
+    unknown = set(data) - set(types_)
+    if unknown:
+        raise ConfigError(f"unknown config key '{where}{sorted(unknown)[0]}'; {cls.__name__} has {', '.join(types_)}")
+    kwargs = {}
+    for name, value in data.items():
+        kind = types_[name]
+        if is_dataclass(kind):
+            kwargs[name] = _build(kind, value, f"{where}{name}.")
+        elif typing.get_origin(kind) in (tuple, list):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+def from_dict(data: dict) -> RunConfig:
+    """A RunConfig from `to_dict` output (strict: unknown keys are errors)."""
+    return _build(RunConfig, data, "")
