@@ -1,6 +1,5 @@
 """import-sh3f on a library written by the test: a chair and a table made of separate pieces, a stool, a lamp."""
 
-import io
 import json
 import zipfile
 

@@ -12,7 +12,7 @@ from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.baking import BakeConfig, bake_atlas, bake_patches, texel_points
 from tmnet_jax.geometry.box import atlas_to_patches, patch_point, template_box
 from tmnet_jax.geometry.export import box_part_mesh, export_glb, export_obj
-from tmnet_jax.geometry.registration import RegistrationConfig, register_to_mesh
+from tmnet_jax.geometry.registration import register_to_mesh
 from tmnet_jax.geometry.textured import Material, TexturedMesh, sample_bilinear
 from tmnet_jax.geometry.textured_io import TextureWarning, load_textured
 

@@ -101,7 +101,7 @@ def label_chair(pieces: list[Piece]) -> dict[str, list[int]]:
     if seat.extent[0] < 0.4 * (hi[0] - lo[0]) or seat.extent[2] < 0.3 * (hi[2] - lo[2]):
         raise LabelError("no seat: the largest horizontal slab is too small to be the seat (seat and back may be one piece)")
     named: dict[str, list[Piece]] = {"seat": [seat]}
-    sc, s_lo, s_hi = seat.center, seat.lo, seat.hi
+    sc, s_hi = seat.center, seat.hi
     half_w = 0.5 * max(seat.extent[0], 1e-9)
     rest = [p for p in pieces if p is not seat]
     back = [p for p in rest if p.center[1] > s_hi[1] and p.center[2] < sc[2] - 0.1 * seat.extent[2]

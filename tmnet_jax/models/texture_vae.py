@@ -16,11 +16,10 @@ one 16 x 16 per patch.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import nnx
 
 from tmnet_jax.geometry.box import seam_texel_indices
@@ -256,7 +255,6 @@ class TextureVAE(nnx.Module):
 
     def __call__(self, patches):
         """patches (B, 6, l, l, C) -> (reconstruction (B, 6, l, l, C), commitment loss, (top, bottom) LevelStats)."""
-        b = patches.shape[0]
         x = patches.reshape((-1,) + patches.shape[2:])
         q_t, q_b, _, commitment, stats = self._encode(x)
         recon = self.decode(q_t, q_b)
