@@ -80,6 +80,19 @@ class RunConfig:
     texture_optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
 
 
+def paper_config(category: str, channels: int = 4) -> RunConfig:
+    """The paper's sizes for a category (DESIGN.md 5): 256 px patches -> 32 x 32 bottom and
+    16 x 16 top maps, 256 codes x 64 dims; TextureVAE batch 120 for 400k iterations."""
+    return RunConfig(
+        name=category,
+        category=category,
+        l=256,
+        texture_vae=TextureVAEConfig(channels=channels),
+        texture_train=StageConfig(batch_size=120, steps=400_000, log_every=100, checkpoint_every=5000, keep_checkpoints=3),
+        texture_optimizer=OptimizerConfig(learning_rate=3e-4),
+    )
+
+
 def load_config(path: str | Path) -> RunConfig:
     """Run a config file's `get_config()`; ConfigError naming the file when it is missing or wrong."""
     path = Path(path)
