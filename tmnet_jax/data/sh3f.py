@@ -26,7 +26,7 @@ class ArchiveError(TmnetError, ValueError):
 
 
 def parse_properties(text: str) -> dict[str, str]:
-    """Parse Java .properties text (comments, line continuations, \\uXXXX escapes)."""
+    """Parse Java .properties text (comments, line continuations, unicode escapes)."""
     out: dict[str, str] = {}
     logical: list[str] = []
     pending = ""

@@ -103,7 +103,7 @@ def _material_of(visual, source: str) -> tuple[Material, np.ndarray | None]:
     if hasattr(mat, "baseColorTexture"):  # glTF PBR material
         image = _pil_to_rgba(mat.baseColorTexture)
         color = _to_float_color(getattr(mat, "baseColorFactor", None), (1.0, 1.0, 1.0, 1.0))
-    else:  # OBJ SimpleMaterial: with an image the image is the color (Kd is usually a placeholder)
+    else:  # OBJ SimpleMaterial: with an image the image is the color (Kd is then usually a stand-in)
         image = _pil_to_rgba(getattr(mat, "image", None))
         color = _to_float_color(getattr(mat, "diffuse", None))
         if image is not None:
