@@ -15,6 +15,7 @@ from tmnet_jax.models.texture_vae import (
     apply_codebook_updates,
     ema_update,
     perplexity,
+    pick_candidates,
     reseed_dead_codes,
     seam_loss,
     texture_losses,
@@ -101,12 +102,25 @@ def test_dead_codes_are_reseeded_from_encoder_outputs():
     m = jnp.zeros((4, 2))
     e = jnp.zeros((4, 2))
     candidates = jnp.array([[7.0, 7.0], [8.0, 8.0]])
-    n2, m2, e2 = reseed_dead_codes(n, m, e, candidates, jax.random.key(0), threshold=0.5)
+    fresh = pick_candidates(candidates, jax.random.key(0), 4)
+    n2, m2, e2 = reseed_dead_codes(n, m, e, fresh, threshold=0.5)
     np.testing.assert_array_equal(n2, [5.0, 1.0, 3.0, 1.0])
     for k in (1, 3):
         assert any(np.allclose(e2[k], c) for c in np.asarray(candidates)) and np.allclose(m2[k], e2[k])
     for k in (0, 2):
         np.testing.assert_array_equal(e2[k], [0.0, 0.0])
+
+
+def test_candidates_drawn_on_sharded_batch_match_one_device():
+    """Re-seeding picks the same encoder outputs whether the batch sits on one device or four."""
+    from jax.sharding import NamedSharding, PartitionSpec as P
+
+    z = jax.random.normal(jax.random.key(1), (64, 3))
+    key = jax.random.key(2)
+    mesh = jax.make_mesh((4,), ("data",), devices=jax.devices()[:4])
+    sharded = jax.jit(jax.shard_map(lambda zz: pick_candidates(zz, key, 10, "data"), mesh=mesh, in_specs=P("data"), out_specs=P()))
+    z_sharded = jax.device_put(z, NamedSharding(mesh, P("data")))
+    np.testing.assert_array_equal(sharded(z_sharded), pick_candidates(z, key, 10))
 
 
 def test_pure_step_trains_and_updates_codebooks():

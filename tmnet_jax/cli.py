@@ -234,6 +234,82 @@ def _cmd_categories(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_config(args: argparse.Namespace):
+    from tmnet_jax.train.config import load_config, override
+
+    return override(load_config(args.config), args.set or [])
+
+
+def _print_texture_eval(result: dict) -> None:
+    print(f"held-out {result['split']} ({result['parts']} parts): PSNR {result['psnr']:.2f} dB, "
+          f"alpha accuracy {result['alpha_accuracy']:.2%}, perplexity top {result['perplexity_top']:.1f} "
+          f"({result['perplexity_top_fraction']:.0%} of codes), bottom {result['perplexity_bottom']:.1f} "
+          f"({result['perplexity_bottom_fraction']:.0%}), seam {result['seam']:.4f} (input {result['seam_input']:.4f})")
+
+
+def _cmd_train_texture_vae(args: argparse.Namespace) -> int:
+    from tmnet_jax.train.mesh import initialize_distributed
+
+    initialize_distributed()  # before any other JAX use; a no-op unless launched multi-host
+    import jax
+
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.fileio import atomic_write_json
+    from tmnet_jax.train.mesh import data_mesh
+    from tmnet_jax.train.texture_vae import STAGE, evaluate_texture_vae, load_texture_vae, train_texture_vae
+
+    config = _run_config(args)
+    dataset = Dataset.open(args.data)
+    mesh = data_mesh(args.devices)
+    summary = train_texture_vae(config, dataset, args.workdir, mesh=mesh, progress=not args.quiet)
+    if jax.process_index() != 0:
+        return 0
+    final = summary["final"]
+    if summary["trained_steps"] == 0:
+        print(f"{STAGE}: already trained to step {summary['steps']} in {Path(args.workdir) / STAGE}/")
+    else:
+        print(f"{STAGE}: trained steps {summary['resumed_from']}..{summary['checkpoint']} on {mesh.devices.size} devices "
+              f"in {summary['seconds']:.1f} s; loss {final.get('loss', float('nan')):.4f}; "
+              f"checkpoints in {Path(args.workdir) / STAGE / 'checkpoints'}/")
+    if args.eval and jax.process_count() > 1:
+        print(f"multi-process run: evaluate in one process with `tmnet eval texture-vae --workdir {args.workdir} --data {args.data}`")
+    elif args.eval and dataset.split("test"):
+        model, _, step = load_texture_vae(args.workdir)
+        result = evaluate_texture_vae(model, dataset, "test") | {"checkpoint_step": step}
+        atomic_write_json(Path(args.workdir) / STAGE / "eval.json", result)
+        _print_texture_eval(result)
+    return 0
+
+
+def _cmd_eval_texture_vae(args: argparse.Namespace) -> int:
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.fileio import atomic_write_json
+    from tmnet_jax.train.texture_vae import check_dataset, evaluate_texture_vae, load_texture_vae
+
+    dataset = Dataset.open(args.data)
+    model, config, step = load_texture_vae(args.workdir)
+    check_dataset(config, dataset)
+    result = evaluate_texture_vae(model, dataset, args.split) | {"checkpoint_step": step}
+    if args.json:
+        atomic_write_json(args.json, result)
+    _print_texture_eval(result)
+    return 0
+
+
+def _cmd_encode(args: argparse.Namespace) -> int:
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.train.encode import encode_dataset
+
+    index = encode_dataset(args.workdir, Dataset.open(args.data), args.out, progress=not args.quiet)
+    out = Path(args.out) if args.out else Path(args.workdir) / "encoded"
+    print(f"index maps of {index['encoded'] + index['skipped']} shapes in {out}/ ({index['encoded']} encoded, "
+          f"{index['skipped']} already there; checkpoint step {index['checkpoint_step']}; "
+          f"top {'x'.join(map(str, index['top_shape']))}, bottom {'x'.join(map(str, index['bottom_shape']))} per part)")
+    for item in index["failed"]:
+        print(f"skipped {item['shape']}: {item['reason']}", file=sys.stderr)
+    return 0
+
+
 def _add_registration_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--oriented", action="store_true", help="start from an oriented instead of an axis-aligned box")
     p.add_argument("--iterations", type=int, default=40, help="registration iterations (default 40)")
@@ -308,6 +384,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_registration_flags(p)
     p.set_defaults(func=_cmd_eval_representation)
 
+    p = eval_sub.add_parser("texture-vae", help="held-out reconstruction quality of a trained TextureVAE", description=(
+        "PSNR (RGB where alpha = 1), alpha accuracy, codebook perplexity per level and seam consistency of "
+        "the decoded atlases of a data set split."))
+    p.add_argument("--workdir", required=True, help="run folder with a trained texture_vae stage")
+    p.add_argument("--data", required=True, help="prepared data set folder")
+    p.add_argument("--split", default="test", help="train or test (default test)")
+    p.add_argument("--json", help="write the numbers to this JSON file")
+    p.set_defaults(func=_cmd_eval_texture_vae)
+
     p = sub.add_parser("data", help="data set commands")
     data_sub = p.add_subparsers(dest="data_command", metavar="WHAT", required=True)
     p = data_sub.add_parser("synth", help="write a procedural textured furniture data set", description=(
@@ -360,6 +445,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", help="data set folder")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_cmd_data_info)
+
+    p = sub.add_parser("train", help="train a stage of the model")
+    train_sub = p.add_subparsers(dest="train_command", metavar="STAGE", required=True)
+    p = train_sub.add_parser("texture-vae", help="train the TextureVAE (VQ-VAE-2) on the data set's atlases", description=(
+        "Train the two-level TextureVAE on the training split's part atlases, data-parallel over all devices "
+        "(or --devices N). Writes RUN/texture_vae/{config.json, metrics.jsonl, tensorboard/, checkpoints/}; "
+        "running the same command again resumes from the newest checkpoint. Then evaluates the test split "
+        "(RUN/texture_vae/eval.json). Multi-host: see launch/README.md."))
+    p.add_argument("--config", required=True, help="run config file, e.g. configs/tiny.py")
+    p.add_argument("--data", required=True, help="prepared data set folder (tmnet data prepare)")
+    p.add_argument("--workdir", required=True, help="run folder (RUN)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field, e.g. texture_train.steps=50 (repeatable)")
+    p.add_argument("--devices", type=int, help="use only the first N devices (default: all)")
+    p.add_argument("--no-eval", dest="eval", action="store_false", help="skip the held-out evaluation")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_train_texture_vae)
+
+    p = sub.add_parser("encode", help="index maps of every part with a trained TextureVAE", description=(
+        "Encode every shape of the data set with RUN/texture_vae's newest checkpoint: writes RUN/encoded/<shape>.npz "
+        "(top and bottom index maps of each part's six patches stacked vertically, pooled texture features) and "
+        "RUN/encoded/index.json. A second run skips shapes encoded with the same checkpoint."))
+    p.add_argument("--workdir", required=True, help="run folder with a trained texture_vae stage")
+    p.add_argument("--data", required=True, help="prepared data set folder")
+    p.add_argument("--out", help="output folder (default RUN/encoded)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_encode)
 
     p = sub.add_parser("categories", help="list categories, their part lists and box grids")
     p.set_defaults(func=_cmd_categories)

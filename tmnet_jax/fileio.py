@@ -38,6 +38,17 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
 
 
+def atomic_write_npz(path: str | os.PathLike, **arrays) -> None:
+    """Write NumPy arrays as a compressed .npz atomically (no pickled objects)."""
+    import io
+
+    import numpy as np
+
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
 @contextmanager
 def atomic_folder(final: str | os.PathLike):
     """Build a folder in a hidden temporary sibling and rename it to `final` on success.

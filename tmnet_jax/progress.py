@@ -20,20 +20,32 @@ def _format_seconds(seconds: float) -> str:
 class Progress:
     """Progress over `total` items: call `update(n=1, **info)`, then `close()`."""
 
-    def __init__(self, total: int, label: str = "", stream=None, min_interval: float = 1.0, enabled: bool = True):
+    def __init__(self, total: int, label: str = "", stream=None, min_interval: float = 1.0, enabled: bool = True,
+                 initial: int = 0):
         self.total = max(int(total), 0)
+        self.initial = int(initial)  # items done before this process started (a resumed job)
         self.label = label
         self.stream = stream or sys.stderr
         self.min_interval = min_interval
         self.enabled = enabled
-        self.done = 0
+        self.done = self.initial
         self.start = time.perf_counter()
         self._last = 0.0
         self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
 
+    @property
+    def elapsed(self) -> float:
+        """Seconds since this reporter started."""
+        return time.perf_counter() - self.start
+
+    @property
+    def rate(self) -> float:
+        """Items per second done by this process."""
+        elapsed = self.elapsed
+        return (self.done - self.initial) / elapsed if elapsed > 0 else 0.0
+
     def line(self, info: dict | None = None) -> str:
-        elapsed = time.perf_counter() - self.start
-        rate = self.done / elapsed if elapsed > 0 else 0.0
+        elapsed, rate = self.elapsed, self.rate
         eta = (self.total - self.done) / rate if rate > 0 else float("nan")
         width = 24
         filled = int(width * self.done / self.total) if self.total else width

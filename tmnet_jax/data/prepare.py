@@ -12,7 +12,6 @@ data set.
 from __future__ import annotations
 
 import hashlib
-import io
 import os
 import time
 import traceback
@@ -26,7 +25,7 @@ import numpy as np
 from tmnet_jax.data.dataset import FORMAT_VERSION, MANIFEST
 from tmnet_jax.data.raw import part_files
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_folder, atomic_write_bytes, atomic_write_json
+from tmnet_jax.fileio import atomic_folder, atomic_write_bytes, atomic_write_json, atomic_write_npz
 from tmnet_jax.geometry.acap import ROTATION_CHANNELS, SCALE_CHANNELS, FeatureNormalizer, acap_features
 from tmnet_jax.geometry.baking import BakeConfig, bake_patches
 from tmnet_jax.geometry.box import patches_to_atlas, template_box
@@ -107,9 +106,8 @@ def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig) -> dict:
         "seconds": {k: round(v, 3) for k, v in seconds.items()} | {"total": round(time.perf_counter() - start, 3)},
     }
     with atomic_folder(out_shapes / raw.name) as tmp:
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, part_names=np.array(cat.parts), exists=exists, vertices=vertices, features=features, structure=structure)
-        atomic_write_bytes(tmp / "geometry.npz", buffer.getvalue())
+        atomic_write_npz(tmp / "geometry.npz", part_names=np.array(cat.parts), exists=exists, vertices=vertices,
+                         features=features, structure=structure)
         for part, atlas in atlases.items():
             atomic_write_bytes(tmp / f"atlas_{part}.png", encode_png(atlas))
         atomic_write_json(tmp / "summary.json", summary)

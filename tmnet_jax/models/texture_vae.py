@@ -37,7 +37,8 @@ class TextureVAEConfig:
     n_codes, code_dim: codebook size and dimension (both levels).
     decay, eps: EMA codebook decay and Laplace smoothing.
     beta: commitment loss weight. seam_weight: weight of the seam loss.
-    dead_threshold: codes whose EMA count falls below this are re-seeded.
+    dead_threshold: codes whose EMA count (assignments per step, smoothed) falls
+        below this are re-seeded from encoder outputs of the batch.
     """
 
     channels: int = 4
@@ -51,7 +52,7 @@ class TextureVAEConfig:
     eps: float = 1e-5
     beta: float = 0.25
     seam_weight: float = 1.0
-    dead_threshold: float = 1e-2
+    dead_threshold: float = 1.0
 
     def grid(self, l: int) -> tuple[int, int]:
         """(bottom, top) index-map size for patches of l x l texels."""
@@ -174,12 +175,27 @@ def ema_update(cluster_size, embed_avg, counts, sums, decay: float, eps: float):
     return cluster_size, embed_avg, embed_avg / smoothed[:, None]
 
 
-def reseed_dead_codes(cluster_size, embed_avg, embed, candidates, key, threshold: float):
-    """Replace codes with an EMA count below `threshold` by random candidate vectors (M, D)
-    (encoder outputs of the batch): the code, its EMA sum and a count of 1."""
+def pick_candidates(z, key, k: int, axis_name: str | None = None):
+    """k rows drawn uniformly from encoder outputs z (M, D) -> (k, D).
+
+    With `axis_name` (inside shard_map), z is this device's shard of a batch split
+    in order over that axis: the rows are drawn from the whole batch and every
+    device gets the rows one device holding the whole batch would draw.
+    """
+    m = z.shape[0]
+    if axis_name is None:
+        return z[jax.random.randint(key, (k,), 0, m)]
+    n_devices = jax.lax.psum(1, axis_name)
+    pick = jax.random.randint(key, (k,), 0, m * n_devices) - jax.lax.axis_index(axis_name) * m
+    mine = (pick >= 0) & (pick < m)
+    rows = jnp.where(mine[:, None], z[jnp.clip(pick, 0, m - 1)], 0.0)
+    return jax.lax.psum(rows, axis_name)
+
+
+def reseed_dead_codes(cluster_size, embed_avg, embed, fresh, threshold: float):
+    """Replace codes with an EMA count below `threshold` by fresh vectors (K, D)
+    (drawn from encoder outputs): the code, its EMA sum and an EMA count of 1."""
     dead = cluster_size < threshold
-    pick = jax.random.randint(key, (embed.shape[0],), 0, candidates.shape[0])
-    fresh = candidates[pick]
     embed = jnp.where(dead[:, None], fresh, embed)
     embed_avg = jnp.where(dead[:, None], fresh, embed_avg)
     cluster_size = jnp.where(dead, 1.0, cluster_size)
@@ -277,13 +293,16 @@ def texture_losses(recon, target, commitment, config: TextureVAEConfig) -> dict[
     return {"loss": total, "l1": l1, "seam": seam, "commitment": commitment}
 
 
-def apply_codebook_updates(model: TextureVAE, stats, key, reseed: bool = True) -> None:
-    """EMA-update both codebooks in place from (already reduced) LevelStats; optionally re-seed dead codes."""
+def apply_codebook_updates(model: TextureVAE, stats, key, reseed: bool = True, axis_name: str | None = None) -> None:
+    """EMA-update both codebooks in place from LevelStats whose counts and sums are
+    already reduced over devices; optionally re-seed dead codes from `level.z`
+    (this device's encoder outputs; `axis_name` names the data axis in shard_map)."""
     c = model.config
     for quant, level, k in zip((model.quant_t, model.quant_b), stats, jax.random.split(key, 2)):
         n, m, e = ema_update(quant.cluster_size[...], quant.embed_avg[...], level.counts, level.sums, c.decay, c.eps)
         if reseed:
-            n, m, e = reseed_dead_codes(n, m, e, level.z, k, c.dead_threshold)
+            fresh = pick_candidates(level.z, k, c.n_codes, axis_name)
+            n, m, e = reseed_dead_codes(n, m, e, fresh, c.dead_threshold)
         quant.cluster_size[...] = n
         quant.embed_avg[...] = m
         quant.embed[...] = e
@@ -293,3 +312,13 @@ def perplexity(counts) -> jax.Array:
     """exp(entropy) of a code-usage histogram (K,): the effective number of codes used."""
     p = counts / jnp.maximum(counts.sum(), 1e-12)
     return jnp.exp(-jnp.sum(jnp.where(p > 0, p * jnp.log(jnp.where(p > 0, p, 1.0)), 0.0)))
+
+
+def texture_features(encoded: Encoded) -> jax.Array:
+    """A part's texture descriptor from the encodings of its six patches (6N patches in
+    part order) -> (N, 6 * 2 * D): per patch, the spatial means of z_e at the top and
+    bottom level. The self-contained seed-texture feature (no external weights)."""
+    top = encoded.z_e_top.mean(axis=(1, 2))
+    bottom = encoded.z_e_bottom.mean(axis=(1, 2))
+    per_patch = jnp.concatenate([top, bottom], axis=-1)
+    return per_patch.reshape(-1, 6 * per_patch.shape[-1])

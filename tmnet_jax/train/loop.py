@@ -1,0 +1,181 @@
+"""The training loop every stage shares.
+
+`run_stage` trains one stage of a run under RUN/<stage>/: it writes the
+resolved config (config.json), resumes from the newest checkpoint when there is
+one (parameters, optimizer and EMA state, RNG and loader position: a resumed run
+continues exactly like an uninterrupted one), logs metrics (metrics.jsonl and
+TensorBoard), shows a progress bar with loss, throughput and ETA, checkpoints
+every `checkpoint_every` steps and at the end, and stops with `TrainingDiverged`
+at the first non-finite loss or gradient, leaving the last good checkpoint.
+A stage whose last checkpoint is at its final step is not trained again.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import numpy as np
+import optax
+from flax import nnx
+
+from tmnet_jax.data.loaders import Loader, LoaderConfig, Source, to_global
+from tmnet_jax.errors import TmnetError
+from tmnet_jax.fileio import atomic_write_json
+from tmnet_jax.progress import Progress
+from tmnet_jax.train.checkpoints import Checkpoints
+from tmnet_jax.train.config import ConfigError, OptimizerConfig, RunConfig, StageConfig, to_dict
+from tmnet_jax.train.mesh import batch_sharding, check_batch_size, data_mesh, replicated
+from tmnet_jax.train.metrics import MetricsWriter
+from tmnet_jax.train.optim import learning_rate_schedule, make_optimizer
+from tmnet_jax.train.state import TrainState, abstract_like, create_train_state
+
+StepFn = Callable[[TrainState, dict[str, jax.Array]], tuple[TrainState, dict[str, jax.Array]]]
+
+# Fields that may change between a run and its resumption (train longer, log differently).
+_RESUMABLE_FIELDS = {"steps", "log_every", "checkpoint_every", "keep_checkpoints"}
+
+
+class TrainingDiverged(TmnetError):
+    """A non-finite loss or gradient: training stopped, the last good checkpoint is kept."""
+
+
+@dataclass(frozen=True)
+class Stage:
+    """What a model contributes to the shared loop.
+
+    name: the stage folder (texture_vae, part_vae, ...). train / optimizer: its configs.
+    init_model: nnx.Rngs -> a freshly initialised module.
+    make_step: (graphdef, optax transformation, mesh) -> a compiled step
+        (TrainState, global batch) -> (TrainState, metrics with "loss" and "grad_norm").
+    examples_per_item: throughput unit per source example (6 patches per part).
+    unit: the throughput unit's name.
+    """
+
+    name: str
+    train: StageConfig
+    optimizer: OptimizerConfig
+    init_model: Callable[[nnx.Rngs], nnx.Module]
+    make_step: Callable[[nnx.GraphDef, optax.GradientTransformation, Any], StepFn]
+    examples_per_item: int = 1
+    unit: str = "examples"
+
+
+def _differences(old: Any, new: Any, path: str = "") -> list[str]:
+    if isinstance(old, dict) and isinstance(new, dict):
+        keys = sorted(set(old) | set(new))
+        return [d for k in keys for d in _differences(old.get(k), new.get(k), f"{path}{k}.")]
+    key = path.rstrip(".")
+    if old != new and key.rsplit(".", 1)[-1] not in _RESUMABLE_FIELDS:
+        return [f"{key}: {old!r} -> {new!r}"]
+    return []
+
+
+def write_stage_config(stage_dir: Path, config: RunConfig) -> None:
+    """Write RUN/<stage>/config.json; ConfigError when an existing one differs in more than run length / logging."""
+    path = stage_dir / "config.json"
+    new = to_dict(config)
+    if path.exists():
+        old = json.loads(path.read_text())
+        changed = _differences(old, new)
+        if changed:
+            raise ConfigError(f"{path}: this stage was started with a different config ({'; '.join(changed[:4])}); "
+                              "use the same config to resume, or a new --workdir")
+    atomic_write_json(path, new)
+
+
+def _log_line(step: int, metrics: dict[str, float]) -> str:
+    return f"step {step}: " + " ".join(f"{k}={v:.4g}" for k, v in metrics.items())
+
+
+def run_stage(stage: Stage, config: RunConfig, source: Source, workdir: str | Path, *, mesh=None,
+              progress: bool = True) -> dict[str, Any]:
+    """Train `stage` on `source` (a map-style source of examples) under workdir/<stage.name>/.
+
+    Returns {"stage", "steps", "resumed_from", "trained_steps", "seconds", "final": last logged metrics,
+    "checkpoint": newest checkpoint step}. Raises TrainingDiverged on a non-finite loss.
+    """
+    stage_dir = Path(workdir) / stage.name
+    mesh = mesh if mesh is not None else data_mesh()
+    cfg = stage.train
+    check_batch_size(cfg.batch_size, mesh, f"{stage.name}: batch_size")
+    lead = jax.process_index() == 0
+    if lead:
+        stage_dir.mkdir(parents=True, exist_ok=True)
+        write_stage_config(stage_dir, config)
+
+    tx = make_optimizer(stage.optimizer, cfg.steps)
+    schedule = learning_rate_schedule(stage.optimizer, cfg.steps)
+    graphdef, fresh = create_train_state(stage.init_model(nnx.Rngs(cfg.seed)), tx, cfg.seed)
+    state = jax.device_put(fresh, replicated(mesh))
+    checkpoints = Checkpoints(stage_dir / "checkpoints", keep=cfg.keep_checkpoints)
+    loader = Loader(source, LoaderConfig(batch_size=cfg.batch_size, seed=cfg.seed))
+    start = 0
+    if checkpoints.latest_step() is not None:
+        state, loader_state, start = checkpoints.restore(abstract_like(fresh, replicated(mesh)))
+        loader.restore(loader_state)
+    summary = {"stage": stage.name, "steps": cfg.steps, "resumed_from": start, "trained_steps": 0, "seconds": 0.0,
+               "final": {}, "checkpoint": checkpoints.latest_step()}
+    if start >= cfg.steps:
+        checkpoints.close()
+        summary["final"] = _last_logged(stage_dir)
+        return summary
+
+    step_fn = stage.make_step(graphdef, tx, mesh)
+    sharding = batch_sharding(mesh)
+    writer = MetricsWriter(stage_dir, resume_step=start) if lead else None
+    bar = Progress(cfg.steps, label=stage.name, enabled=progress and lead, initial=start)
+    window: list[dict[str, float]] = []
+    step, t0, window_t0 = start, time.perf_counter(), time.perf_counter()
+    per_step = cfg.batch_size * stage.examples_per_item
+    try:
+        while step < cfg.steps:
+            batch = to_global(next(loader), sharding)
+            state, metrics = step_fn(state, batch)
+            metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            if not (math.isfinite(metrics["loss"]) and math.isfinite(metrics.get("grad_norm", 0.0))):
+                checkpoints.wait()
+                last = checkpoints.latest_step()
+                raise TrainingDiverged(
+                    f"{stage.name}: non-finite loss ({metrics['loss']}) or gradient at step {step + 1}; training stopped. "
+                    + (f"The last good checkpoint (step {last}) in {checkpoints.directory} is kept."
+                       if last is not None else "No checkpoint had been written yet."))
+            step += 1
+            window.append(metrics)
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                now = time.perf_counter()
+                logged = {k: float(np.mean([m[k] for m in window])) for k in window[0]}
+                logged["learning_rate"] = float(schedule(step - 1))
+                logged[f"{stage.unit}_per_second"] = len(window) * per_step / max(now - window_t0, 1e-9)
+                window, window_t0 = [], now
+                if writer is not None:
+                    writer.write(step, logged)
+                summary["final"] = logged
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                checkpoints.save(state, loader.state(), step)
+            bar.update(1, loss=f"{metrics['loss']:.4f}", **{f"{stage.unit}/s": f"{per_step * bar.rate:.1f}"})
+    except KeyboardInterrupt:
+        if step > start and step != checkpoints.latest_step():
+            checkpoints.save(state, loader.state(), step)
+        checkpoints.wait()
+        raise TmnetError(f"{stage.name}: interrupted at step {step}; checkpoint saved, run the same command to resume") from None
+    finally:
+        checkpoints.wait()
+        checkpoints.close()
+        bar.close()
+        if writer is not None:
+            writer.close()
+    summary.update(trained_steps=step - start, seconds=time.perf_counter() - t0, checkpoint=step)
+    return summary
+
+
+def _last_logged(stage_dir: Path) -> dict[str, float]:
+    from tmnet_jax.train.metrics import read_metrics
+
+    records = read_metrics(stage_dir / "metrics.jsonl")
+    return {k: v for k, v in records[-1].items() if k != "step"} if records else {}
