@@ -163,3 +163,21 @@ def test_perplexity_closed_form():
     assert float(perplexity(jnp.ones(16))) == pytest.approx(16.0, rel=1e-5)
     assert float(perplexity(jnp.array([0.0, 5.0, 0.0]))) == pytest.approx(1.0)
     assert float(perplexity(jnp.array([1.0, 1.0, 2.0]))) == pytest.approx(np.exp(-(0.25 * np.log(0.25) * 2 + 0.5 * np.log(0.5))), rel=1e-5)
+
+
+def test_rarely_used_codes_are_moved_and_stay_while_used():
+    """With dead_fraction, a code used far less than the mean is re-seeded and starts at the
+    threshold count, so a code used at the threshold rate is not re-seeded again next step."""
+    n = jnp.array([100.0, 100.0, 2.0, 100.0])
+    e = jnp.arange(8.0).reshape(4, 2)
+    m = e * n[:, None]
+    threshold = jnp.maximum(1.0, 0.1 * n.mean())
+    fresh = jnp.full((4, 2), 9.0)
+    n2, m2, e2 = reseed_dead_codes(n, m, e, fresh, threshold)
+    np.testing.assert_allclose(n2, [100.0, 100.0, float(threshold), 100.0])
+    np.testing.assert_array_equal(e2[2], [9.0, 9.0])
+    np.testing.assert_allclose(m2[2] / n2[2], e2[2])  # EMA sum / count is the code
+    np.testing.assert_array_equal(e2[[0, 1, 3]], e[[0, 1, 3]])
+    # one EMA step in which the new code gets exactly `threshold` assignments keeps it
+    n3, _, _ = ema_update(n2, m2, jnp.array([100.0, 100.0, float(threshold), 100.0]), m2, 0.99, 1e-5)
+    assert float(n3[2]) >= float(threshold) - 1e-4

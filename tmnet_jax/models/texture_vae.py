@@ -39,6 +39,8 @@ class TextureVAEConfig:
     beta: commitment loss weight. seam_weight: weight of the seam loss.
     dead_threshold: codes whose EMA count (assignments per step, smoothed) falls
         below this are re-seeded from encoder outputs of the batch.
+    dead_fraction: also re-seed codes used less than this fraction of the mean
+        code's EMA count (0 = off): moves rarely used codes to where the data is.
     """
 
     channels: int = 4
@@ -53,6 +55,7 @@ class TextureVAEConfig:
     beta: float = 0.25
     seam_weight: float = 1.0
     dead_threshold: float = 1.0
+    dead_fraction: float = 0.0
 
     def grid(self, l: int) -> tuple[int, int]:
         """(bottom, top) index-map size for patches of l x l texels."""
@@ -192,13 +195,15 @@ def pick_candidates(z, key, k: int, axis_name: str | None = None):
     return jax.lax.psum(rows, axis_name)
 
 
-def reseed_dead_codes(cluster_size, embed_avg, embed, fresh, threshold: float):
+def reseed_dead_codes(cluster_size, embed_avg, embed, fresh, threshold):
     """Replace codes with an EMA count below `threshold` by fresh vectors (K, D)
-    (drawn from encoder outputs): the code, its EMA sum and an EMA count of 1."""
+    (drawn from encoder outputs). A re-seeded code starts with an EMA count of
+    max(threshold, 1), so it stays while it is used at least that often."""
     dead = cluster_size < threshold
+    start = jnp.maximum(threshold, 1.0)
     embed = jnp.where(dead[:, None], fresh, embed)
-    embed_avg = jnp.where(dead[:, None], fresh, embed_avg)
-    cluster_size = jnp.where(dead, 1.0, cluster_size)
+    embed_avg = jnp.where(dead[:, None], fresh * start, embed_avg)
+    cluster_size = jnp.where(dead, start, cluster_size)
     return cluster_size, embed_avg, embed
 
 
@@ -302,7 +307,8 @@ def apply_codebook_updates(model: TextureVAE, stats, key, reseed: bool = True, a
         n, m, e = ema_update(quant.cluster_size[...], quant.embed_avg[...], level.counts, level.sums, c.decay, c.eps)
         if reseed:
             fresh = pick_candidates(level.z, k, c.n_codes, axis_name)
-            n, m, e = reseed_dead_codes(n, m, e, fresh, c.dead_threshold)
+            threshold = jnp.maximum(c.dead_threshold, c.dead_fraction * n.mean())
+            n, m, e = reseed_dead_codes(n, m, e, fresh, threshold)
         quant.cluster_size[...] = n
         quant.embed_avg[...] = m
         quant.embed[...] = e

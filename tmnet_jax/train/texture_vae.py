@@ -65,7 +65,7 @@ def make_texture_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, 
         model = model_of(graphdef, params, state.extra)
         apply_codebook_updates(model, stats, key, axis_name=DATA_AXIS)
         _, _, extra = split_model(model)
-        metrics = dict(losses, grad_norm=optax.global_norm(grads),
+        metrics = dict(losses, grad_norm=optax.tree.norm(grads),
                        perplexity_top=perplexity(stats[0].counts), perplexity_bottom=perplexity(stats[1].counts))
         return TrainState(state.step + 1, params, extra, opt_state, rng), metrics
 

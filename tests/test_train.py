@@ -1,0 +1,249 @@
+"""The shared training stack on the TextureVAE stage: device-count parity, exact resume
+after kill -9, restore onto another device count and for inference, NaN stop, layout."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from tmnet_jax.data.loaders import IndexMapSource, TexturePatchSource
+from tmnet_jax.models.texture_vae import TextureVAEConfig
+from tmnet_jax.train.checkpoints import Checkpoints
+from tmnet_jax.train.config import ConfigError, OptimizerConfig, RunConfig, StageConfig, override, to_dict
+from tmnet_jax.train.encode import encode_dataset
+from tmnet_jax.train.loop import TrainingDiverged, run_stage
+from tmnet_jax.train.mesh import data_mesh
+from tmnet_jax.train.metrics import read_metrics
+from tmnet_jax.train.optim import learning_rate_schedule, make_optimizer
+from tmnet_jax.train.texture_vae import evaluate_texture_vae, load_texture_vae, texture_stage, train_texture_vae
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def micro_config(steps: int = 20, lr: float = 1e-4, **train) -> RunConfig:
+    """A TextureVAE small enough for a few seconds of CPU on the 32-px table fixture."""
+    return RunConfig(
+        name="micro", category="table", l=32,
+        texture_vae=TextureVAEConfig(hidden=(8, 16), res_channels=8, res_blocks=1, n_codes=16, code_dim=8),
+        texture_train=StageConfig(**{"batch_size": 4, "steps": steps, "log_every": 1, "checkpoint_every": 5, **train}),
+        texture_optimizer=OptimizerConfig(learning_rate=lr),
+    )
+
+
+def _losses(run: Path) -> np.ndarray:
+    return np.array([r["loss"] for r in read_metrics(run / "texture_vae" / "metrics.jsonl")])
+
+
+def test_schedule_and_clipping():
+    cfg = OptimizerConfig(learning_rate=1e-2, schedule="cosine", warmup_steps=10)
+    lr = learning_rate_schedule(cfg, 110)
+    assert float(lr(0)) == 0.0 and float(lr(5)) == pytest.approx(5e-3)
+    assert float(lr(10)) == pytest.approx(1e-2) and float(lr(110)) == pytest.approx(0.0, abs=1e-9)
+    # clipping changes adam's second step when gradient magnitudes differ a lot between steps
+    params = {"w": jnp.zeros(3)}
+    grads = [{"w": jnp.array([300.0, 400.0, 0.0])}, {"w": jnp.array([0.3, -0.4, 0.1])}]
+
+    def run(tx):
+        state, out = tx.init(params), []
+        for g in grads:
+            update, state = tx.update(g, state, params)
+            out.append(update["w"])
+        return out[-1]
+
+    clipped = run(make_optimizer(OptimizerConfig(learning_rate=0.1, clip_norm=0.5), 10))
+    np.testing.assert_allclose(clipped, run(optax.chain(optax.clip_by_global_norm(0.5), optax.adam(0.1))), rtol=1e-6)
+    assert not np.allclose(clipped, run(make_optimizer(OptimizerConfig(learning_rate=0.1), 10)), rtol=1e-3)
+    with pytest.raises(ConfigError, match="schedule"):
+        learning_rate_schedule(OptimizerConfig(schedule="linear"), 10)
+    with pytest.raises(ConfigError, match="name"):
+        make_optimizer(OptimizerConfig(name="sgd"), 10)
+
+
+def test_four_devices_match_one(prepared_tables, tmp_path):
+    """The data-parallel step on 4 simulated devices follows the 1-device run within 1e-4 relative loss
+    over 20 steps. (A small learning rate: with large steps, float summation-order differences
+    flip a nearest-code decision now and then and the runs drift apart by ~1e-3.)"""
+    config = micro_config(steps=20)
+    one = train_texture_vae(config, prepared_tables, tmp_path / "one", mesh=data_mesh(1), progress=False)
+    four = train_texture_vae(config, prepared_tables, tmp_path / "four", mesh=data_mesh(4), progress=False)
+    assert one["trained_steps"] == four["trained_steps"] == 20
+    a, b = _losses(tmp_path / "one"), _losses(tmp_path / "four")
+    assert len(a) == len(b) == 20
+    assert np.max(np.abs(a - b) / np.abs(a)) < 1e-4
+    grad_a = [r["grad_norm"] for r in read_metrics(tmp_path / "one" / "texture_vae" / "metrics.jsonl")]
+    grad_b = [r["grad_norm"] for r in read_metrics(tmp_path / "four" / "texture_vae" / "metrics.jsonl")]
+    np.testing.assert_allclose(grad_a[0], grad_b[0], rtol=1e-3)  # a mean, not a sum, over devices
+
+
+def test_stage_layout_config_metrics_and_keep_last(prepared_tables, tmp_path):
+    config = micro_config(steps=12, checkpoint_every=2, keep_checkpoints=2, log_every=3)
+    summary = train_texture_vae(config, prepared_tables, tmp_path, mesh=data_mesh(2), progress=False)
+    stage = tmp_path / "texture_vae"
+    assert json.loads((stage / "config.json").read_text()) == to_dict(config)
+    records = read_metrics(stage / "metrics.jsonl")
+    assert [r["step"] for r in records] == [3, 6, 9, 12]
+    assert all({"loss", "l1", "seam", "commitment", "perplexity_top", "perplexity_bottom", "learning_rate",
+                "patches_per_second"} <= set(r) for r in records)
+    assert list((stage / "tensorboard").glob("events.out.tfevents.*"))
+    assert Checkpoints(stage / "checkpoints").all_steps() == [10, 12]
+    assert summary["checkpoint"] == 12
+    again = train_texture_vae(config, prepared_tables, tmp_path, mesh=data_mesh(2), progress=False)
+    assert again["trained_steps"] == 0  # finished stages are skipped
+    with pytest.raises(ConfigError, match="different config"):
+        train_texture_vae(override(config, ["texture_vae.n_codes=32"]), prepared_tables, tmp_path, progress=False)
+    longer = train_texture_vae(override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, mesh=data_mesh(2), progress=False)
+    assert longer["resumed_from"] == 12 and longer["trained_steps"] == 2
+
+
+def test_checkpoint_from_four_devices_restores_on_one_and_for_inference(prepared_tables, tmp_path):
+    config = micro_config(steps=6, checkpoint_every=3)
+    train_texture_vae(config, prepared_tables, tmp_path, mesh=data_mesh(4), progress=False)
+    model, restored_config, step = load_texture_vae(tmp_path)
+    assert step == 6 and restored_config == config
+    # inference needs no optimizer state: remove it from the checkpoint and restore again
+    import shutil
+
+    shutil.rmtree(tmp_path / "texture_vae" / "checkpoints" / "6" / "train")
+    model2, _, _ = load_texture_vae(tmp_path, step=6)
+    np.testing.assert_array_equal(model.quant_b.embed[...], model2.quant_b.embed[...])
+    result = evaluate_texture_vae(model2, prepared_tables, "test")
+    assert 0 < result["psnr"] < 100 and 0 <= result["alpha_accuracy"] <= 1 and result["parts"] > 0
+    # training resumes on one device from the 4-device checkpoint at step 3
+    shutil.rmtree(tmp_path / "texture_vae" / "checkpoints" / "6")
+    resumed = train_texture_vae(config, prepared_tables, tmp_path, mesh=data_mesh(1), progress=False)
+    assert resumed["resumed_from"] == 3 and resumed["trained_steps"] == 3
+
+
+class _PoisonAfter:
+    """A source whose examples turn to NaN after `clean` reads (a corrupted file mid-run)."""
+
+    def __init__(self, source, clean: int):
+        self.source, self.clean, self.reads = source, clean, 0
+
+    def __len__(self):
+        return len(self.source)
+
+    def __getitem__(self, index):
+        self.reads += 1
+        example = self.source[index]
+        if self.reads > self.clean:
+            example = dict(example, patches=np.full_like(example["patches"], np.nan))
+        return example
+
+
+def test_nan_stops_training_and_keeps_last_good_checkpoint(prepared_tables, tmp_path):
+    config = micro_config(steps=30, checkpoint_every=2)
+    source = _PoisonAfter(TexturePatchSource(prepared_tables, "train"), clean=40)
+    with pytest.raises(TrainingDiverged, match=r"non-finite loss .* at step (\d+).*last good checkpoint \(step (\d+)\)") as info:
+        run_stage(texture_stage(config), config, source, tmp_path, mesh=data_mesh(1), progress=False)
+    import re
+
+    bad_step, kept = map(int, re.search(r"at step (\d+).*step (\d+)\)", str(info.value)).groups())
+    assert 2 <= kept < bad_step <= 12
+    model, _, step = load_texture_vae(tmp_path)
+    assert step == kept
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(jax.tree.map(jnp.asarray, _state_arrays(model))))
+    assert all(r["step"] < bad_step and np.isfinite(r["loss"]) for r in read_metrics(tmp_path / "texture_vae" / "metrics.jsonl"))
+
+
+def _state_arrays(model):
+    from flax import nnx
+
+    return nnx.to_pure_dict(nnx.state(model))
+
+
+def _train_command(config_file: Path, data: Path, workdir: Path) -> list[str]:
+    return [sys.executable, "-m", "tmnet_jax.cli", "train", "texture-vae", "--config", str(config_file), "--data", str(data),
+            "--workdir", str(workdir), "--quiet", "--no-eval"]
+
+
+def _write_config(path: Path, steps: int) -> Path:
+    path.write_text(
+        "from tmnet_jax.models.texture_vae import TextureVAEConfig\n"
+        "from tmnet_jax.train.config import OptimizerConfig, RunConfig, StageConfig\n\n"
+        "def get_config():\n"
+        "    return RunConfig(name='micro', category='table', l=32,\n"
+        "        texture_vae=TextureVAEConfig(hidden=(8, 16), res_channels=8, res_blocks=1, n_codes=16, code_dim=8),\n"
+        f"        texture_train=StageConfig(batch_size=4, steps={steps}, log_every=1, checkpoint_every=4),\n"
+        "        texture_optimizer=OptimizerConfig(learning_rate=1e-3))\n")
+    return path
+
+
+def test_kill_9_then_resume_reproduces_the_uninterrupted_losses(prepared_tables, tmp_path):
+    config_file = _write_config(tmp_path / "micro.py", steps=400)
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(_train_command(config_file, prepared_tables.root, killed), env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    metrics = killed / "texture_vae" / "metrics.jsonl"
+    deadline = time.time() + 240
+    while time.time() < deadline and len(read_metrics(metrics)) < 10 and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    done = len(read_metrics(metrics))
+    assert 10 <= done < 400
+    # finish the run with a shorter target: same config otherwise (steps may change on resume)
+    short = _write_config(tmp_path / "short.py", steps=done + 6)
+    subprocess.run(_train_command(short, prepared_tables.root, killed), env=env, check=True, capture_output=True)
+    whole = tmp_path / "whole"
+    subprocess.run(_train_command(short, prepared_tables.root, whole), env=env, check=True, capture_output=True)
+    a, b = _losses(killed), _losses(whole)
+    assert len(a) == len(b) == done + 6
+    np.testing.assert_array_equal(a, b)
+
+
+def test_encode_writes_index_maps_for_the_priors(prepared_tables, tmp_path):
+    config = micro_config(steps=2, checkpoint_every=2)
+    train_texture_vae(config, prepared_tables, tmp_path, progress=False)
+    index = encode_dataset(tmp_path, prepared_tables, progress=False)
+    hb, ht = config.texture_vae.grid(32)
+    assert index["encoded"] == len(prepared_tables.shapes) and not index["failed"]
+    assert index["top_shape"] == [6 * ht, ht] and index["bottom_shape"] == [6 * hb, hb]
+    source = IndexMapSource(tmp_path / "encoded")
+    example = source[0]
+    assert example["top"].shape == (6 * ht, ht) and example["bottom"].shape == (6 * hb, hb)
+    assert 0 <= example["top"].min() and example["bottom"].max() < 16
+    with np.load(tmp_path / "encoded" / f"{prepared_tables.shapes[0]}.npz") as data:
+        assert data["texture_features"].shape == (len(data["parts"]), 12 * 8)
+    # the maps are the model's encoding: decoding them reproduces the model's reconstruction
+    model, _, _ = load_texture_vae(tmp_path)
+    from tmnet_jax.train.texture_vae import reconstruct
+
+    shape = source.items[0][0]
+    part = int(example["part"])
+    patches = TexturePatchSource(prepared_tables, "train" if shape in prepared_tables.split("train") else "test")
+    original = next(patches[i]["patches"] for i, item in enumerate(patches.items) if item == (shape, part))
+    _, top, bottom = reconstruct(model, original[None])
+    np.testing.assert_array_equal(top.reshape(6 * ht, ht), example["top"])
+    np.testing.assert_array_equal(bottom.reshape(6 * hb, hb), example["bottom"])
+    again = encode_dataset(tmp_path, prepared_tables, progress=False)
+    assert again["skipped"] == len(prepared_tables.shapes) and again["encoded"] == 0
+
+
+def test_two_processes_with_two_devices_each(prepared_tables, tmp_path):
+    """launch/local.py runs 2 JAX processes x 2 CPU devices on 127.0.0.1: one 4-device data mesh."""
+    config_file = _write_config(tmp_path / "micro.py", steps=8)
+    bin_dir = Path(sys.executable).parent
+    env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    run = subprocess.run([sys.executable, str(ROOT / "launch" / "local.py"), "--processes", "2", "--cpu-devices", "2", "--",
+                          *_train_command(config_file, prepared_tables.root, tmp_path / "run")],
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-3000:]
+    assert "[p0] texture_vae: trained steps 0..8 on 4 devices" in run.stdout
+    records = read_metrics(tmp_path / "run" / "texture_vae" / "metrics.jsonl")
+    assert [r["step"] for r in records] == list(range(1, 9))  # written once, by process 0
+    model, _, step = load_texture_vae(tmp_path / "run")  # restores in this single process
+    assert step == 8
