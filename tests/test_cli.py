@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +10,8 @@ from tmnet_jax.cli import build_parser
 from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.mesh_io import save_mesh
 from tmnet_jax.pipeline.represent import load_geometry
+
+ROOT_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def tmnet(*args, cwd=None):
@@ -29,7 +32,8 @@ def _command_paths(parser, prefix=()):
 def test_every_subcommand_has_help():
     paths = _command_paths(build_parser())
     assert {("demo",), ("represent",), ("register",), ("render",), ("categories",), ("eval", "representation"),
-            ("data", "synth"), ("data", "prepare"), ("data", "info"), ("data", "import-sh3f"), ("data", "import-tmnet")} <= set(paths)
+            ("data", "synth"), ("data", "prepare"), ("data", "info"), ("data", "import-sh3f"), ("data", "import-tmnet"),
+            ("train", "texture-vae"), ("encode",), ("eval", "texture-vae")} <= set(paths)
     for path in paths:
         result = tmnet(*path, "--help")
         assert result.returncode == 0 and "usage: tmnet" in result.stdout, path
@@ -131,3 +135,14 @@ def test_missing_texture_warning_on_the_cli(tmp_path):
     result = tmnet("render", tmp_path / "q.obj", "--views", "1", "--size", "16", "--out", tmp_path / "r")
     assert result.returncode == 0, result.stderr
     assert "tmnet: warning:" in result.stderr and "lost.png" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_train_texture_vae_cli_errors_are_one_line(tmp_path, prepared_tables):
+    result = tmnet("train", "texture-vae", "--config", ROOT_CONFIGS / "tiny.py", "--data", prepared_tables.root,
+                   "--workdir", tmp_path, "--set", "texture_vae.n_codez=3")
+    assert result.returncode == 2 and "unknown config key 'texture_vae.n_codez'" in result.stderr
+    assert "Traceback" not in result.stderr
+    result = tmnet("train", "texture-vae", "--config", ROOT_CONFIGS / "tiny.py", "--data", prepared_tables.root, "--workdir", tmp_path)
+    assert result.returncode == 2 and "patches are 32 px but the config says l = 64" in result.stderr
+    result = tmnet("encode", "--workdir", tmp_path / "nothing", "--data", prepared_tables.root)
+    assert result.returncode == 2 and "train the TextureVAE first" in result.stderr
