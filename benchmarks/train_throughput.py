@@ -6,7 +6,7 @@ For each config it builds the real data-parallel step (`tmnet_jax.train.texture_
 a mesh over every local device and times `--steps` steps (after one compile-and-warm-up
 step) on random patches of the config's size. The paper configs train with a global
 batch of 120 parts (720 patches of 256 px): on a CPU that is minutes per step, so
-`--batch-per-device` (default: 2 parts on CPU, the config's batch on GPU) sets the batch
+`--batch-per-device` (default: the config's batch, but 2 parts for 256-px configs on a CPU) sets the batch
 measured; throughput per patch is what compares. Not a test: it reports, never asserts.
 """
 
@@ -39,7 +39,8 @@ def measure(config_name: str, steps: int, batch_per_device: int | None) -> dict:
     mesh = data_mesh()
     devices = mesh.devices.size
     on_cpu = jax.devices()[0].platform == "cpu"
-    per_device = batch_per_device or (2 if on_cpu else max(config.texture_train.batch_size // devices, 1))
+    full = max(config.texture_train.batch_size // devices, 1)
+    per_device = batch_per_device or (min(full, 2) if on_cpu and config.l >= 256 else full)
     batch = per_device * devices
     tx = make_optimizer(stage.optimizer, stage.train.steps)
     graphdef, state = create_train_state(stage.init_model(nnx.Rngs(0)), tx, 0)
@@ -74,7 +75,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--configs", nargs="+", default=["tiny", "chair"], help="config names in configs/ (default: tiny chair)")
     parser.add_argument("--steps", type=int, default=10, help="timed steps per config (default 10)")
-    parser.add_argument("--batch-per-device", type=int, help="parts per device (default: 2 on CPU, the config's batch on GPU)")
+    parser.add_argument("--batch-per-device", type=int, help="parts per device (default: the config's batch; 2 for 256-px configs on a CPU)")
     args = parser.parse_args()
     results = [measure(name, args.steps, args.batch_per_device) for name in args.configs]
     json.dump({"benchmark": "train_throughput", "machine": platform.node(), "python": sys.version.split()[0],

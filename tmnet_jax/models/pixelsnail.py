@@ -1,0 +1,468 @@
+"""Conditional PixelSNAIL: the autoregressive prior over VQ index maps (DESIGN.md 5).
+
+The structure is rosinality's PyTorch port (vq-vae-2-pytorch `pixelsnail.py`,
+which TM-NET uses): weight-normalised convolutions, an input layer of two
+shifted causal convolutions, PixelBlocks of gated residual blocks with causal
+convolutions, causal multi-head attention fed by the block input, its output
+and a two-channel positional background, and ELU + 1x1 conv to the logits.
+
+Conditioning (`PixelSNAILConfig.cond_kind`):
+- "vector" (TM-NET's top prior): cond (B, cond_dim) -> fully connected ReLU
+  layers `cond_hidden` (256 -> 128 -> 64 in the reference) -> broadcast over
+  positions;
+- "top_map" (the bottom prior): the top index map (B, Ht, Wt) -> one-hot ->
+  conditioning ResNet (3x3 conv + gated blocks) -> nearest 2x upsampling;
+- "none".
+The conditioning features reach every causal residual block of every PixelBlock
+through a 1x1 projection (no bias) added to its second convolution before the
+GLU, as in the reference.
+
+Causality: the logits at (i, j) depend only on codes at earlier raster
+positions. The input layer sees rows above (`horizontal`, a "down" conv shifted
+down one row) and the same row to the left (`vertical`, a "downright" conv
+shifted right one column); the residual convolutions see rows above and the
+same row strictly left (the last kernel row is zero from the centre on);
+attention sees strictly earlier positions; everything else is per position.
+`tmnet_jax.sampling` relies on exactly this to sample one position per step.
+
+Shapes: codes (B, H, W) int -> logits (B, H, W, n_codes); NHWC inside.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from tmnet_jax.errors import ShapeError
+
+COND_KINDS = ("none", "vector", "top_map")
+
+
+@dataclass(frozen=True)
+class PixelSNAILConfig:
+    """Sizes of a PixelSNAIL prior (the defaults: TM-NET's top prior).
+
+    height, width: the index map; n_codes: codebook size (also of the top map).
+    channel: width of the main stream; kernel_size: causal kernel (odd, >= 3).
+    n_block PixelBlocks of n_res_block gated residual blocks (hidden res_channel).
+    attention: causal attention in every PixelBlock, n_head heads over channel // 2.
+    dropout: in every residual block and on the attention weights (training only).
+    n_out_res_block: 1x1 gated blocks before the output layer.
+    cond_kind: "none" | "vector" | "top_map".
+    cond_dim, cond_hidden: vector condition size and its fully connected layers
+        (the last entry is the feature size the residual blocks see).
+    top_height, top_width: the top map of a "top_map" model (half the grid);
+    n_cond_res_block, cond_res_channel, cond_res_kernel: its conditioning ResNet.
+    torch_inplace_elu: reproduce a side effect of the PyTorch code, whose
+        in-place ELU overwrites a residual block's input: the block returns
+        elu(x) + gate instead of x + gate, and attention keys see elu(block
+        input). Only for running weights converted from PyTorch.
+    """
+
+    height: int = 96
+    width: int = 16
+    n_codes: int = 256
+    channel: int = 256
+    kernel_size: int = 5
+    n_block: int = 4
+    n_res_block: int = 4
+    res_channel: int = 128
+    attention: bool = True
+    n_head: int = 8
+    dropout: float = 0.1
+    n_out_res_block: int = 0
+    cond_kind: str = "vector"
+    cond_dim: int = 64
+    cond_hidden: tuple[int, ...] = (256, 128, 64)
+    top_height: int = 0
+    top_width: int = 0
+    n_cond_res_block: int = 0
+    cond_res_channel: int = 0
+    cond_res_kernel: int = 3
+    torch_inplace_elu: bool = False
+
+    def __post_init__(self):
+        def bad(msg):
+            raise ValueError(f"PixelSNAILConfig: {msg}")
+
+        if self.kernel_size < 3 or self.kernel_size % 2 == 0:
+            bad(f"kernel_size must be odd and >= 3 (a 1-wide causal kernel would see the current position), got {self.kernel_size}")
+        for name in ("height", "width", "n_codes", "channel", "res_channel", "n_block"):
+            if getattr(self, name) < 1:
+                bad(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.dropout < 1.0:
+            bad(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.attention and (self.channel // 2 < 1 or (self.channel // 2) % self.n_head):
+            bad(f"attention width channel // 2 = {self.channel // 2} must be a positive multiple of n_head = {self.n_head}")
+        if self.cond_kind not in COND_KINDS:
+            bad(f"cond_kind must be one of {', '.join(COND_KINDS)}, got {self.cond_kind!r}")
+        if self.cond_kind == "vector" and (self.cond_dim < 1 or not self.cond_hidden or min(self.cond_hidden) < 1):
+            bad(f"a vector condition needs cond_dim >= 1 and non-empty cond_hidden, got {self.cond_dim}, {self.cond_hidden}")
+        if self.cond_kind == "top_map":
+            if (2 * self.top_height, 2 * self.top_width) != (self.height, self.width):
+                bad(f"the top map must be half the grid: top {self.top_height}x{self.top_width}, grid {self.height}x{self.width}")
+            if self.cond_res_channel < 1 or self.cond_res_kernel % 2 == 0:
+                bad(f"a top_map condition needs cond_res_channel >= 1 and an odd cond_res_kernel")
+
+    @property
+    def cond_channels(self) -> int:
+        """Channels of the conditioning features the residual blocks see (0 = none)."""
+        return {"none": 0, "vector": self.cond_hidden[-1] if self.cond_hidden else 0, "top_map": self.cond_res_channel}[self.cond_kind]
+
+
+PRESETS: dict[str, PixelSNAILConfig] = {
+    "tiny": PixelSNAILConfig(
+        height=8, width=4, n_codes=16, channel=16, kernel_size=3, n_block=1, n_res_block=1, res_channel=16,
+        attention=True, n_head=2, dropout=0.1, cond_kind="vector", cond_dim=8, cond_hidden=(16, 16, 8),
+    ),
+    # TM-NET's priors over the six stacked patch maps (DESIGN.md 5); the defaults are the top one.
+    "tmnet-top": PixelSNAILConfig(),
+    "tmnet-bottom": PixelSNAILConfig(
+        height=192, width=32, n_codes=256, channel=256, kernel_size=5, n_block=4, n_res_block=4, res_channel=256,
+        attention=False, n_head=8, dropout=0.1, cond_kind="top_map", cond_dim=0, cond_hidden=(),
+        top_height=96, top_width=16, n_cond_res_block=3, cond_res_channel=256,
+    ),
+    # rosinality's defaults for VQ-VAE-2 on 256 x 256 images.
+    "rosinality-top": PixelSNAILConfig(
+        height=32, width=32, n_codes=512, channel=256, kernel_size=5, n_block=4, n_res_block=4, res_channel=256,
+        attention=True, n_head=8, dropout=0.1, cond_kind="none", cond_dim=0, cond_hidden=(),
+    ),
+    "rosinality-bottom": PixelSNAILConfig(
+        height=64, width=64, n_codes=512, channel=256, kernel_size=5, n_block=4, n_res_block=4, res_channel=256,
+        attention=False, n_head=8, dropout=0.1, cond_kind="top_map", cond_dim=0, cond_hidden=(),
+        top_height=32, top_width=32, n_cond_res_block=3, cond_res_channel=256,
+    ),
+}
+
+
+def preset_config(name: str, **overrides) -> PixelSNAILConfig:
+    """The config of a preset with some fields replaced; ValueError for unknown names or fields."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown PixelSNAIL preset {name!r}; expected one of: {', '.join(PRESETS)}")
+    known = {f.name for f in dataclasses.fields(PixelSNAILConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown PixelSNAILConfig field(s) {', '.join(unknown)}; fields: {', '.join(sorted(known))}")
+    return dataclasses.replace(PRESETS[name], **overrides)
+
+
+def from_preset(name: str, seed: int = 0, **overrides) -> PixelSNAIL:
+    """A randomly initialised PixelSNAIL of a preset ("tiny", "tmnet-top", "tmnet-bottom",
+    "rosinality-top", "rosinality-bottom"); overrides replace config fields."""
+    return PixelSNAIL(preset_config(name, **overrides), nnx.Rngs(seed))
+
+
+def param_count(model: nnx.Module) -> int:
+    """Number of trainable parameters (works on nnx.eval_shape'd models too)."""
+    return sum(math.prod(x.shape) for x in jax.tree.leaves(nnx.state(model, nnx.Param)))
+
+
+def _uniform(key, shape: tuple[int, ...], bound: float):
+    """U(-bound, bound) of `shape`, drawn as a flat power-of-two vector and cut: one compiled
+    random kernel serves many shapes (eagerly, each new shape costs ~0.3 s of compilation on CPU)."""
+    n = math.prod(shape)
+    size = 1 << max(n - 1, 1).bit_length()
+    return jax.random.uniform(key, (size,), minval=-bound, maxval=bound)[:n].reshape(shape)
+
+
+def _he_uniform(key, shape, dtype=jnp.float32):
+    """He init (uniform, fan_in = shape[0]) for the condition MLP's plain ReLU layers."""
+    return _uniform(key, tuple(shape), math.sqrt(6.0 / shape[0])).astype(dtype)
+
+
+class WNConv(nnx.Module):
+    """Weight-normalised conv (kh, kw, in, out): w = g v / |v|, the norm per output channel.
+
+    causal > 0 zeroes the last kernel row from column `causal` on (rosinality's
+    'causal' padding), so with the reference padding the output at (i, j) does not
+    see the input at (i, j) or to its right. 1x1 convs (and weight-normalised
+    linear layers) are applied per position with `point`.
+    """
+
+    def __init__(self, in_ch: int, out_ch: int, kernel: tuple[int, int], rngs: nnx.Rngs, bias: bool = True, causal: int = 0):
+        kh, kw = kernel
+        self.causal = causal
+        # PyTorch's default init, U(+-1/sqrt(fan_in)) for kernel and bias, which the reference
+        # trains from: with weight norm the initial weight is exactly v, and the gated residual
+        # branches start small, so the deep stack starts close to the identity.
+        bound = 1.0 / math.sqrt(kh * kw * in_ch)
+        v = _uniform(rngs.params(), (kh, kw, in_ch, out_ch), bound) * self._mask(kh, kw)
+        self.v = nnx.Param(v)
+        self.g = nnx.Param(jnp.sqrt(jnp.sum(v**2, axis=(0, 1, 2))))
+        self.b = nnx.Param(_uniform(rngs.params(), (out_ch,), bound)) if bias else None
+
+    def _mask(self, kh: int, kw: int):
+        mask = jnp.ones((kh, kw, 1, 1))
+        return mask.at[-1, self.causal :].set(0.0) if self.causal else mask
+
+    def kernel(self):
+        """The normalised kernel (kh, kw, in, out)."""
+        v = self.v[...]
+        v = v * self._mask(v.shape[0], v.shape[1])
+        return self.g[...] * v / jnp.sqrt(jnp.sum(v**2, axis=(0, 1, 2)))
+
+    def bias(self):
+        return None if self.b is None else self.b[...]
+
+    def __call__(self, x, padding):
+        """x (B, H, W, in), padding ((top, bottom), (left, right)) -> (B, H', W', out)."""
+        y = jax.lax.conv_general_dilated(x, self.kernel(), (1, 1), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        return y if self.b is None else y + self.b[...]
+
+    def point(self, x):
+        """A 1x1 conv on (..., in) -> (..., out)."""
+        y = x @ self.kernel()[0, 0]
+        return y if self.b is None else y + self.b[...]
+
+
+class GatedResBlock(nnx.Module):
+    """x + GLU(conv2(dropout(elu(conv1(elu(x)) [+ aux_conv(elu(aux))]))) [+ cond_conv(cond)]).
+
+    kernel 1: per position; causal: rosinality's 'causal' convs (rows above and the
+    same row strictly left); otherwise same-padded (the conditioning ResNet).
+    """
+
+    def __init__(self, in_ch: int, ch: int, kernel: int, *, causal: bool, dropout: float, rngs: nnx.Rngs,
+                 aux_ch: int = 0, cond_ch: int = 0, inplace_elu: bool = False):
+        self.kernel_size = kernel
+        self.is_causal = causal and kernel > 1
+        mask = kernel // 2 if self.is_causal else 0
+        self.inplace_elu = inplace_elu
+        self.conv1 = WNConv(in_ch, ch, (kernel, kernel), rngs, causal=mask)
+        self.aux_conv = WNConv(aux_ch, ch, (1, 1), rngs) if aux_ch else None
+        self.conv2 = WNConv(ch, 2 * in_ch, (kernel, kernel), rngs, causal=mask)
+        self.cond_conv = WNConv(cond_ch, 2 * in_ch, (1, 1), rngs, bias=False) if cond_ch else None
+        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+
+    def padding(self):
+        k = self.kernel_size
+        return ((k - 1, 0), (k // 2, k // 2)) if self.is_causal else ((k // 2, k // 2), (k // 2, k // 2))
+
+    def _conv(self, conv: WNConv, x):
+        return conv.point(x) if self.kernel_size == 1 else conv(x, self.padding())
+
+    def __call__(self, x, aux=None, cond=None, deterministic: bool = True):
+        """x (B, H, W, in); aux (B, H, W, aux_ch); cond (B, H, W, cond_ch) or (B, 1, 1, cond_ch)."""
+        e = jax.nn.elu(x)
+        h = self._conv(self.conv1, e)
+        if aux is not None:
+            h = h + self.aux_conv.point(jax.nn.elu(aux))
+        h = self.dropout(jax.nn.elu(h), deterministic=deterministic)
+        h = self._conv(self.conv2, h)
+        if cond is not None:
+            h = h + self.cond_conv.point(cond)
+        return glu_residual(e if self.inplace_elu else x, h)
+
+
+def glu_residual(x, h):
+    """x + a * sigmoid(b) with (a, b) the halves of h's last axis."""
+    a, b = jnp.split(h, 2, axis=-1)
+    return x + a * jax.nn.sigmoid(b)
+
+
+def background(height: int, width: int):
+    """The positional input (H, W, 2): ((i - H/2) / H, (j - W/2) / W)."""
+    i, j = background_at(jnp.arange(height)[:, None], jnp.arange(width)[None, :], height, width)
+    return jnp.stack(jnp.broadcast_arrays(i, j), -1)
+
+
+def background_at(i, j, height: int, width: int):
+    """The two background channels at rows i and columns j (arrays of any shape)."""
+    return (jnp.asarray(i, jnp.float32) - height / 2) / height, (jnp.asarray(j, jnp.float32) - width / 2) / width
+
+
+def causal_attention_mask(n: int):
+    """(n, n) bool: query q may attend to key k iff k < q (position 0 attends to nothing)."""
+    return jnp.arange(n)[None, :] < jnp.arange(n)[:, None]
+
+
+class CausalAttention(nnx.Module):
+    """Multi-head attention over raster positions, each query seeing strictly earlier keys.
+
+    As the reference: masked scores are -1e9 before the softmax and position 0 (no
+    earlier key) gets a zero output.
+    """
+
+    def __init__(self, query_ch: int, key_ch: int, channel: int, n_head: int, dropout: float, rngs: nnx.Rngs):
+        self.query = WNConv(query_ch, channel, (1, 1), rngs)
+        self.key = WNConv(key_ch, channel, (1, 1), rngs)
+        self.value = WNConv(key_ch, channel, (1, 1), rngs)
+        self.n_head = n_head
+        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+
+    def __call__(self, query, key, deterministic: bool = True):
+        """query (B, H, W, Cq), key (B, H, W, Ck) -> (B, H, W, channel)."""
+        b, h, w, _ = key.shape
+        n = h * w
+
+        def heads(x):
+            return x.reshape(b, n, self.n_head, -1)
+
+        q = heads(self.query.point(query))
+        k = heads(self.key.point(key))
+        v = heads(self.value.point(key))
+        scores = jnp.einsum("bqhd,bkhd->bhqk", q, k) / math.sqrt(q.shape[-1])
+        mask = causal_attention_mask(n)
+        attn = jax.nn.softmax(jnp.where(mask, scores, -1e9), axis=-1) * (jnp.arange(n) > 0)[:, None]
+        attn = self.dropout(attn, deterministic=deterministic)
+        return jnp.einsum("bhqk,bkhd->bqhd", attn, v).reshape(b, h, w, -1)
+
+
+class PixelBlock(nnx.Module):
+    """Causal residual blocks, then attention (keys from [input, out, background], queries
+    from [out, background], its output as the aux input of a 1x1 gated block) or, without
+    attention, a 1x1 conv of [out, background]."""
+
+    def __init__(self, c: PixelSNAILConfig, rngs: nnx.Rngs):
+        ch = c.channel
+        self.res = nnx.List([
+            GatedResBlock(ch, c.res_channel, c.kernel_size, causal=True, dropout=c.dropout, rngs=rngs,
+                          cond_ch=c.cond_channels, inplace_elu=c.torch_inplace_elu)
+            for _ in range(c.n_res_block)
+        ])
+        self.attention = c.attention
+        # The in-place ELU of the first residual block overwrites this block's input.
+        self.elu_key_input = c.torch_inplace_elu and c.n_res_block > 0
+        if c.attention:
+            kw = dict(causal=False, dropout=c.dropout, rngs=rngs, inplace_elu=c.torch_inplace_elu)
+            self.key_res = GatedResBlock(2 * ch + 2, ch, 1, **kw)
+            self.query_res = GatedResBlock(ch + 2, ch, 1, **kw)
+            self.attn = CausalAttention(ch + 2, 2 * ch + 2, ch // 2, c.n_head, c.dropout, rngs)
+            self.out_res = GatedResBlock(ch, ch, 1, aux_ch=ch // 2, **kw)
+        else:
+            self.out = WNConv(ch + 2, ch, (1, 1), rngs)
+
+    def __call__(self, x, bg, cond=None, deterministic: bool = True):
+        """x (B, H, W, channel), bg (B, H, W, 2), cond features or None -> (B, H, W, channel)."""
+        out = x
+        for block in self.res:
+            out = block(out, cond=cond, deterministic=deterministic)
+        if not self.attention:
+            return self.out.point(jnp.concatenate([out, bg], -1))
+        x_key = jax.nn.elu(x) if self.elu_key_input else x
+        key = self.key_res(jnp.concatenate([x_key, out, bg], -1), deterministic=deterministic)
+        query = self.query_res(jnp.concatenate([out, bg], -1), deterministic=deterministic)
+        attn = self.attn(query, key, deterministic=deterministic)
+        return self.out_res(out, aux=attn, deterministic=deterministic)
+
+
+class CondResNet(nnx.Module):
+    """The bottom prior's conditioning network on the one-hot top map: a same-padded conv
+    and non-causal gated residual blocks."""
+
+    def __init__(self, c: PixelSNAILConfig, rngs: nnx.Rngs):
+        k = self.kernel_size = c.cond_res_kernel
+        self.conv = WNConv(c.n_codes, c.cond_res_channel, (k, k), rngs)
+        self.res = nnx.List([
+            GatedResBlock(c.cond_res_channel, c.cond_res_channel, k, causal=False, dropout=c.dropout, rngs=rngs,
+                          inplace_elu=c.torch_inplace_elu)
+            for _ in range(c.n_cond_res_block)
+        ])
+
+    def __call__(self, x, deterministic: bool = True):
+        k = self.kernel_size
+        x = self.conv(x, ((k // 2, k // 2), (k // 2, k // 2)))
+        for block in self.res:
+            x = block(x, deterministic=deterministic)
+        return x
+
+
+class CondMLP(nnx.Module):
+    """The vector condition's fully connected ReLU layers (TM-NET: -> 256 -> 128 -> 64)."""
+
+    def __init__(self, cond_dim: int, hidden: tuple[int, ...], rngs: nnx.Rngs):
+        dims = (cond_dim,) + tuple(hidden)
+        self.layers = nnx.List([nnx.Linear(a, b, kernel_init=_he_uniform, rngs=rngs) for a, b in zip(dims[:-1], dims[1:])])
+
+    def __call__(self, x):
+        for layer in self.layers:
+            x = jax.nn.relu(layer(x))
+        return x
+
+
+class PixelSNAIL(nnx.Module):
+    """Conditional PixelSNAIL; `__call__` gives teacher-forced logits for whole maps,
+    `tmnet_jax.sampling.sample` draws maps."""
+
+    def __init__(self, config: PixelSNAILConfig, rngs: nnx.Rngs):
+        c = config
+        self.config = c
+        k = c.kernel_size
+        # Rows above (shifted down one row) and the same row to the left (shifted right one column).
+        self.horizontal = WNConv(c.n_codes, c.channel, (k // 2, k), rngs)
+        self.vertical = WNConv(c.n_codes, c.channel, ((k + 1) // 2, k // 2), rngs)
+        self.blocks = nnx.List([PixelBlock(c, rngs) for _ in range(c.n_block)])
+        self.cond_mlp = CondMLP(c.cond_dim, c.cond_hidden, rngs) if c.cond_kind == "vector" else None
+        self.cond_net = CondResNet(c, rngs) if c.cond_kind == "top_map" else None
+        self.out_res = nnx.List([
+            GatedResBlock(c.channel, c.res_channel, 1, causal=False, dropout=c.dropout, rngs=rngs, inplace_elu=c.torch_inplace_elu)
+            for _ in range(c.n_out_res_block)
+        ])
+        self.out = WNConv(c.channel, c.n_codes, (1, 1), rngs)
+
+    def check_cond(self, cond, batch: int | None = None):
+        """Raise ShapeError unless cond fits this model (batch-leading, as __call__ takes it)."""
+        c = self.config
+        if c.cond_kind == "none":
+            if cond is not None:
+                raise ShapeError("this PixelSNAIL is unconditioned (cond_kind 'none'); pass cond=None")
+            return
+        want = (c.cond_dim,) if c.cond_kind == "vector" else (c.top_height, c.top_width)
+        what = f"a condition vector of size {c.cond_dim}" if c.cond_kind == "vector" else f"a {c.top_height}x{c.top_width} top index map"
+        if cond is None:
+            raise ShapeError(f"this PixelSNAIL (cond_kind {c.cond_kind!r}) needs {what}; got cond=None")
+        shape = tuple(jnp.shape(cond))
+        if len(shape) != len(want) + 1 or shape[1:] != want or (batch is not None and shape[0] != batch):
+            lead = "B" if batch is None else str(batch)
+            raise ShapeError(f"cond must have shape ({lead}, {', '.join(map(str, want))}) ({what} per sample), got {shape}")
+        if c.cond_kind == "top_map" and not jnp.issubdtype(jnp.asarray(cond).dtype, jnp.integer):
+            raise ShapeError(f"the top index map must be integer, got dtype {jnp.asarray(cond).dtype}")
+
+    def cond_features(self, cond, deterministic: bool = True):
+        """Conditioning features the residual blocks see: None, (B, 1, 1, C) for a vector,
+        (B, Ht, Wt, C) at the top map's resolution for a top map (upsample with `upsample`)."""
+        c = self.config
+        if c.cond_kind == "none":
+            return None
+        if c.cond_kind == "vector":
+            return self.cond_mlp(jnp.asarray(cond, jnp.float32))[:, None, None, :]
+        return self.cond_net(jax.nn.one_hot(cond, c.n_codes), deterministic=deterministic)
+
+    @staticmethod
+    def upsample(features):
+        """Nearest 2x upsampling (B, h, w, C) -> (B, 2h, 2w, C)."""
+        return jnp.repeat(jnp.repeat(features, 2, axis=1), 2, axis=2)
+
+    def input_layer(self, onehot):
+        """The first layer on one-hot codes (B, H, W, n_codes) -> (B, H, W, channel)."""
+        k = self.config.kernel_size
+        h = self.horizontal(onehot, ((k // 2 - 1, 0), (k // 2, k // 2)))
+        v = self.vertical(onehot, (((k + 1) // 2 - 1, 0), (k // 2 - 1, 0)))
+        h = jnp.pad(h, ((0, 0), (1, 0), (0, 0), (0, 0)))[:, :-1]  # shift down
+        v = jnp.pad(v, ((0, 0), (0, 0), (1, 0), (0, 0)))[:, :, :-1]  # shift right
+        return h + v
+
+    def __call__(self, codes, cond=None, deterministic: bool = True):
+        """codes (B, H, W) int, cond None | (B, cond_dim) | (B, Ht, Wt) int -> logits (B, H, W, n_codes)."""
+        c = self.config
+        shape = tuple(jnp.shape(codes))
+        if len(shape) != 3 or shape[1:] != (c.height, c.width):
+            raise ShapeError(f"codes must have shape (B, {c.height}, {c.width}), got {shape}")
+        if not jnp.issubdtype(jnp.asarray(codes).dtype, jnp.integer):
+            raise ShapeError(f"codes must be integer, got dtype {jnp.asarray(codes).dtype}")
+        self.check_cond(cond, batch=shape[0])
+        feats = self.cond_features(cond, deterministic)
+        if c.cond_kind == "top_map":
+            feats = self.upsample(feats)
+        out = self.input_layer(jax.nn.one_hot(codes, c.n_codes))
+        bg = jnp.broadcast_to(background(c.height, c.width), (shape[0], c.height, c.width, 2))
+        for block in self.blocks:
+            out = block(out, bg, feats, deterministic=deterministic)
+        for block in self.out_res:
+            out = block(out, deterministic=deterministic)
+        return self.out.point(jax.nn.elu(out))
