@@ -56,7 +56,8 @@ def test_logits_depend_only_on_earlier_positions(tiny, kind):
     n = c.height * c.width
     base = random_codes(c, jax.random.key(0), 1)[0].reshape(-1)
     # Row 0: the base map; row 1 + p: code p changed.
-    maps = jnp.stack([base] + [base.at[p].set((base[p] + 1) % c.n_codes) for p in range(n)]).reshape(n + 1, c.height, c.width)
+    maps = jnp.stack([base] + [base.at[p].set((base[p] + 1) % c.n_codes) for p in range(n)])
+    maps = maps.reshape(n + 1, c.height, c.width)
     cond1 = random_cond(c, jax.random.key(1), 1)
     cond = jnp.broadcast_to(cond1, (n + 1,) + cond1.shape[1:])
     logits = np.asarray(forward(model, maps, cond)).reshape(n + 1, n, c.n_codes)
@@ -96,7 +97,8 @@ def test_cached_logits_equal_full_forward_realistic_grids():
     # bottom grid (conditioned on a 96 x 16 top map), narrow so that the test is fast.
     top = from_preset("tmnet-top", channel=32, res_channel=32, n_block=1, n_res_block=1, n_head=2)
     _check_teacher_forcing(top, batch=1)
-    bottom = from_preset("tmnet-bottom", channel=16, res_channel=16, n_block=1, n_res_block=1, cond_res_channel=16, n_cond_res_block=1)
+    bottom = from_preset("tmnet-bottom", channel=16, res_channel=16, n_block=1, n_res_block=1,
+                         cond_res_channel=16, n_cond_res_block=1)
     _check_teacher_forcing(bottom, batch=1)
 
 

@@ -177,7 +177,8 @@ def test_rarely_used_codes_are_moved_and_stay_while_used():
     np.testing.assert_allclose(n2, [100.0, 100.0, float(threshold), 100.0])
     np.testing.assert_array_equal(e2[2], [9.0, 9.0])
     np.testing.assert_allclose(m2[2] / n2[2], e2[2])  # EMA sum / count is the code
-    np.testing.assert_array_equal(e2[[0, 1, 3]], e[[0, 1, 3]])
+    keep = jnp.array([0, 1, 3])
+    np.testing.assert_array_equal(e2[keep], e[keep])
     # one EMA step in which the new code gets exactly `threshold` assignments keeps it
     n3, _, _ = ema_update(n2, m2, jnp.array([100.0, 100.0, float(threshold), 100.0]), m2, 0.99, 1e-5)
     assert float(n3[2]) >= float(threshold) - 1e-4

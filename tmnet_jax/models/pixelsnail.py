@@ -91,7 +91,7 @@ class PixelSNAILConfig:
             raise ValueError(f"PixelSNAILConfig: {msg}")
 
         if self.kernel_size < 3 or self.kernel_size % 2 == 0:
-            bad(f"kernel_size must be odd and >= 3 (a 1-wide causal kernel would see the current position), got {self.kernel_size}")
+            bad(f"kernel_size must be odd and >= 3 (a 1-wide kernel sees the current position), got {self.kernel_size}")
         for name in ("height", "width", "n_codes", "channel", "res_channel", "n_block"):
             if getattr(self, name) < 1:
                 bad(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -105,14 +105,17 @@ class PixelSNAILConfig:
             bad(f"a vector condition needs cond_dim >= 1 and non-empty cond_hidden, got {self.cond_dim}, {self.cond_hidden}")
         if self.cond_kind == "top_map":
             if (2 * self.top_height, 2 * self.top_width) != (self.height, self.width):
-                bad(f"the top map must be half the grid: top {self.top_height}x{self.top_width}, grid {self.height}x{self.width}")
+                top, grid = f"{self.top_height}x{self.top_width}", f"{self.height}x{self.width}"
+                bad(f"the top map must be half the grid: top {top}, grid {grid}")
             if self.cond_res_channel < 1 or self.cond_res_kernel % 2 == 0:
                 bad(f"a top_map condition needs cond_res_channel >= 1 and an odd cond_res_kernel")
 
     @property
     def cond_channels(self) -> int:
         """Channels of the conditioning features the residual blocks see (0 = none)."""
-        return {"none": 0, "vector": self.cond_hidden[-1] if self.cond_hidden else 0, "top_map": self.cond_res_channel}[self.cond_kind]
+        if self.cond_kind == "vector":
+            return self.cond_hidden[-1]
+        return self.cond_res_channel if self.cond_kind == "top_map" else 0
 
 
 PRESETS: dict[str, PixelSNAILConfig] = {
@@ -400,7 +403,8 @@ class PixelSNAIL(nnx.Module):
         self.cond_mlp = CondMLP(c.cond_dim, c.cond_hidden, rngs) if c.cond_kind == "vector" else None
         self.cond_net = CondResNet(c, rngs) if c.cond_kind == "top_map" else None
         self.out_res = nnx.List([
-            GatedResBlock(c.channel, c.res_channel, 1, causal=False, dropout=c.dropout, rngs=rngs, inplace_elu=c.torch_inplace_elu)
+            GatedResBlock(c.channel, c.res_channel, 1, causal=False, dropout=c.dropout, rngs=rngs,
+                          inplace_elu=c.torch_inplace_elu)
             for _ in range(c.n_out_res_block)
         ])
         self.out = WNConv(c.channel, c.n_codes, (1, 1), rngs)
@@ -413,7 +417,10 @@ class PixelSNAIL(nnx.Module):
                 raise ShapeError("this PixelSNAIL is unconditioned (cond_kind 'none'); pass cond=None")
             return
         want = (c.cond_dim,) if c.cond_kind == "vector" else (c.top_height, c.top_width)
-        what = f"a condition vector of size {c.cond_dim}" if c.cond_kind == "vector" else f"a {c.top_height}x{c.top_width} top index map"
+        if c.cond_kind == "vector":
+            what = f"a condition vector of size {c.cond_dim}"
+        else:
+            what = f"a {c.top_height}x{c.top_width} top index map"
         if cond is None:
             raise ShapeError(f"this PixelSNAIL (cond_kind {c.cond_kind!r}) needs {what}; got cond=None")
         shape = tuple(jnp.shape(cond))

@@ -44,7 +44,8 @@ def freeze(model: PixelSNAIL) -> dict:
     for blk in model.blocks:
         w = {"res": [_block_weights(r) for r in blk.res]}
         if blk.attention:
-            w.update(key=_block_weights(blk.key_res), query=_block_weights(blk.query_res), out_res=_block_weights(blk.out_res),
+            w.update(key=_block_weights(blk.key_res), query=_block_weights(blk.query_res),
+                     out_res=_block_weights(blk.out_res),
                      q=_point(blk.attn.query), k=_point(blk.attn.key), v=_point(blk.attn.value))
         else:
             w["out"] = _point(blk.out)
@@ -75,7 +76,8 @@ def init_cache(model: PixelSNAIL, batch: int) -> dict:
     wp = c.width + 2 * pad
     blocks = []
     for blk in model.blocks:
-        entry = {"rings": [(jnp.zeros((batch, k, wp, c.channel)), jnp.zeros((batch, k, wp, c.res_channel))) for _ in blk.res]}
+        rings = [(jnp.zeros((batch, k, wp, c.channel)), jnp.zeros((batch, k, wp, c.res_channel))) for _ in blk.res]
+        entry = {"rings": rings}
         if blk.attention:
             n = c.height * c.width
             entry["keys"] = jnp.zeros((batch, n, c.channel // 2))
@@ -234,7 +236,8 @@ def sample_cached(model: PixelSNAIL, cond, key, temperature, batch: int):
         padded, cache = carry
         logits, cache = step(model, w, feats, cache, padded, p)
         code = jax.random.categorical(jax.random.fold_in(key, p), logits / temperature, axis=-1)
-        padded = lax.dynamic_update_slice(padded, code.astype(jnp.int32)[:, None, None], (0, p // c.width + half, p % c.width + half))
+        at = (0, p // c.width + half, p % c.width + half)
+        padded = lax.dynamic_update_slice(padded, code.astype(jnp.int32)[:, None, None], at)
         return padded, cache
 
     padded, _ = lax.fori_loop(0, c.height * c.width, body, (padded, init_cache(model, batch)))
