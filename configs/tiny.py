@@ -4,6 +4,7 @@ The TextureVAE stage takes about 12.5 minutes on the 2-core development CPU
 (1000 steps of 8 parts); see the README for what it reaches.
 """
 
+from tmnet_jax.models.pixelsnail import PixelSNAILConfig
 from tmnet_jax.models.texture_vae import TextureVAEConfig
 from tmnet_jax.train.config import OptimizerConfig, RunConfig, StageConfig
 
@@ -16,4 +17,13 @@ def get_config() -> RunConfig:
         texture_vae=TextureVAEConfig(hidden=(32, 64), top_downsamples=1, res_channels=32, res_blocks=2, n_codes=64, code_dim=32),
         texture_train=StageConfig(batch_size=8, steps=1000, log_every=10, checkpoint_every=250, keep_checkpoints=2),
         texture_optimizer=OptimizerConfig(learning_rate=1e-3, schedule="cosine", warmup_steps=50, clip_norm=1.0),
+        # grids, codebook and condition sizes come from the encoded maps (48 x 8 top, 96 x 16 bottom here)
+        prior_top=PixelSNAILConfig(channel=64, kernel_size=5, n_block=2, n_res_block=2, res_channel=64, attention=True,
+                                   n_head=4, dropout=0.1, cond_hidden=(128, 64, 32)),
+        prior_bottom=PixelSNAILConfig(channel=64, kernel_size=5, n_block=2, n_res_block=2, res_channel=64, attention=False,
+                                      dropout=0.1, cond_kind="top_map", top_height=48, top_width=8, height=96, width=16,
+                                      n_cond_res_block=2, cond_res_channel=64),
+        prior_top_train=StageConfig(batch_size=8, steps=600, log_every=10, checkpoint_every=200, keep_checkpoints=2),
+        prior_bottom_train=StageConfig(batch_size=8, steps=600, log_every=10, checkpoint_every=200, keep_checkpoints=2),
+        prior_optimizer=OptimizerConfig(learning_rate=1e-3, schedule="cosine", warmup_steps=50, clip_norm=1.0),
     )

@@ -281,6 +281,40 @@ def _cmd_train_texture_vae(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_pixelsnail(args: argparse.Namespace) -> int:
+    from tmnet_jax.train.mesh import initialize_distributed
+
+    initialize_distributed()
+    import jax
+
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.fileio import atomic_write_json
+    from tmnet_jax.train.mesh import data_mesh
+    from tmnet_jax.train.pixelsnail import evaluate_prior, load_prior, prior_sources, stage_name, train_prior
+
+    config = _run_config(args)
+    dataset = Dataset.open(args.data)
+    mesh = data_mesh(args.devices)
+    stage = stage_name(args.level, args.part)
+    summary = train_prior(config, dataset, args.workdir, args.level, args.part, encoded=args.encoded, mesh=mesh,
+                          progress=not args.quiet)
+    if jax.process_index() != 0:
+        return 0
+    if summary["trained_steps"] == 0:
+        print(f"{stage}: already trained to step {summary['steps']} in {Path(args.workdir) / stage}/")
+    else:
+        print(f"{stage}: trained steps {summary['resumed_from']}..{summary['checkpoint']} on {mesh.devices.size} devices "
+              f"in {summary['seconds']:.1f} s; loss {summary['final'].get('loss', float('nan')):.4f} nats/token")
+    _, train, test = prior_sources(args.workdir, dataset, args.level, args.part, args.encoded)
+    if args.eval and jax.process_count() == 1 and test is not None:
+        model, _, step = load_prior(args.workdir, args.level, args.part)
+        result = evaluate_prior(model, train, test) | {"checkpoint_step": step}
+        atomic_write_json(Path(args.workdir) / stage / "eval.json", result)
+        print(f"held-out NLL {result['nll_bits_per_token']:.3f} bits/token over {result['tokens']} tokens; unigram "
+              f"{result['unigram_bits_per_token']:.3f} ({result['reduction_vs_unigram']:.1%} lower)")
+    return 0
+
+
 def _cmd_eval_texture_vae(args: argparse.Namespace) -> int:
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.fileio import atomic_write_json
@@ -300,7 +334,7 @@ def _cmd_encode(args: argparse.Namespace) -> int:
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.train.encode import encode_dataset
 
-    index = encode_dataset(args.workdir, Dataset.open(args.data), args.out, progress=not args.quiet)
+    index = encode_dataset(args.workdir, Dataset.open(args.data), args.out, vgg16=args.vgg16, progress=not args.quiet)
     out = Path(args.out) if args.out else Path(args.workdir) / "encoded"
     print(f"index maps of {index['encoded'] + index['skipped']} shapes in {out}/ ({index['encoded']} encoded, "
           f"{index['skipped']} already there; checkpoint step {index['checkpoint_step']}; "
@@ -462,6 +496,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_train_texture_vae)
 
+    p = train_sub.add_parser("pixelsnail", help="train a PixelSNAIL prior on the encoded index maps", description=(
+        "Train one conditional PixelSNAIL prior on RUN/encoded (tmnet encode): --level top (conditioned on the part's "
+        "geometry, and for --part others also the seed part's texture features) or --level bottom (conditioned on "
+        "the part's top map). Writes RUN/pixelsnail_<level>_<part>/ like every stage, resumes, then reports held-out "
+        "negative log-likelihood in bits per token against a unigram baseline (eval.json)."))
+    p.add_argument("--level", required=True, choices=("top", "bottom"), help="which index map")
+    p.add_argument("--part", required=True, choices=("seed", "others"), help="the seed part or the other parts")
+    p.add_argument("--config", required=True, help="run config file, e.g. configs/tiny.py")
+    p.add_argument("--data", required=True, help="prepared data set folder")
+    p.add_argument("--workdir", required=True, help="run folder (RUN) with RUN/encoded")
+    p.add_argument("--encoded", help="encoded maps folder (default RUN/encoded)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field, e.g. prior_top_train.steps=50")
+    p.add_argument("--devices", type=int, help="use only the first N devices (default: all)")
+    p.add_argument("--no-eval", dest="eval", action="store_false", help="skip the held-out evaluation")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_train_pixelsnail)
+
     p = sub.add_parser("encode", help="index maps of every part with a trained TextureVAE", description=(
         "Encode every shape of the data set with RUN/texture_vae's newest checkpoint: writes RUN/encoded/<shape>.npz "
         "(top and bottom index maps of each part's six patches stacked vertically, pooled texture features) and "
@@ -469,6 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workdir", required=True, help="run folder with a trained texture_vae stage")
     p.add_argument("--data", required=True, help="prepared data set folder")
     p.add_argument("--out", help="output folder (default RUN/encoded)")
+    p.add_argument("--vgg16", metavar="WEIGHTS.npz", help=(
+        "texture features from a local VGG16 weights file (torchvision's state_dict saved as .npz; see "
+        "tmnet_jax/models/vgg16.py) instead of the pooled TextureVAE features"))
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_encode)
 

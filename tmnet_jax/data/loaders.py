@@ -215,3 +215,58 @@ def to_global(batch: dict[str, np.ndarray], sharding) -> dict[str, Any]:
     import jax
 
     return {k: jax.make_array_from_process_local_data(sharding, np.asarray(v)) for k, v in batch.items()}
+
+
+PRIOR_LEVELS = ("top", "bottom")
+PRIOR_PARTS = ("seed", "others")
+
+
+class PriorSource:
+    """Examples of one PixelSNAIL prior: `tmnet encode` index maps plus their conditions.
+
+    level "top": {"codes": (6 Ht, Wt) int32, "cond": (C,) float32}, the condition of
+    `tmnet_jax.data.conditions.prior_condition` (seed: geometry; others: geometry and
+    the seed part's texture features). level "bottom": {"codes": (6 Hb, Wb) int32,
+    "cond": (6 Ht, Wt) int32}, conditioned on the part's top map.
+    part "seed" takes the category's first part, "others" every other present part
+    of shapes whose seed part is present. shapes: the split to read (encoded names).
+    """
+
+    def __init__(self, encoded: str | Path, dataset: Dataset, shapes: list[str], level: str, part: str):
+        from tmnet_jax.data.conditions import geometry_descriptor, prior_condition
+
+        if level not in PRIOR_LEVELS or part not in PRIOR_PARTS:
+            raise DatasetError(f"prior level must be one of {PRIOR_LEVELS} and part one of {PRIOR_PARTS}, got {level!r}, {part!r}")
+        self._descriptor, self._condition = geometry_descriptor, prior_condition
+        self.root, self.dataset, self.level, self.part = Path(encoded), dataset, level, part
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: no encoded index maps (run `tmnet encode`)")
+        self.items: list[tuple[str, int]] = []
+        for name in shapes:
+            path = self.root / f"{name}.npz"
+            if not path.exists():
+                raise DatasetError(f"{path}: missing; run `tmnet encode` again for this data set")
+            with np.load(path, allow_pickle=False) as data:
+                part_ids = [int(p) for p in data["parts"]]
+            if 0 not in part_ids:
+                continue  # no seed part: nothing to condition the others on
+            self.items += [(name, k) for k, p in enumerate(part_ids) if (p == 0) == (part == "seed")]
+        if not self.items:
+            raise DatasetError(f"{self.root}: no {part} parts among {len(shapes)} shapes")
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        name, k = self.items[index]
+        with np.load(self.root / f"{name}.npz", allow_pickle=False) as data:
+            part_ids = data["parts"].astype(np.int64)
+            if self.level == "bottom":
+                return {"codes": data["bottom"][k].astype(np.int32), "cond": data["top"][k].astype(np.int32)}
+            codes = data["top"][k].astype(np.int32)
+            seed_texture = data["texture_features"][int(np.flatnonzero(part_ids == 0)[0])] if self.part == "others" else None
+        geometry = self.dataset.geometry(name)
+        part = int(part_ids[k])
+        features = self.dataset.normalizer.normalize(geometry["features"][part])
+        cond = self._condition(self._descriptor(features, geometry["structure"][part]), seed_texture)
+        return {"codes": codes, "cond": cond.astype(np.float32)}

@@ -240,7 +240,7 @@ class GatedResBlock(nnx.Module):
         self.aux_conv = WNConv(aux_ch, ch, (1, 1), rngs) if aux_ch else None
         self.conv2 = WNConv(ch, 2 * in_ch, (kernel, kernel), rngs, causal=mask)
         self.cond_conv = WNConv(cond_ch, 2 * in_ch, (1, 1), rngs, bias=False) if cond_ch else None
-        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+        self.dropout = nnx.Dropout(dropout)
 
     def padding(self):
         k = self.kernel_size
@@ -249,13 +249,13 @@ class GatedResBlock(nnx.Module):
     def _conv(self, conv: WNConv, x):
         return conv.point(x) if self.kernel_size == 1 else conv(x, self.padding())
 
-    def __call__(self, x, aux=None, cond=None, deterministic: bool = True):
+    def __call__(self, x, aux=None, cond=None, deterministic: bool = True, rngs: nnx.Rngs | None = None):
         """x (B, H, W, in); aux (B, H, W, aux_ch); cond (B, H, W, cond_ch) or (B, 1, 1, cond_ch)."""
         e = jax.nn.elu(x)
         h = self._conv(self.conv1, e)
         if aux is not None:
             h = h + self.aux_conv.point(jax.nn.elu(aux))
-        h = self.dropout(jax.nn.elu(h), deterministic=deterministic)
+        h = self.dropout(jax.nn.elu(h), deterministic=deterministic, rngs=rngs)
         h = self._conv(self.conv2, h)
         if cond is not None:
             h = h + self.cond_conv.point(cond)
@@ -296,9 +296,9 @@ class CausalAttention(nnx.Module):
         self.key = WNConv(key_ch, channel, (1, 1), rngs)
         self.value = WNConv(key_ch, channel, (1, 1), rngs)
         self.n_head = n_head
-        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+        self.dropout = nnx.Dropout(dropout)
 
-    def __call__(self, query, key, deterministic: bool = True):
+    def __call__(self, query, key, deterministic: bool = True, rngs: nnx.Rngs | None = None):
         """query (B, H, W, Cq), key (B, H, W, Ck) -> (B, H, W, channel)."""
         b, h, w, _ = key.shape
         n = h * w
@@ -312,7 +312,7 @@ class CausalAttention(nnx.Module):
         scores = jnp.einsum("bqhd,bkhd->bhqk", q, k) / math.sqrt(q.shape[-1])
         mask = causal_attention_mask(n)
         attn = jax.nn.softmax(jnp.where(mask, scores, -1e9), axis=-1) * (jnp.arange(n) > 0)[:, None]
-        attn = self.dropout(attn, deterministic=deterministic)
+        attn = self.dropout(attn, deterministic=deterministic, rngs=rngs)
         return jnp.einsum("bhqk,bkhd->bqhd", attn, v).reshape(b, h, w, -1)
 
 
@@ -340,18 +340,18 @@ class PixelBlock(nnx.Module):
         else:
             self.out = WNConv(ch + 2, ch, (1, 1), rngs)
 
-    def __call__(self, x, bg, cond=None, deterministic: bool = True):
+    def __call__(self, x, bg, cond=None, deterministic: bool = True, rngs: nnx.Rngs | None = None):
         """x (B, H, W, channel), bg (B, H, W, 2), cond features or None -> (B, H, W, channel)."""
         out = x
         for block in self.res:
-            out = block(out, cond=cond, deterministic=deterministic)
+            out = block(out, cond=cond, deterministic=deterministic, rngs=rngs)
         if not self.attention:
             return self.out.point(jnp.concatenate([out, bg], -1))
         x_key = jax.nn.elu(x) if self.elu_key_input else x
-        key = self.key_res(jnp.concatenate([x_key, out, bg], -1), deterministic=deterministic)
-        query = self.query_res(jnp.concatenate([out, bg], -1), deterministic=deterministic)
-        attn = self.attn(query, key, deterministic=deterministic)
-        return self.out_res(out, aux=attn, deterministic=deterministic)
+        key = self.key_res(jnp.concatenate([x_key, out, bg], -1), deterministic=deterministic, rngs=rngs)
+        query = self.query_res(jnp.concatenate([out, bg], -1), deterministic=deterministic, rngs=rngs)
+        attn = self.attn(query, key, deterministic=deterministic, rngs=rngs)
+        return self.out_res(out, aux=attn, deterministic=deterministic, rngs=rngs)
 
 
 class CondResNet(nnx.Module):
@@ -367,11 +367,11 @@ class CondResNet(nnx.Module):
             for _ in range(c.n_cond_res_block)
         ])
 
-    def __call__(self, x, deterministic: bool = True):
+    def __call__(self, x, deterministic: bool = True, rngs: nnx.Rngs | None = None):
         k = self.kernel_size
         x = self.conv(x, ((k // 2, k // 2), (k // 2, k // 2)))
         for block in self.res:
-            x = block(x, deterministic=deterministic)
+            x = block(x, deterministic=deterministic, rngs=rngs)
         return x
 
 
@@ -430,7 +430,7 @@ class PixelSNAIL(nnx.Module):
         if c.cond_kind == "top_map" and not jnp.issubdtype(jnp.asarray(cond).dtype, jnp.integer):
             raise ShapeError(f"the top index map must be integer, got dtype {jnp.asarray(cond).dtype}")
 
-    def cond_features(self, cond, deterministic: bool = True):
+    def cond_features(self, cond, deterministic: bool = True, rngs: nnx.Rngs | None = None):
         """Conditioning features the residual blocks see: None, (B, 1, 1, C) for a vector,
         (B, Ht, Wt, C) at the top map's resolution for a top map (upsample with `upsample`)."""
         c = self.config
@@ -438,7 +438,7 @@ class PixelSNAIL(nnx.Module):
             return None
         if c.cond_kind == "vector":
             return self.cond_mlp(jnp.asarray(cond, jnp.float32))[:, None, None, :]
-        return self.cond_net(jax.nn.one_hot(cond, c.n_codes), deterministic=deterministic)
+        return self.cond_net(jax.nn.one_hot(cond, c.n_codes), deterministic=deterministic, rngs=rngs)
 
     @staticmethod
     def upsample(features):
@@ -454,8 +454,11 @@ class PixelSNAIL(nnx.Module):
         v = jnp.pad(v, ((0, 0), (0, 0), (1, 0), (0, 0)))[:, :, :-1]  # shift right
         return h + v
 
-    def __call__(self, codes, cond=None, deterministic: bool = True):
-        """codes (B, H, W) int, cond None | (B, cond_dim) | (B, Ht, Wt) int -> logits (B, H, W, n_codes)."""
+    def __call__(self, codes, cond=None, deterministic: bool = True, rngs: nnx.Rngs | None = None):
+        """codes (B, H, W) int, cond None | (B, cond_dim) | (B, Ht, Wt) int -> logits (B, H, W, n_codes).
+
+        Training (deterministic=False) needs `rngs` with a `dropout` stream: the
+        modules hold no random state, so the train state stays plain arrays."""
         c = self.config
         shape = tuple(jnp.shape(codes))
         if len(shape) != 3 or shape[1:] != (c.height, c.width):
@@ -463,13 +466,13 @@ class PixelSNAIL(nnx.Module):
         if not jnp.issubdtype(jnp.asarray(codes).dtype, jnp.integer):
             raise ShapeError(f"codes must be integer, got dtype {jnp.asarray(codes).dtype}")
         self.check_cond(cond, batch=shape[0])
-        feats = self.cond_features(cond, deterministic)
+        feats = self.cond_features(cond, deterministic, rngs)
         if c.cond_kind == "top_map":
             feats = self.upsample(feats)
         out = self.input_layer(jax.nn.one_hot(codes, c.n_codes))
         bg = jnp.broadcast_to(background(c.height, c.width), (shape[0], c.height, c.width, 2))
         for block in self.blocks:
-            out = block(out, bg, feats, deterministic=deterministic)
+            out = block(out, bg, feats, deterministic=deterministic, rngs=rngs)
         for block in self.out_res:
-            out = block(out, deterministic=deterministic)
+            out = block(out, deterministic=deterministic, rngs=rngs)
         return self.out.point(jax.nn.elu(out))

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.models.pixelsnail import PixelSNAILConfig, preset_config
 from tmnet_jax.models.texture_vae import TextureVAEConfig
 
 
@@ -70,6 +71,11 @@ class RunConfig:
     l: atlas patch size in texels (must match the data set).
     texture_vae: the TextureVAE's sizes and losses; texture_train and
     texture_optimizer: its stage.
+    prior_top, prior_bottom: the PixelSNAIL priors' sizes. Their grid (height,
+        width, top_height, top_width), n_codes, cond_kind and cond_dim are set
+        from the encoded maps when a prior stage starts (RUN/<stage>/config.json
+        holds the resolved values). prior_top_train, prior_bottom_train,
+        prior_optimizer: their stages (one per level and part group).
     """
 
     name: str = "run"
@@ -78,11 +84,17 @@ class RunConfig:
     texture_vae: TextureVAEConfig = field(default_factory=TextureVAEConfig)
     texture_train: StageConfig = field(default_factory=StageConfig)
     texture_optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    prior_top: PixelSNAILConfig = field(default_factory=lambda: preset_config("tmnet-top"))
+    prior_bottom: PixelSNAILConfig = field(default_factory=lambda: preset_config("tmnet-bottom"))
+    prior_top_train: StageConfig = field(default_factory=StageConfig)
+    prior_bottom_train: StageConfig = field(default_factory=StageConfig)
+    prior_optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
 
 
 def paper_config(category: str, channels: int = 4) -> RunConfig:
     """The paper's sizes for a category (DESIGN.md 5): 256 px patches -> 32 x 32 bottom and
-    16 x 16 top maps, 256 codes x 64 dims; TextureVAE batch 120 for 400k iterations."""
+    16 x 16 top maps, 256 codes x 64 dims; TextureVAE batch 120 for 400k iterations; PixelSNAIL
+    top 200k and bottom 300k iterations at batch 6."""
     return RunConfig(
         name=category,
         category=category,
@@ -90,6 +102,9 @@ def paper_config(category: str, channels: int = 4) -> RunConfig:
         texture_vae=TextureVAEConfig(channels=channels),
         texture_train=StageConfig(batch_size=120, steps=400_000, log_every=100, checkpoint_every=5000, keep_checkpoints=3),
         texture_optimizer=OptimizerConfig(learning_rate=3e-4),
+        prior_top_train=StageConfig(batch_size=6, steps=200_000, log_every=100, checkpoint_every=5000),
+        prior_bottom_train=StageConfig(batch_size=6, steps=300_000, log_every=100, checkpoint_every=5000),
+        prior_optimizer=OptimizerConfig(learning_rate=3e-4),
     )
 
 

@@ -33,7 +33,7 @@ from tmnet_jax.train.config import ConfigError, OptimizerConfig, RunConfig, Stag
 from tmnet_jax.train.mesh import batch_sharding, check_batch_size, data_mesh, replicated
 from tmnet_jax.train.metrics import MetricsWriter
 from tmnet_jax.train.optim import learning_rate_schedule, make_optimizer
-from tmnet_jax.train.state import TrainState, abstract_like, create_train_state
+from tmnet_jax.train.state import TrainState, abstract_like, create_train_state, model_of, split_model
 
 StepFn = Callable[[TrainState, dict[str, jax.Array]], tuple[TrainState, dict[str, jax.Array]]]
 
@@ -172,6 +172,28 @@ def run_stage(stage: Stage, config: RunConfig, source: Source, workdir: str | Pa
             writer.close()
     summary.update(trained_steps=step - start, seconds=time.perf_counter() - t0, checkpoint=step)
     return summary
+
+
+def load_stage_model(workdir: str | Path, stage: str, build: Callable[[RunConfig], nnx.Module], step: int | None = None,
+                     hint: str = "train this stage first") -> tuple[nnx.Module, RunConfig, int]:
+    """(model, run config, checkpoint step) of RUN/<stage>: the resolved config.json, a model built
+    abstractly by `build(config)` and the checkpoint's `model` item only (no optimizer state),
+    on the first local device; works in a fresh process."""
+    from tmnet_jax.train.config import from_dict
+
+    stage_dir = Path(workdir) / stage
+    config_path = stage_dir / "config.json"
+    if not config_path.exists():
+        raise ConfigError(f"{config_path}: missing; {hint}")
+    config = from_dict(json.loads(config_path.read_text()))
+    graphdef, params, extra = split_model(nnx.eval_shape(lambda: build(config)))
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    checkpoints = Checkpoints(stage_dir / "checkpoints", read_only=True)
+    try:
+        params, extra, step = checkpoints.restore_model(abstract_like(params, device), abstract_like(extra, device), step)
+    finally:
+        checkpoints.close()
+    return model_of(graphdef, params, extra), config, step
 
 
 def _last_logged(stage_dir: Path) -> dict[str, float]:

@@ -33,11 +33,11 @@ from tmnet_jax.models.texture_vae import (
     perplexity,
     texture_losses,
 )
-from tmnet_jax.train.checkpoints import Checkpoints
-from tmnet_jax.train.config import ConfigError, RunConfig, from_dict
-from tmnet_jax.train.loop import Stage, run_stage
+from tmnet_jax.train.config import ConfigError, RunConfig
+from tmnet_jax.train.loop import Stage, load_stage_model, run_stage
 from tmnet_jax.train.mesh import DATA_AXIS
-from tmnet_jax.train.state import TrainState, abstract_like, model_of, split_model
+from tmnet_jax.train.state import TrainState, model_of, split_model
+from tmnet_jax.train.steps import device_mean_gradient, optimizer_update
 
 STAGE = "texture_vae"
 
@@ -54,13 +54,10 @@ def make_texture_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, 
             return losses["loss"], (losses, stats)
 
         grads, (losses, stats) = jax.grad(loss_fn, has_aux=True)(state.params)
-        # The params are replicated (unvarying over `data`), so shard_map's autodiff already
-        # sums their gradient over devices: divide by the device count for the batch mean.
-        grads = jax.tree.map(lambda g: g / jax.lax.psum(1, DATA_AXIS), grads)
+        grads = device_mean_gradient(grads)
         losses = jax.lax.pmean(losses, DATA_AXIS)
         stats = tuple(LevelStats(jax.lax.psum(s.counts, DATA_AXIS), jax.lax.psum(s.sums, DATA_AXIS), s.z) for s in stats)
-        updates, opt_state = tx.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
+        params, opt_state = optimizer_update(tx, state.params, state.opt_state, grads)
         key, rng = state.next_key()
         model = model_of(graphdef, params, state.extra)
         apply_codebook_updates(model, stats, key, axis_name=DATA_AXIS)
@@ -103,22 +100,8 @@ def train_texture_vae(config: RunConfig, dataset: Dataset, workdir: str | Path, 
 def load_texture_vae(workdir: str | Path, step: int | None = None) -> tuple[TextureVAE, RunConfig, int]:
     """(model, run config, checkpoint step) from RUN/texture_vae/ (config.json and the newest
     or given checkpoint), without the optimizer state; works in a fresh process."""
-    import json
-
-    stage_dir = Path(workdir) / STAGE
-    config_path = stage_dir / "config.json"
-    if not config_path.exists():
-        raise ConfigError(f"{config_path}: missing; train the TextureVAE first (tmnet train texture-vae)")
-    config = from_dict(json.loads(config_path.read_text()))
-    abstract = nnx.eval_shape(lambda: TextureVAE(config.texture_vae, nnx.Rngs(0)))
-    graphdef, params, extra = split_model(abstract)
-    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-    checkpoints = Checkpoints(stage_dir / "checkpoints", read_only=True)
-    try:
-        params, extra, step = checkpoints.restore_model(abstract_like(params, device), abstract_like(extra, device), step)
-    finally:
-        checkpoints.close()
-    return model_of(graphdef, params, extra), config, step
+    return load_stage_model(workdir, STAGE, lambda config: TextureVAE(config.texture_vae, nnx.Rngs(0)), step,
+                            hint="train the TextureVAE first (tmnet train texture-vae)")
 
 
 @partial(jax.jit, static_argnums=0)

@@ -1,0 +1,106 @@
+"""PixelSNAIL prior stages on encoded maps: condition order, training, held-out NLL, restore."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tmnet_jax.data.conditions import geometry_descriptor, prior_condition
+from tmnet_jax.data.loaders import PriorSource
+from tmnet_jax.errors import TmnetError
+from tmnet_jax.models.pixelsnail import PixelSNAILConfig
+from tmnet_jax.models.texture_vae import TextureVAEConfig, texture_features
+from tmnet_jax.sampling import sample
+from tmnet_jax.train.config import OptimizerConfig, RunConfig, StageConfig
+from tmnet_jax.train.encode import encode_dataset
+from tmnet_jax.train.metrics import read_metrics
+from tmnet_jax.train.mesh import data_mesh
+from tmnet_jax.train.pixelsnail import evaluate_prior, load_prior, prior_sources, train_prior
+from tmnet_jax.train.texture_vae import load_texture_vae, train_texture_vae
+
+
+def micro_run(steps: int = 4) -> RunConfig:
+    small = dict(channel=8, kernel_size=3, n_block=1, n_res_block=1, res_channel=8, n_head=2, dropout=0.1)
+    return RunConfig(
+        name="micro", category="table", l=32,
+        texture_vae=TextureVAEConfig(hidden=(8, 16), res_channels=8, res_blocks=1, n_codes=16, code_dim=8),
+        texture_train=StageConfig(batch_size=4, steps=2, checkpoint_every=2),
+        prior_top=PixelSNAILConfig(attention=True, cond_hidden=(16, 8), **small),
+        prior_bottom=PixelSNAILConfig(attention=False, cond_kind="top_map", height=16, width=8, top_height=8, top_width=4,
+                                      n_cond_res_block=1, cond_res_channel=8, **small),
+        prior_top_train=StageConfig(batch_size=4, steps=steps, log_every=1, checkpoint_every=2),
+        prior_bottom_train=StageConfig(batch_size=4, steps=steps, log_every=1, checkpoint_every=2),
+        prior_optimizer=OptimizerConfig(learning_rate=1e-3),
+    )
+
+
+@pytest.fixture(scope="module")
+def encoded_run(prepared_tables, tmp_path_factory):
+    run = tmp_path_factory.mktemp("prior_run")
+    train_texture_vae(micro_run(), prepared_tables, run, progress=False)
+    encode_dataset(run, prepared_tables, progress=False)
+    return run
+
+
+def test_condition_order_is_geometry_then_seed_texture_as_at_sampling(prepared_tables, encoded_run):
+    """The training condition of a non-seed part equals what generation computes from scratch:
+    [geometry descriptor, texture features of the seed part's patches encoded by the TextureVAE]."""
+    import jax.numpy as jnp
+
+    from tmnet_jax.geometry.box import atlas_to_patches
+
+    source = PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "top", "others")
+    shape, k = source.items[0]
+    example = source[0]
+    model, _, _ = load_texture_vae(encoded_run)
+    seed = atlas_to_patches(prepared_tables.atlas(shape, prepared_tables.parts[0])).astype(np.float32) / 127.5 - 1.0
+    seed_texture = np.asarray(texture_features(model.encode(jnp.asarray(seed))))[0]
+    with np.load(encoded_run / "encoded" / f"{shape}.npz") as data:
+        part = int(data["parts"][k])
+    g = prepared_tables.geometry(shape)
+    geometry = geometry_descriptor(prepared_tables.normalizer.normalize(g["features"][part]), g["structure"][part])
+    expected = prior_condition(geometry, seed_texture)
+    np.testing.assert_allclose(example["cond"], expected, rtol=1e-5, atol=1e-5)
+    assert example["cond"][: geometry.size].tolist() == pytest.approx(geometry.tolist(), abs=1e-6)  # geometry first
+    seed_example = PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "top", "seed")[0]
+    assert seed_example["cond"].shape == geometry.shape  # the seed part: geometry only
+    bottom = PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "bottom", "others")[0]
+    assert bottom["cond"].dtype == np.int32 and bottom["cond"].shape == (bottom["codes"].shape[0] // 2, bottom["codes"].shape[1] // 2)
+
+
+@pytest.mark.parametrize("level", ["top", "bottom"])
+def test_prior_trains_evaluates_restores_and_samples(prepared_tables, encoded_run, level):
+    summary = train_prior(micro_run(), prepared_tables, encoded_run, level, "others", mesh=data_mesh(2), progress=False)
+    assert summary["trained_steps"] == 4
+    stage = encoded_run / f"pixelsnail_{level}_others"
+    records = read_metrics(stage / "metrics.jsonl")
+    assert [r["step"] for r in records] == [1, 2, 3, 4] and all(np.isfinite(r["bits_per_token"]) for r in records)
+    model, config, step = load_prior(encoded_run, level, "others")
+    assert step == 4 and model.config.height == (48 if level == "bottom" else 24)
+    _, train, test = prior_sources(encoded_run, prepared_tables, level, "others")
+    result = evaluate_prior(model, train, test)
+    assert 0 < result["nll_bits_per_token"] < 20 and result["unigram_bits_per_token"] <= np.log2(16) + 1e-6
+    cond = test[0]["cond"]
+    maps = sample(model, cond, __import__("jax").random.key(0), batch=2)
+    assert maps.shape == (2, model.config.height, model.config.width) and int(maps.max()) < 16
+    again = train_prior(micro_run(), prepared_tables, encoded_run, level, "others", progress=False)
+    assert again["trained_steps"] == 0
+
+
+def test_prior_without_encoded_maps_is_a_clear_error(prepared_tables, tmp_path):
+    with pytest.raises(TmnetError, match="run `tmnet encode"):
+        train_prior(micro_run(), prepared_tables, tmp_path, "top", "seed", progress=False)
+
+
+def test_encode_with_local_vgg16_weights_writes_its_logits(prepared_tables, encoded_run, tmp_path):
+    """`--vgg16 FILE`: texture features are 6 x classes VGG16 logits (a narrow random-weights file here)."""
+    from tmnet_jax.models import vgg16 as V
+
+    narrow = V.VGG16Config(widths=((4,), (4,), (8,), (8,), (8,)), hidden=16, classes=10)
+    rng = np.random.default_rng(0)
+    path = tmp_path / "vgg.npz"
+    np.savez(path, **{k: rng.normal(0, 0.1, s).astype(np.float32) for k, s in V.torchvision_keys(narrow).items()})
+    index = encode_dataset(encoded_run, prepared_tables, tmp_path / "enc", vgg16=path, vgg16_config=narrow, progress=False)
+    assert index["texture_features"] == "vgg16" and index["feature_dim"] == 60
+    with np.load(tmp_path / "enc" / f"{prepared_tables.shapes[0]}.npz") as data:
+        assert data["texture_features"].shape == (len(data["parts"]), 60)
