@@ -125,32 +125,49 @@ def test_checkpoint_from_four_devices_restores_on_one_and_for_inference(prepared
     assert resumed["resumed_from"] == 3 and resumed["trained_steps"] == 3
 
 
-class _PoisonAfter:
-    """A source whose examples turn to NaN after `clean` reads (a corrupted file mid-run)."""
+class _Poisoned:
+    """A source whose example `bad` is all NaN (a corrupted file); the others are intact."""
 
-    def __init__(self, source, clean: int):
-        self.source, self.clean, self.reads = source, clean, 0
+    def __init__(self, source, bad: int | None = None, with_index: bool = False):
+        self.source, self.bad, self.with_index = source, bad, with_index
 
     def __len__(self):
         return len(self.source)
 
     def __getitem__(self, index):
-        self.reads += 1
-        example = self.source[index]
-        if self.reads > self.clean:
-            example = dict(example, patches=np.full_like(example["patches"], np.nan))
+        example = dict(self.source[index])
+        if index == self.bad:
+            example["patches"] = np.full_like(example["patches"], np.nan)
+        if self.with_index:
+            example["index"] = np.int32(index)
         return example
+
+
+def _first_new_example(source, after_step: int, batch_size: int = 4, seed: int = 0) -> tuple[int, int]:
+    """(example index, step) of the first example the seeded loader shows for the first time after `after_step`."""
+    from tmnet_jax.data.loaders import Loader, LoaderConfig
+
+    loader = Loader(_Poisoned(source, with_index=True), LoaderConfig(batch_size=batch_size, seed=seed), 0, 1)
+    seen: set[int] = set()
+    for step in range(1, 1000):
+        indices = next(loader)["index"].tolist()
+        fresh = [i for i in indices if i not in seen]
+        if step > after_step and fresh:
+            return fresh[0], step
+        seen.update(indices)
+    raise AssertionError("no fresh example")
 
 
 def test_nan_stops_training_and_keeps_last_good_checkpoint(prepared_tables, tmp_path):
     config = micro_config(steps=30, checkpoint_every=2)
-    source = _PoisonAfter(TexturePatchSource(prepared_tables, "train"), clean=40)
-    with pytest.raises(TrainingDiverged, match=r"non-finite loss .* at step (\d+).*last good checkpoint \(step (\d+)\)") as info:
-        run_stage(texture_stage(config), config, source, tmp_path, mesh=data_mesh(1), progress=False)
+    clean = TexturePatchSource(prepared_tables, "train")
+    bad_index, bad_step = _first_new_example(clean, after_step=4)
+    with pytest.raises(TrainingDiverged, match=rf"non-finite loss .* at step {bad_step};.*last good checkpoint \(step (\d+)\)") as info:
+        run_stage(texture_stage(config), config, _Poisoned(clean, bad_index), tmp_path, mesh=data_mesh(1), progress=False)
     import re
 
-    bad_step, kept = map(int, re.search(r"at step (\d+).*step (\d+)\)", str(info.value)).groups())
-    assert 2 <= kept < bad_step <= 12
+    kept = int(re.search(r"checkpoint \(step (\d+)\)", str(info.value)).group(1))
+    assert kept == (bad_step - 1) // 2 * 2  # the newest checkpoint before the bad batch
     model, _, step = load_texture_vae(tmp_path)
     assert step == kept
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(jax.tree.map(jnp.asarray, _state_arrays(model))))
