@@ -344,6 +344,17 @@ def _cmd_encode(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_train_flags(p: argparse.ArgumentParser, example_override: str) -> None:
+    p.add_argument("--config", required=True, help="run config file, e.g. configs/tiny.py")
+    p.add_argument("--data", required=True, help="prepared data set folder (tmnet data prepare)")
+    p.add_argument("--workdir", required=True, help="run folder (RUN)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help=f"override a config field, e.g. {example_override} (repeatable)")
+    p.add_argument("--devices", type=int, help="use only the first N devices (default: all)")
+    p.add_argument("--no-eval", dest="eval", action="store_false", help="skip the held-out evaluation")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
 def _add_registration_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--oriented", action="store_true", help="start from an oriented instead of an axis-aligned box")
     p.add_argument("--iterations", type=int, default=40, help="registration iterations (default 40)")
@@ -487,13 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(or --devices N). Writes RUN/texture_vae/{config.json, metrics.jsonl, tensorboard/, checkpoints/}; "
         "running the same command again resumes from the newest checkpoint. Then evaluates the test split "
         "(RUN/texture_vae/eval.json). Multi-host: see launch/README.md."))
-    p.add_argument("--config", required=True, help="run config file, e.g. configs/tiny.py")
-    p.add_argument("--data", required=True, help="prepared data set folder (tmnet data prepare)")
-    p.add_argument("--workdir", required=True, help="run folder (RUN)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field, e.g. texture_train.steps=50 (repeatable)")
-    p.add_argument("--devices", type=int, help="use only the first N devices (default: all)")
-    p.add_argument("--no-eval", dest="eval", action="store_false", help="skip the held-out evaluation")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_train_flags(p, "texture_train.steps=50")
     p.set_defaults(func=_cmd_train_texture_vae)
 
     p = train_sub.add_parser("pixelsnail", help="train a PixelSNAIL prior on the encoded index maps", description=(
@@ -503,14 +508,8 @@ def build_parser() -> argparse.ArgumentParser:
         "negative log-likelihood in bits per token against a unigram baseline (eval.json)."))
     p.add_argument("--level", required=True, choices=("top", "bottom"), help="which index map")
     p.add_argument("--part", required=True, choices=("seed", "others"), help="the seed part or the other parts")
-    p.add_argument("--config", required=True, help="run config file, e.g. configs/tiny.py")
-    p.add_argument("--data", required=True, help="prepared data set folder")
-    p.add_argument("--workdir", required=True, help="run folder (RUN) with RUN/encoded")
     p.add_argument("--encoded", help="encoded maps folder (default RUN/encoded)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field, e.g. prior_top_train.steps=50")
-    p.add_argument("--devices", type=int, help="use only the first N devices (default: all)")
-    p.add_argument("--no-eval", dest="eval", action="store_false", help="skip the held-out evaluation")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_train_flags(p, "prior_top_train.steps=50")
     p.set_defaults(func=_cmd_train_pixelsnail)
 
     p = sub.add_parser("encode", help="index maps of every part with a trained TextureVAE", description=(
