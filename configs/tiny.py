@@ -23,7 +23,7 @@ def get_config() -> RunConfig:
         prior_bottom=PixelSNAILConfig(channel=64, kernel_size=5, n_block=2, n_res_block=2, res_channel=64, attention=False,
                                       dropout=0.1, cond_kind="top_map", top_height=48, top_width=8, height=96, width=16,
                                       n_cond_res_block=2, cond_res_channel=64),
-        prior_top_train=StageConfig(batch_size=8, steps=600, log_every=10, checkpoint_every=200, keep_checkpoints=2),
-        prior_bottom_train=StageConfig(batch_size=8, steps=600, log_every=10, checkpoint_every=200, keep_checkpoints=2),
+        prior_top_train=StageConfig(batch_size=8, steps=300, log_every=10, checkpoint_every=200, keep_checkpoints=2),
+        prior_bottom_train=StageConfig(batch_size=8, steps=300, log_every=10, checkpoint_every=200, keep_checkpoints=2),
         prior_optimizer=OptimizerConfig(learning_rate=1e-3, schedule="cosine", warmup_steps=50, clip_norm=1.0),
     )
