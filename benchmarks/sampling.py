@@ -1,9 +1,13 @@
 """PixelSNAIL sampling speed: the cached sampler against the naive (reference) one; prints JSON.
 
-    python benchmarks/sampling.py [--presets tiny tmnet-top ...] [--batches 1 8] [--naive-positions 4]
+    python benchmarks/sampling.py [--presets tiny tmnet-top ...] [--batches 1 8] [--full] [--repeats 2]
+
+    # the sampler's targets (DESIGN.md 6): rosinality's top prior at full size
+    python benchmarks/sampling.py --presets rosinality-top --batches 1 64 --full --repeats 1
 
 For each preset and batch size: the cached sampler's wall time for whole samples
-(`tmnet_jax.sampling.sample(method="cached")`, after a compile-and-warm-up call),
+(`tmnet_jax.sampling.sample(method="cached")`, after a compile-and-warm-up call; the
+median of --repeats calls) and its tokens (positions x batch) per second,
 and the naive sampler's cost. The naive sampler runs the full network once per
 position, so its time is measured as the median of full forward passes times the
 number of positions (running it whole at realistic sizes takes hours on a CPU);
@@ -81,8 +85,10 @@ def measure(preset: str, batch: int, full: bool, repeats: int) -> dict:
         "parameters": param_count(model), "parameter_bytes_f32": 4 * param_count(model),
         "cached_sample_seconds": cached, "cached_first_call_seconds_incl_compile": cached_first,
         "cached_seconds_per_position": cached / n,
+        "cached_tokens_per_second": batch * n / cached,
         "forward_pass_seconds": forward, "naive_sample_seconds_estimated": forward * n,
         "speedup_estimated": forward * n / cached,
+        "naive_tokens_per_second_estimated": batch * n / (forward * n),
     }
     if preset == "tiny":
         jax.block_until_ready(sample(model, cond, key, method="naive", batch=batch))

@@ -102,6 +102,20 @@ def test_cached_logits_equal_full_forward_realistic_grids():
     _check_teacher_forcing(bottom, batch=1)
 
 
+def test_row_precompute_path_kernel5_several_blocks():
+    # rosinality's top prior shape (kernel 5: k - 1 = 4 rows above, unconditioned, attention)
+    # on an 8 x 8 grid with narrow layers: the per-row rows-above matmuls, the skipped rows
+    # above the map (rows 0..3), several residual blocks per PixelBlock, and the rows shifted
+    # into the rows-above buffers at every row end; teacher forcing and naive == cached.
+    model = from_preset("rosinality-top", height=8, width=8, n_codes=16, channel=16, res_channel=8,
+                        n_block=2, n_res_block=2, n_head=2)
+    _check_teacher_forcing(model, batch=2)
+    key = jax.random.key(11)
+    naive = sample(model, None, key, method="naive", temperature=0.5, batch=2)
+    cached = sample(model, None, key, method="cached", temperature=0.5, batch=2)
+    np.testing.assert_array_equal(np.asarray(naive), np.asarray(cached))
+
+
 @pytest.mark.parametrize("kind", list(TINY))
 def test_naive_and_cached_samples_are_identical(tiny, kind):
     model = tiny[kind]

@@ -10,28 +10,39 @@ over the N = H * W raster positions, batched over samples:
 - "cached" (`cached.py`, Ramachandran et al. 2017, "Fast Generation for
   Convolutional Autoregressive Models"): every activation at position p depends only
   on codes at positions < p (rows above, and the same row to the left), so each step
-  computes every layer at position p only, from caches of earlier positions:
+  computes every layer at position p only, from caches of earlier positions. The loop
+  is nested: a fori_loop over rows around a fori_loop over columns.
 
   * before the loop: the weight norms of every kernel, the condition MLP or the
     conditioning ResNet on the top map (read at (i // 2, j // 2), the nearest 2x
     upsampling), and the background (computed per position);
   * input layer: a gather of kernel rows from the code buffer (the map with a
     border of -1 = no code), no one-hot;
-  * causal 3x3/5x5 convs (two per residual block): a ring buffer of the last k rows
-    of the conv's input, (B, k, W + k - 1, C); each step writes the input at p and
-    contracts the k x k window around it with the (masked) kernel;
-  * attention: keys and values of all positions (B, N, channel / 2) per block; each
+  * causal 3x3/5x5 convs (two per residual block), split by kernel rows. The k - 1
+    rows above the current row are known when the row starts (for deeper layers too:
+    their inputs on earlier rows were computed during earlier rows), so once per row
+    each conv's rows-above part is computed for all W columns as one matmul from a
+    buffer of its input on the k - 1 rows above, (B, W + k - 1, k - 1, C): the
+    weights are read once per row instead of once per position. Per position only
+    the masked last kernel row remains, its left k // 2 columns on a buffer of the
+    conv's input on the current row, (B, W + k - 1, C); at the row's end that row is
+    shifted into the rows-above buffer;
+  * attention: keys and values of all positions (B, n_head, N, dh) per block; each
     step stores p's and attends from p's query to positions < p (the same masking
     and zero output at p = 0 as the full model);
   * 1x1 layers (attention's gated blocks, the output) run on the one position.
 
-  Cost: the convolutions do the work of one full forward pass in total, spread over
-  N steps; attention reads all N cached keys and values each step (masked, so fixed
-  shapes), 2x the triangular minimum: O(N^2 C) in all, like one full pass. Memory
-  per sample: k (W + k - 1) (channel + res_channel) floats per residual block, N
-  channel floats per attention block (tmnet-top: about 2.4 MB of rings and 6.3 MB of
-  keys and values). At batch 1 a step is bound by reading the weights; the step
-  shapes do not depend on p.
+  Cost: the convolutions do the work of one full forward pass in total (plus
+  (W + k - 1) / W on the rows-above matmuls), most of it in per-row matmuls of
+  B W rows; attention reads all N cached keys and values each step (masked, so
+  fixed shapes), 2x the triangular minimum. Per step at batch 1 the weights read are
+  the per-position ones only: the last kernel rows' left halves and the 1x1 layers
+  (rosinality-top: about 40 MB of its 340 MB). The caches are updated in place (the
+  loop body copies none of them; `_row_conv` orders its write before its read so
+  that XLA can). rosinality-top at full size on a 2-core CPU, measured with other jobs
+  running: about 140-220 tokens/s
+  at batch 1, about 450-545 at batch 64 (see
+  benchmarks/sampling.py).
 
 The samples equal up to float rounding of the logits (an argmax flip needs two
 Gumbel-perturbed logits within ~1e-6 of each other).

@@ -1,10 +1,14 @@
-"""Cached PixelSNAIL generation: one raster position per step (see the package docstring).
+"""Cached PixelSNAIL generation: a loop over rows around a loop over columns, one raster
+position per inner step (see the package docstring).
 
 The step functions mirror `tmnet_jax.models.pixelsnail` layer by layer, but on one
 position (B, C) and with precomputed weights: `freeze` evaluates every weight
 norm once, `condition` runs everything that depends only on the condition once,
-`init_cache` allocates the per-layer caches, and `step` computes the logits at
-position p from the codes at positions < p, updating the caches.
+`init_cache` allocates the per-layer caches, `row_start` computes every causal
+conv's rows-above part for a whole row, `step` computes the logits at position
+(i, j) from the codes at earlier positions, updating the per-position caches, and
+`row_end` shifts the finished row into the rows-above buffers; `generate` runs the
+loops for both the sampler and `teacher_forced_logits`.
 """
 
 from __future__ import annotations
@@ -25,12 +29,23 @@ def _point(conv: WNConv):
     return conv.kernel()[0, 0], conv.bias()
 
 
+def _causal_conv_weights(conv: WNConv) -> dict:
+    """A masked k x k conv split for the row loop: "above", its k - 1 full kernel rows as one
+    ((k - 1) in, k out) matrix (rows (kernel row, in channel), columns (kernel column, out
+    channel)), applied once per raster row (`_above_conv`); "cur", the last kernel row's left
+    half as a (k // 2 in, out) matrix, the only part applied per position (the rest of the
+    last row is masked to zero); "b", the bias."""
+    kernel = conv.kernel()
+    k, c_in, c_out = kernel.shape[0], kernel.shape[2], kernel.shape[3]
+    above = jnp.transpose(kernel[: k - 1], (0, 2, 1, 3)).reshape((k - 1) * c_in, k * c_out)
+    return {"above": above, "cur": kernel[k - 1, : k // 2].reshape((k // 2) * c_in, c_out), "b": conv.bias()}
+
+
 def _block_weights(block: GatedResBlock) -> dict:
-    full = block.kernel_size > 1
-    w = {
-        "conv1": (block.conv1.kernel(), block.conv1.bias()) if full else _point(block.conv1),
-        "conv2": (block.conv2.kernel(), block.conv2.bias()) if full else _point(block.conv2),
-    }
+    if block.kernel_size > 1:
+        w = {"conv1": _causal_conv_weights(block.conv1), "conv2": _causal_conv_weights(block.conv2)}
+    else:
+        w = {"conv1": _point(block.conv1), "conv2": _point(block.conv2)}
     if block.aux_conv is not None:
         w["aux"] = _point(block.aux_conv)
     if block.cond_conv is not None:
@@ -69,21 +84,25 @@ def condition(model: PixelSNAIL, cond):
 
 
 def init_cache(model: PixelSNAIL, batch: int) -> dict:
-    """Zeroed caches: per causal residual block, rings of the last k rows of each conv's
-    input (column-padded by k // 2); per attention block, keys and values of all positions."""
+    """Zeroed caches. Per causal conv (two per residual block, nested [block][res] as pairs):
+    "above", the conv's input on the k - 1 rows above the current one, (B, W + 2 (k//2), k - 1, C)
+    (zero rows above the map, zero padding columns), read once per row; "rows", its input on the
+    current row, (B, W + 2 (k//2), C), written and read per position. Per attention block
+    ("attn", () for blocks without): keys and values of all positions, (B, n_head, N, dh)."""
     c = model.config
     k, pad = c.kernel_size, c.kernel_size // 2
     wp = c.width + 2 * pad
-    blocks = []
+    above, rows, attn = [], [], []
     for blk in model.blocks:
-        rings = [(jnp.zeros((batch, k, wp, c.channel)), jnp.zeros((batch, k, wp, c.res_channel))) for _ in blk.res]
-        entry = {"rings": rings}
+        above.append([(jnp.zeros((batch, wp, k - 1, c.channel)), jnp.zeros((batch, wp, k - 1, c.res_channel)))
+                      for _ in blk.res])
+        rows.append([(jnp.zeros((batch, wp, c.channel)), jnp.zeros((batch, wp, c.res_channel))) for _ in blk.res])
         if blk.attention:
-            n = c.height * c.width
-            entry["keys"] = jnp.zeros((batch, n, c.channel // 2))
-            entry["values"] = jnp.zeros((batch, n, c.channel // 2))
-        blocks.append(entry)
-    return {"blocks": blocks}
+            n, dh = c.height * c.width, (c.channel // 2) // c.n_head
+            attn.append((jnp.zeros((batch, c.n_head, n, dh)), jnp.zeros((batch, c.n_head, n, dh))))
+        else:
+            attn.append(())
+    return {"above": above, "rows": rows, "attn": attn}
 
 
 def pad_codes(model: PixelSNAIL, codes):
@@ -116,23 +135,64 @@ def _input_step(w: dict, padded, i, j, k: int):
     return _gather_conv(wh, above) + bh * (i > 0) + _gather_conv(wv, left) + bv * (j > 0)
 
 
-def _ring_conv(ring, x, wb, i, j, k: int):
-    """Write x (B, C) at (i, j) of a ring of the last k rows, then the causal conv output at
-    (i, j). Row i's slot still holds row i - k to the right of j: the masked kernel row
-    (zero from the centre on) never reads it."""
-    w, b = wb
-    ring = lax.dynamic_update_slice(ring, x[:, None, None, :], (0, i % k, j + k // 2, 0))
-    window = lax.dynamic_slice(ring, (0, 0, j, 0), (ring.shape[0], k, k, ring.shape[-1]))
-    window = window[:, (i + 1 + jnp.arange(k)) % k]  # slots -> rows i-k+1..i
-    return jnp.einsum("bhwc,hwco->bo", window, w) + b, ring
+def _above_conv(above, cw: dict, width: int, rows: int):
+    """The k - 1 kernel rows above of a causal conv for a whole raster row, plus the bias:
+    above (B, W + 2 (k//2), k - 1, C) -> (B, W, out). One (B (W + 2 (k//2)), rows C) x
+    (rows C, k out) matmul on the buffer as it lies (no im2col copy; the weights are read
+    once per row, not once per position), then output column j sums kernel column d's result
+    at padded column j + d. Only the last `rows` buffer rows enter (the others, above the
+    map, are zero: rows = min(i, k - 1) at row i)."""
+    batch, wp, kr, ch = above.shape
+    k = wp - width + 1
+    if rows == 0:
+        out = jnp.zeros((batch, width, cw["above"].shape[1] // k), above.dtype)
+    else:
+        a = above[:, :, kr - rows :].reshape(batch * wp, rows * ch)
+        y = (a @ cw["above"][(kr - rows) * ch :]).reshape(batch, wp, k, -1)
+        out = sum(y[:, d : d + width, d] for d in range(k))
+    return out if cw["b"] is None else out + cw["b"]
 
 
-def _causal_block(w: dict, rings, x, cond, i, j, k: int, inplace_elu: bool):
-    """A causal gated residual block at (i, j): x (B, C) -> (B, C), updated rings."""
-    r1, r2 = rings
+def row_start(w: dict, above, width: int, i) -> list:
+    """Per causal conv (nested as `above`), its rows-above part for the whole current row i
+    (B, W, out). Rows 0 .. k - 2 skip the buffer rows above the map (a lax.switch over the
+    number of rows inside it)."""
+    kr = above[0][0][0].shape[2] if above and above[0] else 0
+
+    def part(rows):
+        return lambda above: [[tuple(_above_conv(a, rw[name], width, rows) for a, name in zip(pair, ("conv1", "conv2")))
+                               for rw, pair in zip(bw["res"], bab)] for bw, bab in zip(w["blocks"], above)]
+
+    if kr == 0:
+        return part(0)(above)
+    return lax.switch(jnp.minimum(i, kr), [part(rows) for rows in range(kr + 1)], above)
+
+
+def row_end(above, rows):
+    """Shift the finished row into the rows-above buffers (the oldest row drops out)."""
+    return jax.tree.map(lambda a, r: jnp.concatenate([a[:, :, 1:], r[:, :, None]], axis=2), above, rows)
+
+
+def _row_conv(row, x, cw: dict, pre, j, k: int):
+    """A causal conv at column j of the current row: its rows-above part `pre` (B, W, out)
+    (from `row_start`) at j, plus the last kernel row's left half on the inputs at columns
+    j - k//2 .. j - 1 of the row buffer; then x (B, C), the conv's input at j, is written."""
+    batch, _, ch = row.shape
+    half = k // 2
+    # Write first, then read the (untouched) columns left of j from the written buffer: the
+    # read depends on the write, so XLA updates the carried buffer in place, no copy per step.
+    row = lax.dynamic_update_slice(row, x[:, None], (0, j + half, 0))
+    left = lax.dynamic_slice(row, (0, j, 0), (batch, half, ch))  # padded columns j..j+half-1
+    y = lax.dynamic_index_in_dim(pre, j, axis=1, keepdims=False) + left.reshape(batch, half * ch) @ cw["cur"]
+    return y, row
+
+
+def _causal_block(w: dict, rows, pre, x, cond, j, k: int, inplace_elu: bool):
+    """A causal gated residual block at column j of the current row: x (B, C) -> (B, C), updated rows."""
+    (r1, r2), (p1, p2) = rows, pre
     e = jax.nn.elu(x)
-    h, r1 = _ring_conv(r1, e, w["conv1"], i, j, k)
-    h, r2 = _ring_conv(r2, jax.nn.elu(h), w["conv2"], i, j, k)
+    h, r1 = _row_conv(r1, e, w["conv1"], p1, j, k)
+    h, r2 = _row_conv(r2, jax.nn.elu(h), w["conv2"], p2, j, k)
     if cond is not None:
         h = h + cond @ w["cond"]
     return glu_residual(e if inplace_elu else x, h), (r1, r2)
@@ -149,25 +209,26 @@ def _point_block(w: dict, x, aux=None, inplace_elu: bool = False):
 
 
 def _attention(w: dict, keys, values, query, key, p, n_head: int):
-    """Store position p's key and value, attend from its query to positions < p."""
-    batch, n, width = keys.shape
-    keys = lax.dynamic_update_slice(keys, _linear(w["k"], key)[:, None], (0, p, 0))
-    values = lax.dynamic_update_slice(values, _linear(w["v"], key)[:, None], (0, p, 0))
-    dh = width // n_head
+    """Store position p's key and value, attend from its query to positions < p.
+    keys, values: (B, n_head, N, dh)."""
+    batch, _, n, dh = keys.shape
+    keys = lax.dynamic_update_slice(keys, _linear(w["k"], key).reshape(batch, n_head, 1, dh), (0, 0, p, 0))
+    values = lax.dynamic_update_slice(values, _linear(w["v"], key).reshape(batch, n_head, 1, dh), (0, 0, p, 0))
     q = _linear(w["q"], query).reshape(batch, n_head, dh)
-    scores = jnp.einsum("bhd,bnhd->bhn", q, keys.reshape(batch, n, n_head, dh)) / math.sqrt(dh)
+    scores = jnp.einsum("bhd,bhnd->bhn", q, keys) / math.sqrt(dh)
     attn = jax.nn.softmax(jnp.where(jnp.arange(n) < p, scores, -1e9), axis=-1) * (p > 0)
-    out = jnp.einsum("bhn,bnhd->bhd", attn, values.reshape(batch, n, n_head, dh))
-    return out.reshape(batch, width), keys, values
+    out = jnp.einsum("bhn,bhnd->bhd", attn, values)
+    return out.reshape(batch, n_head * dh), keys, values
 
 
-def step(model: PixelSNAIL, w: dict, feats, cache: dict, padded, p):
-    """Logits (B, n_codes) at raster position p from the codes at positions < p in
-    `padded` (see `pad_codes`); returns them and the updated cache. `model` supplies
+def step(model: PixelSNAIL, w: dict, feats, pre, rows, attn, padded, i, j):
+    """Logits (B, n_codes) at position (i, j) from the codes at earlier positions in `padded`
+    (see `pad_codes`), the rows-above parts `pre` of row i (`row_start`) and the per-position
+    caches `rows` and `attn` (see `init_cache`), which it returns updated. `model` supplies
     only the structure; weights come from `freeze`, features from `condition`."""
     c = model.config
     k = c.kernel_size
-    i, j = p // c.width, p % c.width
+    p = i * c.width + j
     batch = padded.shape[0]
     out = _input_step(w, padded, i, j, k)
     if c.cond_kind == "top_map":
@@ -176,26 +237,54 @@ def step(model: PixelSNAIL, w: dict, feats, cache: dict, padded, p):
         cond = feats  # (B, C) or None
     bi, bj = background_at(i, j, c.height, c.width)
     bg = jnp.broadcast_to(jnp.stack([bi, bj]), (batch, 2))
-    new_blocks = []
-    for blk, bw, bc in zip(model.blocks, w["blocks"], cache["blocks"]):
+    new_rows, new_attn = [], []
+    for blk, bw, bpre, brows, battn in zip(model.blocks, w["blocks"], pre, rows, attn):
         x = out
-        rings = []
-        for rw, ring in zip(bw["res"], bc["rings"]):
-            out, ring = _causal_block(rw, ring, out, cond, i, j, k, c.torch_inplace_elu)
-            rings.append(ring)
-        entry = {"rings": rings}
+        block_rows = []
+        for rw, rpre, rrows in zip(bw["res"], bpre, brows):
+            out, rrows = _causal_block(rw, rrows, rpre, out, cond, j, k, c.torch_inplace_elu)
+            block_rows.append(rrows)
+        new_rows.append(block_rows)
         if blk.attention:
             x_key = jax.nn.elu(x) if blk.elu_key_input else x
             key = _point_block(bw["key"], jnp.concatenate([x_key, out, bg], -1), inplace_elu=c.torch_inplace_elu)
             query = _point_block(bw["query"], jnp.concatenate([out, bg], -1), inplace_elu=c.torch_inplace_elu)
-            attn, entry["keys"], entry["values"] = _attention(bw, bc["keys"], bc["values"], query, key, p, c.n_head)
-            out = _point_block(bw["out_res"], out, aux=attn, inplace_elu=c.torch_inplace_elu)
+            a, keys, values = _attention(bw, *battn, query, key, p, c.n_head)
+            new_attn.append((keys, values))
+            out = _point_block(bw["out_res"], out, aux=a, inplace_elu=c.torch_inplace_elu)
         else:
+            new_attn.append(())
             out = _linear(bw["out"], jnp.concatenate([out, bg], -1))
-        new_blocks.append(entry)
     for rw in w["out_res"]:
         out = _point_block(rw, out, inplace_elu=c.torch_inplace_elu)
-    return _linear(w["out"], jax.nn.elu(out)), {"blocks": new_blocks}
+    return _linear(w["out"], jax.nn.elu(out)), new_rows, new_attn
+
+
+def generate(model: PixelSNAIL, w: dict, feats, padded, emit, extra):
+    """The raster loop both the sampler and `teacher_forced_logits` run: a fori_loop over rows
+    (`row_start`: the rows-above parts of every causal conv for the whole row; `row_end`: shift
+    the row into the rows-above buffers) around a fori_loop over columns (`step`).
+    emit(p, logits, padded, extra) -> (padded, extra) consumes position p's logits (drawing a
+    code into `padded`, or storing them). Returns the final (padded, extra)."""
+    c = model.config
+    cache = init_cache(model, padded.shape[0])
+
+    def row_body(i, carry):
+        above, rows, attn, padded, extra = carry
+        pre = row_start(w, above, c.width, i)
+
+        def col_body(j, carry):
+            rows, attn, padded, extra = carry
+            logits, rows, attn = step(model, w, feats, pre, rows, attn, padded, i, j)
+            padded, extra = emit(i * c.width + j, logits, padded, extra)
+            return rows, attn, padded, extra
+
+        rows, attn, padded, extra = lax.fori_loop(0, c.width, col_body, (rows, attn, padded, extra))
+        return row_end(above, rows), rows, attn, padded, extra
+
+    carry = (cache["above"], cache["rows"], cache["attn"], padded, extra)
+    _, _, _, padded, extra = lax.fori_loop(0, c.height, row_body, carry)
+    return padded, extra
 
 
 def _merged(graphdef, state) -> PixelSNAIL:
@@ -207,14 +296,13 @@ def _teacher_forced(graphdef, state, codes, cond):
     model = _merged(graphdef, state)
     c = model.config
     w, feats = freeze(model), condition(model, cond)
-    padded = pad_codes(model, codes)
 
-    def body(cache, p):
-        logits, cache = step(model, w, feats, cache, padded, p)
-        return cache, logits
+    def store(p, logits, padded, out):
+        return padded, lax.dynamic_update_slice(out, logits[:, None], (0, p, 0))
 
-    _, logits = lax.scan(body, init_cache(model, codes.shape[0]), jnp.arange(c.height * c.width))
-    return jnp.moveaxis(logits, 0, 1).reshape(codes.shape + (c.n_codes,))
+    out = jnp.zeros((codes.shape[0], c.height * c.width, c.n_codes))
+    _, logits = generate(model, w, feats, pad_codes(model, codes), store, out)
+    return logits.reshape(codes.shape + (c.n_codes,))
 
 
 def teacher_forced_logits(model: PixelSNAIL, codes, cond=None):
@@ -232,13 +320,10 @@ def sample_cached(model: PixelSNAIL, cond, key, temperature, batch: int):
     w, feats = freeze(model), condition(model, cond)
     padded = jnp.full((batch, c.height + half, c.width + 2 * half), -1, jnp.int32)
 
-    def body(p, carry):
-        padded, cache = carry
-        logits, cache = step(model, w, feats, cache, padded, p)
+    def draw(p, logits, padded, extra):
         code = jax.random.categorical(jax.random.fold_in(key, p), logits / temperature, axis=-1)
         at = (0, p // c.width + half, p % c.width + half)
-        padded = lax.dynamic_update_slice(padded, code.astype(jnp.int32)[:, None, None], at)
-        return padded, cache
+        return lax.dynamic_update_slice(padded, code.astype(jnp.int32)[:, None, None], at), extra
 
-    padded, _ = lax.fori_loop(0, c.height * c.width, body, (padded, init_cache(model, batch)))
+    padded, _ = generate(model, w, feats, padded, draw, ())
     return padded[:, half:, half : half + c.width]
