@@ -39,9 +39,8 @@ over the N = H * W raster positions, batched over samples:
   the per-position ones only: the last kernel rows' left halves and the 1x1 layers
   (rosinality-top: about 40 MB of its 340 MB). The caches are updated in place (the
   loop body copies none of them; `_row_conv` orders its write before its read so
-  that XLA can). rosinality-top at full size on a 2-core CPU, measured with other jobs
-  running: about 140-220 tokens/s
-  at batch 1, about 450-545 at batch 64 (see
+  that XLA can). rosinality-top at full size on a 2-core CPU, measured with other
+  jobs running: about 140-220 tokens/s at batch 1, about 450-545 at batch 64 (see
   benchmarks/sampling.py).
 
 The samples equal up to float rounding of the logits (an argmax flip needs two
