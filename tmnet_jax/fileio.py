@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import tempfile
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,20 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
     """Write an object as indented JSON atomically."""
     atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
+
+
+# CPython 3.11 (before 3.11.8) corrupts its AST recursion counter when two threads run
+# ast.parse at once (gh-106905: "AST constructor recursion depth mismatch"); NumPy parses
+# every .npy header with ast.literal_eval, and the loaders read in worker threads.
+NPZ_LOCK = threading.Lock()
+
+
+def read_npz(path: str | os.PathLike, keys: list[str] | None = None) -> dict:
+    """The arrays of an .npz file (all, or `keys`) as a dict, read without pickle; thread-safe."""
+    import numpy as np
+
+    with NPZ_LOCK, np.load(Path(path), allow_pickle=False) as data:
+        return {k: data[k] for k in (data.files if keys is None else keys)}
 
 
 def atomic_write_npz(path: str | os.PathLike, **arrays) -> None:

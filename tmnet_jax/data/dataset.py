@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.fileio import read_npz
 from tmnet_jax.geometry.acap import FeatureNormalizer
 
 FORMAT_VERSION = 1
@@ -98,8 +99,7 @@ class Dataset:
         """The arrays of one shape (see the module docstring)."""
         path = self.root / "shapes" / shape / "geometry.npz"
         try:
-            with np.load(path, allow_pickle=False) as data:
-                return {k: data[k] for k in data.files}
+            return read_npz(path)
         except (OSError, ValueError) as exc:
             raise DatasetError(f"{path}: cannot read ({exc})") from None
 

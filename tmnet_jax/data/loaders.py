@@ -21,6 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from tmnet_jax.data.dataset import Dataset, DatasetError
+from tmnet_jax.fileio import NPZ_LOCK, read_npz
 from tmnet_jax.geometry.box import atlas_to_patches
 
 
@@ -85,7 +86,9 @@ class StructureSource:
         g = self.dataset.geometry(shape)
         out = {"structure": g["structure"].astype(np.float32), "exists": g["exists"].astype(np.float32)}
         if self._latents is not None:
-            out["latents"] = self._latents[shape].astype(np.float32) * out["exists"][:, None]
+            with NPZ_LOCK:  # reads (and parses) the array's header now
+                latents = self._latents[shape]
+            out["latents"] = latents.astype(np.float32) * out["exists"][:, None]
         return out
 
 
@@ -122,8 +125,7 @@ class IndexMapSource:
         names = shapes if shapes is not None else sorted(p.stem for p in self.root.glob("*.npz"))
         self.items = []
         for name in names:
-            with np.load(self.root / f"{name}.npz", allow_pickle=False) as data:
-                part_ids = data["parts"].astype(np.int64)
+            part_ids = read_npz(self.root / f"{name}.npz", ["parts"])["parts"].astype(np.int64)
             self.items += [(name, k) for k, p in enumerate(part_ids) if parts is None or p in parts]
         if not self.items:
             raise DatasetError(f"{self.root}: no index maps of the requested parts")
@@ -133,11 +135,11 @@ class IndexMapSource:
 
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
         name, k = self.items[index]
-        with np.load(self.root / f"{name}.npz", allow_pickle=False) as data:
-            out = {"top": data["top"][k].astype(np.int32), "bottom": data["bottom"][k].astype(np.int32),
-                   "part": np.int32(data["parts"][k])}
-            if "condition" in data.files:
-                out["condition"] = data["condition"][k].astype(np.float32)
+        data = read_npz(self.root / f"{name}.npz")
+        out = {"top": data["top"][k].astype(np.int32), "bottom": data["bottom"][k].astype(np.int32),
+               "part": np.int32(data["parts"][k])}
+        if "condition" in data:
+            out["condition"] = data["condition"][k].astype(np.float32)
         return out
 
 
@@ -246,8 +248,7 @@ class PriorSource:
             path = self.root / f"{name}.npz"
             if not path.exists():
                 raise DatasetError(f"{path}: missing; run `tmnet encode` again for this data set")
-            with np.load(path, allow_pickle=False) as data:
-                part_ids = [int(p) for p in data["parts"]]
+            part_ids = [int(p) for p in read_npz(path, ["parts"])["parts"]]
             if 0 not in part_ids:
                 continue  # no seed part: nothing to condition the others on
             self.items += [(name, k) for k, p in enumerate(part_ids) if (p == 0) == (part == "seed")]
@@ -259,12 +260,12 @@ class PriorSource:
 
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
         name, k = self.items[index]
-        with np.load(self.root / f"{name}.npz", allow_pickle=False) as data:
-            part_ids = data["parts"].astype(np.int64)
-            if self.level == "bottom":
-                return {"codes": data["bottom"][k].astype(np.int32), "cond": data["top"][k].astype(np.int32)}
-            codes = data["top"][k].astype(np.int32)
-            seed_texture = data["texture_features"][int(np.flatnonzero(part_ids == 0)[0])] if self.part == "others" else None
+        data = read_npz(self.root / f"{name}.npz")
+        part_ids = data["parts"].astype(np.int64)
+        if self.level == "bottom":
+            return {"codes": data["bottom"][k].astype(np.int32), "cond": data["top"][k].astype(np.int32)}
+        codes = data["top"][k].astype(np.int32)
+        seed_texture = data["texture_features"][int(np.flatnonzero(part_ids == 0)[0])] if self.part == "others" else None
         geometry = self.dataset.geometry(name)
         part = int(part_ids[k])
         features = self.dataset.normalizer.normalize(geometry["features"][part])
