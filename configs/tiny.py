@@ -4,7 +4,9 @@ The TextureVAE stage takes about 12.5 minutes on the 2-core development CPU
 (1000 steps of 8 parts); see the README for what it reaches.
 """
 
+from tmnet_jax.models.part_vae import PartVAEConfig
 from tmnet_jax.models.pixelsnail import PixelSNAILConfig
+from tmnet_jax.models.sp_vae import SPVAEConfig
 from tmnet_jax.models.texture_vae import TextureVAEConfig
 from tmnet_jax.train.config import OptimizerConfig, RunConfig, StageConfig
 
@@ -14,6 +16,13 @@ def get_config() -> RunConfig:
         name="tiny",
         category="chair",
         l=64,
+        # one PartVAE per part group (back, seat, legs, arms): about 50 s each
+        part_vae=PartVAEConfig(conv="sdm", channels=(9, 9), latent=64, recon_weight=1.0, kl_weight=1e-3),
+        part_vae_train=StageConfig(batch_size=16, steps=600, log_every=50, checkpoint_every=300, keep_checkpoints=2),
+        part_vae_optimizer=OptimizerConfig(learning_rate=2e-3, schedule="cosine", warmup_steps=20),
+        sp_vae=SPVAEConfig(hidden=(256, 128), latent=32, kl_weight=1e-3),
+        sp_vae_train=StageConfig(batch_size=16, steps=1500, log_every=50, checkpoint_every=500, keep_checkpoints=2),
+        sp_vae_optimizer=OptimizerConfig(learning_rate=1e-3, schedule="cosine", warmup_steps=50),
         texture_vae=TextureVAEConfig(hidden=(32, 64), top_downsamples=1, res_channels=32, res_blocks=2, n_codes=64, code_dim=32),
         texture_train=StageConfig(batch_size=8, steps=1000, log_every=10, checkpoint_every=250, keep_checkpoints=2),
         texture_optimizer=OptimizerConfig(learning_rate=1e-3, schedule="cosine", warmup_steps=50, clip_norm=1.0),

@@ -247,6 +247,100 @@ def _print_texture_eval(result: dict) -> None:
           f"({result['perplexity_bottom_fraction']:.0%}), seam {result['seam']:.4f} (input {result['seam_input']:.4f})")
 
 
+def _print_stage_summary(summary: dict, workdir: str, mesh, unit: str = "") -> None:
+    stage = summary["stage"]
+    if summary["trained_steps"] == 0:
+        print(f"{stage}: already trained to step {summary['steps']} in {Path(workdir) / stage}/")
+    else:
+        print(f"{stage}: trained steps {summary['resumed_from']}..{summary['checkpoint']} on {mesh.devices.size} devices "
+              f"in {summary['seconds']:.1f} s; loss {summary['final'].get('loss', float('nan')):.4f}{unit}; "
+              f"checkpoints in {Path(workdir) / stage / 'checkpoints'}/")
+
+
+def _cmd_train_part_vae(args: argparse.Namespace) -> int:
+    from tmnet_jax.train.mesh import initialize_distributed
+
+    initialize_distributed()
+    import jax
+
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.fileio import atomic_write_json
+    from tmnet_jax.train.mesh import data_mesh
+    from tmnet_jax.train.part_vae import STAGE, evaluate_part_vaes, load_part_vaes, train_part_vaes
+
+    dataset = Dataset.open(args.data)
+    mesh = data_mesh(args.devices)
+    result = train_part_vaes(_run_config(args), dataset, args.workdir, groups=args.group, mesh=mesh, progress=not args.quiet)
+    if jax.process_index() != 0:
+        return 0
+    for summary in result["groups"].values():
+        _print_stage_summary(summary, args.workdir, mesh)
+    for group in result["skipped"]:
+        print(f"{STAGE}/{group}: no training parts in {dataset.root}; these parts are never generated", file=sys.stderr)
+    if result["latents"]:
+        print(f"part latents of {len(dataset.shapes)} shapes in {result['latents']}")
+    if args.eval and jax.process_count() == 1 and dataset.split("test") and result["latents"]:
+        ev = evaluate_part_vaes(load_part_vaes(args.workdir), dataset, "test")
+        atomic_write_json(Path(args.workdir) / STAGE / "eval.json", ev)
+        groups = ", ".join(f"{g} {v['vertex_error']:.2%}" for g, v in ev["groups"].items())
+        print(f"held-out {ev['parts']} parts: mean vertex error {ev['vertex_error']:.2%} of the part diagonal ({groups}); "
+              f"features -> vertices alone {ev['roundtrip_error']:.2%}")
+    return 0
+
+
+def _cmd_train_sp_vae(args: argparse.Namespace) -> int:
+    from tmnet_jax.train.mesh import initialize_distributed
+
+    initialize_distributed()
+    import jax
+
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.fileio import atomic_write_json
+    from tmnet_jax.train.mesh import data_mesh
+    from tmnet_jax.train.sp_vae import STAGE, evaluate_sp_vae, load_sp_vae, structure_source, train_sp_vae
+
+    dataset = Dataset.open(args.data)
+    mesh = data_mesh(args.devices)
+    summary = train_sp_vae(_run_config(args), dataset, args.workdir, mesh=mesh, progress=not args.quiet)
+    if jax.process_index() != 0:
+        return 0
+    _print_stage_summary(summary, args.workdir, mesh)
+    if args.eval and jax.process_count() == 1 and dataset.split("test"):
+        from tmnet_jax.pipeline.geometry_eval import evaluate_reconstruction
+        from tmnet_jax.sampling.geometry import GeometryModel
+
+        codes = evaluate_sp_vae(load_sp_vae(args.workdir)[0], structure_source(dataset, args.workdir, "test"))
+        shapes = evaluate_reconstruction(GeometryModel.load(args.workdir), dataset, args.workdir, "test", progress=not args.quiet)
+        atomic_write_json(Path(args.workdir) / STAGE / "eval.json", {"codes": codes, "shapes": shapes})
+        print(f"held-out {shapes['shapes']} shapes: Chamfer {shapes['chamfer']:.2%} of the diagonal, part existence "
+              f"accuracy {codes['exists_accuracy']:.1%}, relations {codes['relation_accuracy']:.1%}")
+    return 0
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    if not args.geometry_only:
+        raise TmnetError("textured generation needs the texture stages' pipeline, which this version does not have yet; "
+                         "use --geometry-only for untextured shapes")
+    from tmnet_jax.pipeline.generate import generate_geometry
+
+    dataset = None
+    if args.data:
+        from tmnet_jax.data.dataset import Dataset
+
+        dataset = Dataset.open(args.data)
+    summary = generate_geometry(args.workdir, args.num, args.out, seed=args.seed, temperature=args.temperature,
+                                mirror=args.mirror, floor=args.floor, dataset=dataset, progress=not args.quiet)
+    checks = summary["checks"]
+    print(f"{args.num} shapes in {args.out}/ (contact_sheet.png, summary.json): {checks['finite']} finite, "
+          f"{checks['in_unit_cube']} inside the unit cube, legs on the floor in {checks['legs_on_floor']}")
+    if "novelty" in summary:
+        nov = summary["novelty"]
+        print(f"nearest training shape (Chamfer, unit cube, {nov['points']} points): median "
+              f"{nov['nearest_training']['median']:.4f}, min {nov['nearest_training']['min']:.4f}; an exact copy would "
+              f"give about {nov['copy_floor']['median']:.4f}")
+    return 0
+
+
 def _cmd_train_texture_vae(args: argparse.Namespace) -> int:
     from tmnet_jax.train.mesh import initialize_distributed
 
@@ -264,13 +358,7 @@ def _cmd_train_texture_vae(args: argparse.Namespace) -> int:
     summary = train_texture_vae(config, dataset, args.workdir, mesh=mesh, progress=not args.quiet)
     if jax.process_index() != 0:
         return 0
-    final = summary["final"]
-    if summary["trained_steps"] == 0:
-        print(f"{STAGE}: already trained to step {summary['steps']} in {Path(args.workdir) / STAGE}/")
-    else:
-        print(f"{STAGE}: trained steps {summary['resumed_from']}..{summary['checkpoint']} on {mesh.devices.size} devices "
-              f"in {summary['seconds']:.1f} s; loss {final.get('loss', float('nan')):.4f}; "
-              f"checkpoints in {Path(args.workdir) / STAGE / 'checkpoints'}/")
+    _print_stage_summary(summary, args.workdir, mesh)
     if args.eval and jax.process_count() > 1:
         print(f"multi-process run: evaluate in one process with `tmnet eval texture-vae --workdir {args.workdir} --data {args.data}`")
     elif args.eval and dataset.split("test"):
@@ -300,11 +388,7 @@ def _cmd_train_pixelsnail(args: argparse.Namespace) -> int:
                           progress=not args.quiet)
     if jax.process_index() != 0:
         return 0
-    if summary["trained_steps"] == 0:
-        print(f"{stage}: already trained to step {summary['steps']} in {Path(args.workdir) / stage}/")
-    else:
-        print(f"{stage}: trained steps {summary['resumed_from']}..{summary['checkpoint']} on {mesh.devices.size} devices "
-              f"in {summary['seconds']:.1f} s; loss {summary['final'].get('loss', float('nan')):.4f} nats/token")
+    _print_stage_summary(summary, args.workdir, mesh, unit=" nats/token")
     _, train, test = prior_sources(args.workdir, dataset, args.level, args.part, args.encoded)
     if args.eval and jax.process_count() == 1 and test is not None:
         model, _, step = load_prior(args.workdir, args.level, args.part)
@@ -501,6 +585,23 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train_flags(p, "texture_train.steps=50")
     p.set_defaults(func=_cmd_train_texture_vae)
 
+    p = train_sub.add_parser("part-vae", help="train the PartVAEs (one per part group) on the parts' ACAP features",
+                             description=(
+        "Train one PartVAE per part group (with part_vae_share, left / right and numbered copies share one: chair "
+        "back, seat, legs, arms) on the training split's normalised ACAP features. Writes RUN/part_vae/<group>/ like "
+        "every stage (resumes), RUN/part_vae/{normalizer.json, groups.json} and the part latents of every shape "
+        "(RUN/part_vae/latents.npz, the SP-VAE's input); then reports the held-out vertex error (eval.json)."))
+    p.add_argument("--group", action="append", help="train only this part group (repeatable; default all)")
+    _add_train_flags(p, "part_vae_train.steps=50")
+    p.set_defaults(func=_cmd_train_part_vae)
+
+    p = train_sub.add_parser("sp-vae", help="train the SP-VAE on structure codes and part latents", description=(
+        "Train the SP-VAE on the training shapes' structure codes and PartVAE latents (RUN/part_vae/latents.npz: "
+        "train the PartVAEs first). Writes RUN/sp_vae/ like every stage (resumes); then decodes the held-out shapes "
+        "to meshes and reports Chamfer distance and part existence accuracy (eval.json)."))
+    _add_train_flags(p, "sp_vae_train.steps=50")
+    p.set_defaults(func=_cmd_train_sp_vae)
+
     p = train_sub.add_parser("pixelsnail", help="train a PixelSNAIL prior on the encoded index maps", description=(
         "Train one conditional PixelSNAIL prior on RUN/encoded (tmnet encode): --level top (conditioned on the part's "
         "geometry, and for --part others also the seed part's texture features) or --level bottom (conditioned on "
@@ -524,6 +625,24 @@ def build_parser() -> argparse.ArgumentParser:
         "tmnet_jax/models/vgg16.py) instead of the pooled TextureVAE features"))
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_encode)
+
+    p = sub.add_parser("generate", help="sample new shapes from a trained run", description=(
+        "Sample shapes from the SP-VAE prior and decode them with the PartVAEs: structure, parts, features -> "
+        "vertices, symmetric pairs mirrored, floor parts on one floor. With --geometry-only writes per shape "
+        "OUT/shape_<seed>_<k>/{shape.obj, parts/<part>.obj, structure.json, preview.png}, OUT/contact_sheet.png and "
+        "OUT/summary.json (checks; with --data also novelty against the training shapes). Sample k depends only on "
+        "(seed, k)."))
+    p.add_argument("--workdir", required=True, help="run folder with trained part_vae and sp_vae stages")
+    p.add_argument("--num", type=int, default=16, help="number of shapes (default 16)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--temperature", type=float, default=1.0, help="scale of the SP-VAE prior draws (default 1.0)")
+    p.add_argument("--geometry-only", action="store_true", help="untextured shapes (the boxes) only")
+    p.add_argument("--data", help="training data set: also report novelty (nearest training shape by Chamfer)")
+    p.add_argument("--no-mirror", dest="mirror", action="store_false", help="do not make symmetric pairs exact mirrors")
+    p.add_argument("--no-floor", dest="floor", action="store_false", help="do not move floor parts to one floor level")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_generate)
 
     p = sub.add_parser("categories", help="list categories, their part lists and box grids")
     p.set_defaults(func=_cmd_categories)

@@ -5,6 +5,7 @@ Numbers from DESIGN.md sections 2 and 4 (the authors' part order).
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from tmnet_jax.errors import UnknownCategoryError, UnknownPartError
@@ -101,3 +102,24 @@ def get_category(name: str | Category) -> Category:
         return CATEGORIES[name]
     except (KeyError, TypeError):
         raise UnknownCategoryError(str(name), tuple(CATEGORIES)) from None
+
+
+def _family(part: str) -> str:
+    """A part's name without left / right prefixes and copy numbers: leg_ver_3 -> leg_ver, right_leg2 -> leg."""
+    name = re.sub(r"^(left|right)_", "", part)
+    return re.sub(r"_?\d+$", "", name)
+
+
+def part_groups(category: str | Category, share: bool = True) -> dict[str, tuple[str, ...]]:
+    """Which parts one PartVAE models: {group name: part names} in part order.
+
+    share=True: left / right and numbered copies of a part share one model (chair:
+    back, seat, leg_ver (4 legs), hand (2 arms)); share=False: one model per part.
+    """
+    cat = get_category(category)
+    if not share:
+        return {p: (p,) for p in cat.parts}
+    groups: dict[str, tuple[str, ...]] = {}
+    for part in cat.parts:
+        groups[_family(part)] = groups.get(_family(part), ()) + (part,)
+    return groups

@@ -27,7 +27,8 @@ def label_meshes(parts: dict[str, TexturedMesh]) -> list[TexturedMesh]:
     return [TexturedMesh.plain(m.mesh, LABEL_COLORS.get(name, (0.6, 0.6, 0.6, 1))) for name, m in parts.items()]
 
 
-def _caption(image: np.ndarray, text: str) -> np.ndarray:
+def caption(image: np.ndarray, text: str) -> np.ndarray:
+    """A copy of an RGB image with `text` (first 28 characters) written in its top-left corner."""
     import cv2
 
     out = image.copy()
@@ -43,6 +44,6 @@ def label_sheet(folders: list[Path], out_png: Path, size: int = 192, view: int =
         parts = load_textured_shape(folder)
         meshes = label_meshes(parts)
         norm = unit_cube_normalization(np.concatenate([m.vertices for m in meshes]))
-        tiles.append(_caption(render(meshes, camera, size, normalization=norm), folder.name))
+        tiles.append(caption(render(meshes, camera, size, normalization=norm), folder.name))
     save_png(out_png, contact_sheet(tiles, columns=min(columns, len(tiles))))
     return len(tiles)

@@ -20,7 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.models.part_vae import PartVAEConfig
 from tmnet_jax.models.pixelsnail import PixelSNAILConfig, preset_config
+from tmnet_jax.models.sp_vae import SPVAEConfig
 from tmnet_jax.models.texture_vae import TextureVAEConfig
 
 
@@ -69,6 +71,11 @@ class RunConfig:
 
     name: a label for the run. category: chair, table, car or plane.
     l: atlas patch size in texels (must match the data set).
+    part_vae: the PartVAEs' sizes and losses (one model per part group);
+        part_vae_share: left / right and numbered copies of a part share one
+        PartVAE (chair: back, seat, legs, arms); part_vae_train and
+        part_vae_optimizer: each PartVAE's stage.
+    sp_vae, sp_vae_train, sp_vae_optimizer: the SP-VAE and its stage.
     texture_vae: the TextureVAE's sizes and losses; texture_train and
     texture_optimizer: its stage.
     prior_top, prior_bottom: the PixelSNAIL priors' sizes. Their grid (height,
@@ -81,6 +88,13 @@ class RunConfig:
     name: str = "run"
     category: str = "chair"
     l: int = 256
+    part_vae: PartVAEConfig = field(default_factory=PartVAEConfig)
+    part_vae_share: bool = True
+    part_vae_train: StageConfig = field(default_factory=StageConfig)
+    part_vae_optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    sp_vae: SPVAEConfig = field(default_factory=SPVAEConfig)
+    sp_vae_train: StageConfig = field(default_factory=StageConfig)
+    sp_vae_optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
     texture_vae: TextureVAEConfig = field(default_factory=TextureVAEConfig)
     texture_train: StageConfig = field(default_factory=StageConfig)
     texture_optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
@@ -92,13 +106,21 @@ class RunConfig:
 
 
 def paper_config(category: str, channels: int = 4) -> RunConfig:
-    """The paper's sizes for a category (DESIGN.md 5): 256 px patches -> 32 x 32 bottom and
+    """The paper's sizes for a category (DESIGN.md 5): TM-NET's PartVAE (latent 64, graph
+    convolutions, 20k iterations) and SP-VAE (1024-512-256 -> 128, 120k iterations at batch 128);
+    256 px patches -> 32 x 32 bottom and
     16 x 16 top maps, 256 codes x 64 dims; TextureVAE batch 120 for 400k iterations; PixelSNAIL
     top 200k and bottom 300k iterations at batch 6."""
     return RunConfig(
         name=category,
         category=category,
         l=256,
+        part_vae=PartVAEConfig(conv="graph", channels=(9, 9, 9), latent=64, recon_weight=1.0, kl_weight=1e-3),
+        part_vae_train=StageConfig(batch_size=32, steps=20_000, log_every=100, checkpoint_every=2000),
+        part_vae_optimizer=OptimizerConfig(learning_rate=1e-3),
+        sp_vae=SPVAEConfig(),
+        sp_vae_train=StageConfig(batch_size=128, steps=120_000, log_every=100, checkpoint_every=5000),
+        sp_vae_optimizer=OptimizerConfig(learning_rate=1e-3),
         texture_vae=TextureVAEConfig(channels=channels),
         texture_train=StageConfig(batch_size=120, steps=400_000, log_every=100, checkpoint_every=5000, keep_checkpoints=3),
         texture_optimizer=OptimizerConfig(learning_rate=3e-4),

@@ -1,0 +1,187 @@
+"""SP-VAE: a variational autoencoder of a whole shape's structure and part geometry (DESIGN.md 5).
+
+Per part it sees the PartVAE latent z_p (d values) and the structure code
+(2n + 9 values: exists, supports, supported-by, center, symmetric, plane),
+flattened over the n parts of the category. Continuous entries (latents,
+centers, planes) are standardised with per-part statistics of the training set
+(`Statistic` variables, saved with the model); binary entries stay 0 / 1 and
+are predicted as logits with cross-entropy (SDM-NET's treatment: better than
+TM-NET's squared error). MLP encoder (LeakyReLU) to the latent mean and
+log-variance; the decoder mirrors it.
+
+Loss per shape: binary_weight x cross-entropy of existence (all parts) and of the
+relation / symmetry flags (existing parts) + continuous_weight x squared error
+of the standardised centers and planes + latent_weight x squared error of the
+standardised part latents (both over existing parts) + kl_weight x KL.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import nnx
+
+from tmnet_jax.geometry.structure import StructureLayout
+from tmnet_jax.models.part_vae import gaussian_kl, kl_scale
+
+
+@dataclass(frozen=True)
+class SPVAEConfig:
+    """Sizes and loss weights of the SP-VAE.
+
+    hidden: encoder MLP widths (the decoder uses them reversed); latent: latent size.
+    negative_slope: of the LeakyReLU. kl_weight, kl_anneal_steps: the KL term and its linear warm-up.
+    binary_weight, continuous_weight, latent_weight: weights of the three reconstruction terms.
+    """
+
+    hidden: tuple[int, ...] = (1024, 512, 256)
+    latent: int = 128
+    negative_slope: float = 0.2
+    kl_weight: float = 1e-3
+    kl_anneal_steps: int = 0
+    binary_weight: float = 1.0
+    continuous_weight: float = 1.0
+    latent_weight: float = 1.0
+
+
+class Statistic(nnx.Variable):
+    """Standardisation statistics of the training set (not trained)."""
+
+
+@dataclass(frozen=True)
+class ShapeCode:
+    """A decoded shape, batched: exists (B, n) probability, structure (B, n, 2n+9) with binary
+    entries as probabilities, latents (B, n, d) part latents in PartVAE units."""
+
+    exists: jax.Array
+    structure: jax.Array
+    latents: jax.Array
+
+
+jax.tree_util.register_dataclass(ShapeCode, data_fields=["exists", "structure", "latents"], meta_fields=[])
+
+
+def shape_statistics(latents: np.ndarray, structure: np.ndarray, min_std: float = 1e-2) -> dict[str, np.ndarray]:
+    """Per-part mean / std of latents (S, n, d) and continuous structure entries of structure (S, n, 2n+9)
+    over the shapes where the part exists; std floored at `min_std`, parts never present get (0, 1)."""
+    n = structure.shape[1]
+    exists = structure[:, :, 0] > 0.5
+    continuous = structure[:, :, ~StructureLayout(n).binary_mask()]
+    out = {}
+    for name, values in (("latent", latents), ("continuous", continuous)):
+        count = exists.sum(0)[:, None]
+        weights = exists[:, :, None]
+        mean = (values * weights).sum(0) / np.maximum(count, 1)
+        var = (((values - mean) ** 2) * weights).sum(0) / np.maximum(count, 1)
+        out[f"{name}_mean"] = np.where(count > 0, mean, 0.0).astype(np.float32)
+        out[f"{name}_std"] = np.where(count > 0, np.maximum(np.sqrt(var), min_std), 1.0).astype(np.float32)
+    return out
+
+
+def _mlp(widths, rngs):
+    return nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(widths[:-1], widths[1:])])
+
+
+class SPVAE(nnx.Module):
+    """The SP-VAE for n parts with d-dimensional part latents; see the module docstring."""
+
+    def __init__(self, config: SPVAEConfig, num_parts: int, part_latent: int, rngs: nnx.Rngs):
+        self.config, self.num_parts, self.part_latent = config, num_parts, part_latent
+        layout = StructureLayout(num_parts)
+        self.binary_entries = tuple(bool(b) for b in layout.binary_mask())  # static (hashable) model data
+        s, c = layout.size, int((~self.binary).sum())
+        self.width = part_latent + s
+        self.latent_mean = Statistic(jnp.zeros((num_parts, part_latent)))
+        self.latent_std = Statistic(jnp.ones((num_parts, part_latent)))
+        self.continuous_mean = Statistic(jnp.zeros((num_parts, c)))
+        self.continuous_std = Statistic(jnp.ones((num_parts, c)))
+        widths = (num_parts * self.width,) + tuple(config.hidden)
+        self.encoder = _mlp(widths, rngs)
+        self.to_mu = nnx.Linear(widths[-1], config.latent, rngs=rngs)
+        self.to_logvar = nnx.Linear(widths[-1], config.latent, kernel_init=nnx.initializers.zeros_init(), rngs=rngs)
+        back = (config.latent,) + tuple(config.hidden[::-1])
+        self.decoder = _mlp(back, rngs)
+        self.out = nnx.Linear(back[-1], num_parts * self.width, rngs=rngs)
+
+    @property
+    def binary(self) -> np.ndarray:
+        """(2n + 9,) bool: which structure entries are binary."""
+        return np.asarray(self.binary_entries)
+
+    def set_statistics(self, stats: dict[str, np.ndarray]) -> None:
+        """Install `shape_statistics` output."""
+        for name in ("latent_mean", "latent_std", "continuous_mean", "continuous_std"):
+            getattr(self, name)[...] = jnp.asarray(stats[name], jnp.float32)
+
+    def _act(self, x):
+        return jax.nn.leaky_relu(x, self.config.negative_slope)
+
+    def standardise(self, latents, structure):
+        """(B, n, d), (B, n, 2n+9) -> (B, n, d + 2n + 9): standardised latents and continuous entries,
+        binary entries as they are, absent parts all zero."""
+        exists = structure[..., :1] > 0.5
+        z = (latents - self.latent_mean[...]) / self.latent_std[...]
+        cont = (structure[..., ~self.binary] - self.continuous_mean[...]) / self.continuous_std[...]
+        code = structure.at[..., ~self.binary].set(cont)
+        return jnp.where(exists, jnp.concatenate([z, code], -1), 0.0)
+
+    def encode(self, latents, structure):
+        """-> (mu (B, L), logvar (B, L))."""
+        x = self.standardise(latents, structure).reshape(latents.shape[0], -1)
+        for layer in self.encoder:
+            x = self._act(layer(x))
+        return self.to_mu(x), self.to_logvar(x)
+
+    def decode_standardised(self, z):
+        """latents (B, L) -> (B, n, d + 2n + 9): standardised values, binary entries as logits."""
+        x = z
+        for layer in self.decoder:
+            x = self._act(layer(x))
+        return self.out(x).reshape(z.shape[0], self.num_parts, self.width)
+
+    def decode(self, z) -> ShapeCode:
+        """latents (B, L) -> ShapeCode in data units (binary entries as probabilities)."""
+        y = self.decode_standardised(z)
+        d = self.part_latent
+        latents = y[..., :d] * self.latent_std[...] + self.latent_mean[...]
+        code = y[..., d:]
+        cont = code[..., ~self.binary] * self.continuous_std[...] + self.continuous_mean[...]
+        structure = code.at[..., self.binary].set(jax.nn.sigmoid(code[..., self.binary]))
+        structure = structure.at[..., ~self.binary].set(cont)
+        return ShapeCode(structure[..., 0], structure, latents)
+
+    def __call__(self, latents, structure, key=None):
+        """-> (standardised output with logits (B, n, d + 2n + 9), mu, logvar); reparameterised when key is given."""
+        mu, logvar = self.encode(latents, structure)
+        z = mu if key is None else mu + jnp.exp(0.5 * logvar) * jax.random.normal(key, mu.shape)
+        return self.decode_standardised(z), mu, logvar
+
+
+def sp_vae_losses(model: SPVAE, output, latents, structure, mu, logvar, step) -> dict:
+    """Loss terms (batch means); see the module docstring. output: `SPVAE.__call__`'s first value."""
+    config, d = model.config, model.part_latent
+    target = model.standardise(latents, structure)
+    exists = structure[..., 0] > 0.5  # (B, n)
+    binary = model.binary
+    logits, labels = output[..., d:][..., binary], target[..., d:][..., binary]
+    ce = optax.sigmoid_binary_cross_entropy(logits, labels)  # (B, n, nb); column 0 is existence
+    ce_exists = ce[..., 0].sum(-1)
+    ce_flags = jnp.where(exists[..., None], ce[..., 1:], 0.0).sum((-1, -2))
+    cont_err = jnp.where(exists[..., None], (output[..., d:][..., ~binary] - target[..., d:][..., ~binary]) ** 2, 0.0).sum((-1, -2))
+    latent_err = jnp.where(exists[..., None], (output[..., :d] - target[..., :d]) ** 2, 0.0).sum((-1, -2))
+    kl = gaussian_kl(mu, logvar)
+    loss = (config.binary_weight * (ce_exists + ce_flags) + config.continuous_weight * cont_err
+            + config.latent_weight * latent_err + kl_scale(config.kl_weight, config.kl_anneal_steps, step) * kl)
+    predicted = output[..., d] > 0.0
+    return {
+        "loss": loss.mean(),
+        "binary_ce": (ce_exists + ce_flags).mean(),
+        "continuous": cont_err.mean(),
+        "latent": latent_err.mean(),
+        "kl": kl.mean(),
+        "exists_accuracy": (predicted == exists).mean(),
+    }
