@@ -20,7 +20,9 @@ def get_config() -> RunConfig:
         part_vae=PartVAEConfig(conv="sdm", channels=(9, 9), latent=64, recon_weight=1.0, kl_weight=1e-3),
         part_vae_train=StageConfig(batch_size=16, steps=600, log_every=50, checkpoint_every=300, keep_checkpoints=2),
         part_vae_optimizer=OptimizerConfig(learning_rate=2e-3, schedule="cosine", warmup_steps=20),
-        sp_vae=SPVAEConfig(hidden=(256, 128), latent=32, kl_weight=1e-3),
+        # KL weight 1 (not TM-NET's 1e-3): the prior's samples then resemble the data (arms in 50 % of the
+        # samples for 34 % of the training chairs, 90 % at 1e-3) at the same reconstruction Chamfer
+        sp_vae=SPVAEConfig(hidden=(256, 128), latent=32, kl_weight=1.0, binary_weight=10.0),
         sp_vae_train=StageConfig(batch_size=16, steps=1500, log_every=50, checkpoint_every=500, keep_checkpoints=2),
         sp_vae_optimizer=OptimizerConfig(learning_rate=1e-3, schedule="cosine", warmup_steps=50),
         texture_vae=TextureVAEConfig(hidden=(32, 64), top_downsamples=1, res_channels=32, res_blocks=2, n_codes=64, code_dim=32),

@@ -36,6 +36,9 @@ class SPVAEConfig:
     hidden: encoder MLP widths (the decoder uses them reversed); latent: latent size.
     negative_slope: of the LeakyReLU. kl_weight, kl_anneal_steps: the KL term and its linear warm-up.
     binary_weight, continuous_weight, latent_weight: weights of the three reconstruction terms.
+        The binary terms are a few values per part against d latent values; at weight 1 the
+        model neglected them (arm existence: held-out accuracy 96.7 %, armchairs in 90 % of prior
+        samples for 34 % of the data); weight 10 gave 100 % and 50 % (tiny config, 240 chairs).
     """
 
     hidden: tuple[int, ...] = (1024, 512, 256)
@@ -43,7 +46,7 @@ class SPVAEConfig:
     negative_slope: float = 0.2
     kl_weight: float = 1e-3
     kl_anneal_steps: int = 0
-    binary_weight: float = 1.0
+    binary_weight: float = 10.0
     continuous_weight: float = 1.0
     latent_weight: float = 1.0
 
