@@ -31,6 +31,7 @@ def micro_run(steps: int = 4) -> RunConfig:
         prior_top_train=StageConfig(batch_size=4, steps=steps, log_every=1, checkpoint_every=2),
         prior_bottom_train=StageConfig(batch_size=4, steps=steps, log_every=1, checkpoint_every=2),
         prior_optimizer=OptimizerConfig(learning_rate=1e-3),
+        prior_geometry="descriptor",
     )
 
 
@@ -77,7 +78,7 @@ def test_prior_trains_evaluates_restores_and_samples(prepared_tables, encoded_ru
     assert [r["step"] for r in records] == [1, 2, 3, 4] and all(np.isfinite(r["bits_per_token"]) for r in records)
     model, config, step = load_prior(encoded_run, level, "others")
     assert step == 4 and model.config.height == (48 if level == "bottom" else 24)
-    _, train, test = prior_sources(encoded_run, prepared_tables, level, "others")
+    _, train, test = prior_sources(encoded_run, prepared_tables, level, "others", geometry="descriptor")
     result = evaluate_prior(model, train, test)
     assert 0 < result["nll_bits_per_token"] < 20 and result["unigram_bits_per_token"] <= np.log2(16) + 1e-6
     cond = test[0]["cond"]
@@ -85,6 +86,27 @@ def test_prior_trains_evaluates_restores_and_samples(prepared_tables, encoded_ru
     assert maps.shape == (2, model.config.height, model.config.width) and int(maps.max()) < 16
     again = train_prior(micro_run(), prepared_tables, encoded_run, level, "others", progress=False)
     assert again["trained_steps"] == 0
+
+
+def test_part_latent_condition_is_latent_then_one_hot_then_seed_texture(prepared_tables, encoded_run, tmp_path):
+    from tmnet_jax.fileio import atomic_write_npz
+
+    n = len(prepared_tables.parts)
+    latents = {name: np.random.default_rng(k).normal(size=(n, 5)).astype(np.float32)
+               for k, name in enumerate(prepared_tables.shapes)}
+    atomic_write_npz(tmp_path / "latents.npz", **latents)
+    source = PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "top", "others",
+                         "part_latent", tmp_path / "latents.npz")
+    name, k = source.items[0]
+    data = np.load(encoded_run / "encoded" / f"{name}.npz")
+    part = int(data["parts"][k])
+    cond = source[0]["cond"]
+    np.testing.assert_array_equal(cond[:5], latents[name][part])
+    np.testing.assert_array_equal(cond[5:5 + n], np.eye(n)[part])
+    np.testing.assert_array_equal(cond[5 + n:], data["texture_features"][list(data["parts"]).index(0)])
+    with pytest.raises(TmnetError, match="train the PartVAEs first"):
+        PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "top", "seed",
+                    "part_latent", tmp_path / "missing.npz")
 
 
 def test_prior_without_encoded_maps_is_a_clear_error(prepared_tables, tmp_path):

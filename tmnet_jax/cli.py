@@ -317,10 +317,48 @@ def _cmd_train_sp_vae(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_all(args: argparse.Namespace) -> int:
+    from tmnet_jax.train.mesh import initialize_distributed
+
+    initialize_distributed()
+    import jax
+
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.train.all import train_all
+    from tmnet_jax.train.mesh import data_mesh
+
+    dataset = Dataset.open(args.data)
+    mesh = data_mesh(args.devices)
+    lead = jax.process_index() == 0
+
+    def report(stage: str, summary: dict) -> None:
+        if not lead:
+            return
+        if stage == "part_vae":
+            for group in summary["groups"].values():
+                _print_stage_summary(group, args.workdir, mesh)
+        elif stage == "encode":
+            print(f"encode: {summary['encoded']} shapes encoded, {summary['skipped']} already there, "
+                  f"{len(summary['failed'])} failed ({summary['wall_seconds']:.1f} s)")
+        else:
+            _print_stage_summary(summary, args.workdir, mesh)
+
+    results = train_all(_run_config(args), dataset, args.workdir, mesh=mesh, progress=not args.quiet, vgg16=args.vgg16,
+                        report=report)
+    if lead:
+        print(f"all stages done in {results['seconds'] / 60:.1f} min; run folder {args.workdir}/")
+    return 0
+
+
 def _cmd_generate(args: argparse.Namespace) -> int:
     if not args.geometry_only:
-        raise TmnetError("textured generation needs the texture stages' pipeline, which this version does not have yet; "
-                         "use --geometry-only for untextured shapes")
+        from tmnet_jax.pipeline.generate import generate
+
+        summary = generate(args.workdir, args.num, args.out, seed=args.seed, temperature=args.temperature,
+                           vgg16=args.vgg16, views=args.views, size=args.size, progress=not args.quiet)
+        per_shape = sum(summary["seconds_per_shape"]) / max(len(summary["seconds_per_shape"]), 1)
+        print(f"{args.num} textured shapes in {args.out}/ ({per_shape:.1f} s per shape); gallery {Path(args.out) / 'index.html'}")
+        return 0
     from tmnet_jax.pipeline.generate import generate_geometry
 
     dataset = None
@@ -389,7 +427,7 @@ def _cmd_train_pixelsnail(args: argparse.Namespace) -> int:
     if jax.process_index() != 0:
         return 0
     _print_stage_summary(summary, args.workdir, mesh, unit=" nats/token")
-    _, train, test = prior_sources(args.workdir, dataset, args.level, args.part, args.encoded)
+    _, train, test = prior_sources(args.workdir, dataset, args.level, args.part, args.encoded, config.prior_geometry)
     if args.eval and jax.process_count() == 1 and test is not None:
         model, _, step = load_prior(args.workdir, args.level, args.part)
         result = evaluate_prior(model, train, test) | {"checkpoint_step": step}
@@ -585,6 +623,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train_flags(p, "texture_train.steps=50")
     p.set_defaults(func=_cmd_train_texture_vae)
 
+    p = train_sub.add_parser("all", help="train every stage in the paper's order", description=(
+        "Train (or resume) every stage in the paper's order: the PartVAEs, the SP-VAE, the TextureVAE, encoding, the "
+        "seed part's top and bottom priors, then the other parts' priors (conditioned on the seed texture's "
+        "features). Each stage is resumable and skipped when finished, so running the command again continues a "
+        "killed run. Evaluate with `tmnet eval`."))
+    _add_train_flags(p, "texture_train.steps=200")
+    p.add_argument("--vgg16", metavar="WEIGHTS.npz", help="seed-texture features from local VGG16 weights (see tmnet encode)")
+    p.set_defaults(func=_cmd_train_all)
+
     p = train_sub.add_parser("part-vae", help="train the PartVAEs (one per part group) on the parts' ACAP features",
                              description=(
         "Train one PartVAE per part group (with part_vae_share, left / right and numbered copies share one: chair "
@@ -628,7 +675,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("generate", help="sample new shapes from a trained run", description=(
         "Sample shapes from the SP-VAE prior and decode them with the PartVAEs: structure, parts, features -> "
-        "vertices, symmetric pairs mirrored, floor parts on one floor. With --geometry-only writes per shape "
+        "vertices, symmetric pairs mirrored, floor parts on one floor; then the seed part's texture from its top and "
+        "bottom priors, and the other parts' textures conditioned on it. Writes per shape OUT/shape_<seed>_<k>/"
+        "{shape.glb, shape.obj + .mtl + RGBA PNGs, structure.json, renders/view_NN.png, views.png, preview.png}, "
+        "OUT/index.html (a gallery of every result) and OUT/summary.json. With --geometry-only writes per shape "
         "OUT/shape_<seed>_<k>/{shape.obj, parts/<part>.obj, structure.json, preview.png}, OUT/contact_sheet.png and "
         "OUT/summary.json (checks; with --data also novelty against the training shapes). Sample k depends only on "
         "(seed, k)."))
@@ -638,9 +688,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     p.add_argument("--temperature", type=float, default=1.0, help="scale of the SP-VAE prior draws (default 1.0)")
     p.add_argument("--geometry-only", action="store_true", help="untextured shapes (the boxes) only")
-    p.add_argument("--data", help="training data set: also report novelty (nearest training shape by Chamfer)")
-    p.add_argument("--no-mirror", dest="mirror", action="store_false", help="do not make symmetric pairs exact mirrors")
-    p.add_argument("--no-floor", dest="floor", action="store_false", help="do not move floor parts to one floor level")
+    p.add_argument("--vgg16", metavar="WEIGHTS.npz", help="the VGG16 weights the run was encoded with (if it was)")
+    p.add_argument("--views", type=int, default=12, help="rendered views per textured shape (default 12)")
+    p.add_argument("--size", type=int, default=256, help="render size in pixels (default 256)")
+    p.add_argument("--data", help="geometry only: training data set, to also report novelty (nearest training shape by Chamfer)")
+    p.add_argument("--no-mirror", dest="mirror", action="store_false", help="geometry only: do not make symmetric pairs exact mirrors")
+    p.add_argument("--no-floor", dest="floor", action="store_false", help="geometry only: do not move floor parts to one floor level")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_generate)
 

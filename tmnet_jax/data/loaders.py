@@ -232,22 +232,35 @@ class PriorSource:
     "cond": (6 Ht, Wt) int32}, conditioned on the part's top map.
     part "seed" takes the category's first part, "others" every other present part
     of shapes whose seed part is present. shapes: the split to read (encoded names).
+    geometry: the kind of `part_geometry` ("part_latent" needs `latents`, the
+    PartVAE stage's latents.npz; "descriptor" needs nothing more).
     """
 
-    def __init__(self, encoded: str | Path, dataset: Dataset, shapes: list[str], level: str, part: str):
-        from tmnet_jax.data.conditions import geometry_descriptor, prior_condition
+    def __init__(self, encoded: str | Path, dataset: Dataset, shapes: list[str], level: str, part: str,
+                 geometry: str = "descriptor", latents: str | Path | None = None):
+        from tmnet_jax.data.conditions import GEOMETRY_CONDITIONS, part_geometry, prior_condition
 
         if level not in PRIOR_LEVELS or part not in PRIOR_PARTS:
             raise DatasetError(f"prior level must be one of {PRIOR_LEVELS} and part one of {PRIOR_PARTS}, got {level!r}, {part!r}")
-        self._descriptor, self._condition = geometry_descriptor, prior_condition
-        self.root, self.dataset, self.level, self.part = Path(encoded), dataset, level, part
+        if geometry not in GEOMETRY_CONDITIONS:
+            raise DatasetError(f"geometry condition must be one of {GEOMETRY_CONDITIONS}, got {geometry!r}")
+        self._geometry, self._condition = part_geometry, prior_condition
+        self.root, self.dataset, self.level, self.part, self.geometry = Path(encoded), dataset, level, part, geometry
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: no encoded index maps (run `tmnet encode`)")
+        self._latents = None
+        if level == "top" and geometry == "part_latent":
+            if latents is None or not Path(latents).exists():
+                raise DatasetError(f"{latents}: no PartVAE latents; train the PartVAEs first (tmnet train part-vae) "
+                                   "or condition on the descriptor (prior_geometry=descriptor)")
+            self._latents = np.load(Path(latents), allow_pickle=False)
         self.items: list[tuple[str, int]] = []
         for name in shapes:
             path = self.root / f"{name}.npz"
             if not path.exists():
                 raise DatasetError(f"{path}: missing; run `tmnet encode` again for this data set")
+            if self._latents is not None and name not in self._latents.files:
+                raise DatasetError(f"{latents}: no part latents for {name!r}; train the PartVAEs on this data set")
             part_ids = [int(p) for p in read_npz(path, ["parts"])["parts"]]
             if 0 not in part_ids:
                 continue  # no seed part: nothing to condition the others on
@@ -258,6 +271,16 @@ class PriorSource:
     def __len__(self) -> int:
         return len(self.items)
 
+    def _part_geometry(self, name: str, part: int) -> np.ndarray:
+        n = len(self.dataset.parts)
+        if self._latents is not None:
+            with NPZ_LOCK:
+                latent = self._latents[name][part]
+            return self._geometry("part_latent", part, n, latent=latent)
+        g = self.dataset.geometry(name)
+        features = self.dataset.normalizer.normalize(g["features"][part])
+        return self._geometry("descriptor", part, n, features=features, structure_row=g["structure"][part])
+
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
         name, k = self.items[index]
         data = read_npz(self.root / f"{name}.npz")
@@ -266,8 +289,5 @@ class PriorSource:
             return {"codes": data["bottom"][k].astype(np.int32), "cond": data["top"][k].astype(np.int32)}
         codes = data["top"][k].astype(np.int32)
         seed_texture = data["texture_features"][int(np.flatnonzero(part_ids == 0)[0])] if self.part == "others" else None
-        geometry = self.dataset.geometry(name)
-        part = int(part_ids[k])
-        features = self.dataset.normalizer.normalize(geometry["features"][part])
-        cond = self._condition(self._descriptor(features, geometry["structure"][part]), seed_texture)
+        cond = self._condition(self._part_geometry(name, int(part_ids[k])), seed_texture)
         return {"codes": codes, "cond": cond.astype(np.float32)}

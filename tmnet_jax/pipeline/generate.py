@@ -1,6 +1,18 @@
-"""`tmnet generate --geometry-only`: sample shapes from a trained run's SP-VAE and PartVAEs.
+"""`tmnet generate`: sample textured shapes (or, with --geometry-only, untextured ones) from a trained run.
 
-For each sample k (deterministic per (seed, k), so a second process with the
+Textured (`generate`): for each sample k (deterministic per (seed, k))
+OUT/shape_<seed>_<k>/ holds
+
+    shape.glb                    the textured boxes (one material per part, alphaMode MASK)
+    shape.obj, shape.mtl, *.png  the same as OBJ + MTL + RGBA atlases
+    structure.json               the decoded structure (as below)
+    renders/view_NN.png          the 12 evaluation views; views.png: them as one sheet
+    preview.png                  view 1
+
+and OUT/index.html is a static gallery page of every result, OUT/summary.json
+the settings, the geometry checks and timings.
+
+Geometry only (`generate --geometry-only`): for each sample k (deterministic per (seed, k), so a second process with the
 same seed reproduces it) OUT/shape_<seed>_<k>/ holds
 
     shape.obj               the assembled structured mesh (the registered boxes, untextured)
@@ -15,15 +27,18 @@ folders are written atomically (an existing one is replaced).
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from tmnet_jax.fileio import atomic_folder, atomic_write_json
+from tmnet_jax.geometry.box import patches_to_atlas, template_box
 from tmnet_jax.geometry.categories import get_category
+from tmnet_jax.geometry.export import box_part_mesh, export_glb, export_obj
 from tmnet_jax.geometry.mesh_io import Mesh, save_mesh
-from tmnet_jax.geometry.render import contact_sheet, render, save_png, unit_cube_normalization, view_cameras
+from tmnet_jax.geometry.render import contact_sheet, render, render_views, save_png, unit_cube_normalization, view_cameras
 from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.pipeline.labels import LABEL_COLORS, caption
@@ -113,3 +128,79 @@ def generate_geometry(workdir: str | Path, num: int, out: str | Path, *, seed: i
     atomic_write_json(out / "summary.json", summary)
     return summary
 
+
+
+def textured_parts(sample: GeneratedGeometry, textures: dict[int, dict], category: str, l: int) -> dict[str, TexturedMesh]:
+    """Every present part as its box with the sampled RGBA atlas (l x l patches, alpha thresholded)."""
+    from tmnet_jax.sampling.textures import patches_to_uint8
+
+    box, part_names = template_box(category, l), get_category(category).parts
+    return {part_names[p]: box_part_mesh(sample.shape.vertices[p], patches_to_atlas(patches_to_uint8(t["patches"])), box,
+                                         part_names[p]) for p, t in sorted(textures.items())}
+
+
+def write_textured(folder: Path, parts: dict[str, TexturedMesh], extra_json: dict[str, Any], views: int = 12,
+                   size: int = 256) -> None:
+    """One textured result's folder, written atomically (see the module docstring)."""
+    with atomic_folder(folder) as tmp:
+        export_glb(parts, tmp / "shape.glb")
+        export_obj(parts, tmp, stem="shape")
+        for name, data in extra_json.items():
+            atomic_write_json(tmp / name, data)
+        images = render_views(list(parts.values()), views=views, size=size)
+        (tmp / "renders").mkdir()
+        for k, image in enumerate(images):
+            save_png(tmp / "renders" / f"view_{k:02d}.png", image)
+        save_png(tmp / "views.png", contact_sheet(images, columns=min(6, len(images))))
+        save_png(tmp / "preview.png", images[min(PREVIEW_VIEW, len(images) - 1)])
+
+
+def gallery_item(name: str, caption: str = "") -> dict:
+    """The gallery card of a result folder OUT/<name>/."""
+    return {"name": name, "image": f"{name}/preview.png", "caption": caption,
+            "links": {"12 views": f"{name}/views.png", "GLB": f"{name}/shape.glb", "OBJ": f"{name}/shape.obj"}}
+
+
+def generate(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, temperature: float = 1.0,
+             vgg16: str | Path | None = None, views: int = 12, size: int = 256, progress: bool = True) -> dict[str, Any]:
+    """Sample `num` textured shapes from scratch into `out` (see the module docstring); returns the summary.
+
+    Per shape: SP-VAE sample -> geometry -> seed part's top and bottom priors -> TextureVAE decoder ->
+    seed texture features -> the other parts' priors -> decoded atlases. Shape k uses the SP-VAE draw
+    of (seed, k) and the texture key fold_in(key(seed), k).
+    """
+    import jax
+
+    from tmnet_jax.pipeline.gallery import write_gallery
+    from tmnet_jax.pipeline.geometry_eval import sample_checks
+    from tmnet_jax.sampling.textures import TextureModel, geometry_vectors
+
+    geometry_model = GeometryModel.load(workdir)
+    textures = TextureModel.load(workdir, vgg16=vgg16)
+    parts = get_category(geometry_model.config.category).parts
+    kind = textures.config.prior_geometry
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    z = geometry_model.sample_latents(num, seed=seed, temperature=temperature)
+    key = jax.random.key(seed)
+    samples, items, seconds = [], [], []
+    bar = Progress(num, label="generate", enabled=progress)
+    for k in range(num):
+        t0 = time.perf_counter()
+        sample = geometry_model.decode(z[k : k + 1])[0]
+        vectors = geometry_vectors(kind, sample.exists, sample.part_latents, sample.features, sample.structure)
+        drawn = textures.sample_shape(vectors, jax.random.fold_in(key, k), temperature)
+        meshes = textured_parts(sample, drawn, geometry_model.config.category, textures.config.l)
+        name = sample_name(seed, k)
+        write_textured(out / name, meshes, {"structure.json": structure_record(sample, parts)}, views, size)
+        samples.append(sample)
+        seconds.append(time.perf_counter() - t0)
+        items.append(gallery_item(name, f"{int(sample.exists.sum())} parts"))
+        bar.update(1)
+    bar.close()
+    write_gallery(out, f"tmnet generate: {num} shapes from {workdir} (seed {seed}, temperature {temperature})", items)
+    summary = {"workdir": str(workdir), "num": num, "seed": seed, "temperature": temperature,
+               "shapes": [sample_name(seed, k) for k in range(num)], "checks": sample_checks(samples, parts),
+               "seconds_per_shape": seconds}
+    atomic_write_json(out / "summary.json", summary)
+    return summary

@@ -135,15 +135,16 @@ def point_chamfer(a_tree: cKDTree, a: np.ndarray, b_tree: cKDTree, b: np.ndarray
     return 0.5 * (float(b_tree.query(a)[0].mean()) + float(a_tree.query(b)[0].mean()))
 
 
-def novelty(samples: list[GeneratedGeometry], dataset: Dataset, split: str = "train", progress: bool = True) -> dict[str, Any]:
+def novelty(samples: list[GeneratedGeometry], dataset: Dataset, split: str = "train", progress: bool = True,
+            points: int = NOVELTY_POINTS) -> dict[str, Any]:
     """Nearest-training-shape Chamfer distance per sample and, for reference, of every training
-    shape to its nearest other training shape (unit-cube units, 1,024 points)."""
-    train = [normalised_points(*true_shape(dataset, name)[:2]) for name in dataset.split(split)]
+    shape to its nearest other training shape (unit-cube units, `points` surface points, the paper's 1,024)."""
+    train = [normalised_points(*true_shape(dataset, name)[:2], count=points) for name in dataset.split(split)]
     train_trees = [cKDTree(p) for p in train]
     bar = Progress(len(samples) + len(train), label="novelty", enabled=progress)
     nearest, nearest_name = [], []
     for s in samples:
-        p = normalised_points(*s.shape.merged(), seed=1)
+        p = normalised_points(*s.shape.merged(), count=points, seed=1)
         tree = cKDTree(p)
         d = [point_chamfer(tree, p, t, q) for t, q in zip(train_trees, train)]
         k = int(np.argmin(d))
@@ -153,10 +154,10 @@ def novelty(samples: list[GeneratedGeometry], dataset: Dataset, split: str = "tr
     reference, copy = [], []
     for i, (t, q) in enumerate(zip(train_trees, train)):
         reference.append(min(point_chamfer(t, q, t2, q2) for j, (t2, q2) in enumerate(zip(train_trees, train)) if j != i))
-        resampled = normalised_points(*true_shape(dataset, dataset.split(split)[i])[:2], seed=1)
+        resampled = normalised_points(*true_shape(dataset, dataset.split(split)[i])[:2], count=points, seed=1)
         copy.append(point_chamfer(cKDTree(resampled), resampled, t, q))
         bar.update(1)
     bar.close()
-    return {"points": NOVELTY_POINTS, "nearest_training": _stats(nearest), "training_to_training": _stats(reference),
+    return {"points": points, "nearest_training": _stats(nearest), "training_to_training": _stats(reference),
             "copy_floor": _stats(copy),
             "per_sample": [{"nearest": n, "distance": d} for n, d in zip(nearest_name, nearest)]}

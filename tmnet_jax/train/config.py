@@ -103,6 +103,7 @@ class RunConfig:
     prior_top_train: StageConfig = field(default_factory=StageConfig)
     prior_bottom_train: StageConfig = field(default_factory=StageConfig)
     prior_optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    prior_geometry: str = "part_latent"
 
 
 def paper_config(category: str, channels: int = 4) -> RunConfig:

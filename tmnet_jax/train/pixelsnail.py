@@ -112,14 +112,20 @@ def prior_stage(config: RunConfig, level: str, part: str) -> Stage:
     )
 
 
-def prior_sources(workdir: str | Path, dataset: Dataset, level: str, part: str, encoded: str | Path | None = None):
-    """(index, train source, test source or None) of one prior from RUN/encoded."""
+def prior_sources(workdir: str | Path, dataset: Dataset, level: str, part: str, encoded: str | Path | None = None,
+                  geometry: str = "part_latent"):
+    """(index, train source, test source or None) of one prior from RUN/encoded (and, for
+    "part_latent" conditions, RUN/part_vae/latents.npz)."""
+    from tmnet_jax.train.part_vae import LATENTS
+    from tmnet_jax.train.part_vae import STAGE as PART_STAGE
+
     encoded = Path(encoded) if encoded is not None else Path(workdir) / ENCODED
     index = read_index(encoded)
-    train = PriorSource(encoded, dataset, index["splits"]["train"], level, part)
+    latents = Path(workdir) / PART_STAGE / LATENTS
+    train = PriorSource(encoded, dataset, index["splits"]["train"], level, part, geometry, latents)
     test_shapes = index["splits"].get("test", [])
     try:
-        test = PriorSource(encoded, dataset, test_shapes, level, part) if test_shapes else None
+        test = PriorSource(encoded, dataset, test_shapes, level, part, geometry, latents) if test_shapes else None
     except TmnetError:
         test = None  # no such parts among the held-out shapes
     return index, train, test
@@ -128,7 +134,7 @@ def prior_sources(workdir: str | Path, dataset: Dataset, level: str, part: str, 
 def train_prior(config: RunConfig, dataset: Dataset, workdir: str | Path, level: str, part: str, *, encoded=None,
                 mesh=None, progress: bool = True) -> dict:
     """Train (or resume) one prior on the encoded training maps; see `run_stage` for what it returns."""
-    index, train, _ = prior_sources(workdir, dataset, level, part, encoded)
+    index, train, _ = prior_sources(workdir, dataset, level, part, encoded, config.prior_geometry)
     cond_dim = int(train[0]["cond"].shape[-1]) if level == "top" else 0
     config = resolve_prior(config, index, level, cond_dim)
     return run_stage(prior_stage(config, level, part), config, train, workdir, mesh=mesh, progress=progress)

@@ -1,0 +1,88 @@
+"""End to end at a micro size: `tmnet train all`, then textured `tmnet generate` in fresh processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tmnet_jax.cli import main
+from tmnet_jax.data.dataset import read_png_rgba
+
+CONFIG = """
+from tmnet_jax.models.part_vae import PartVAEConfig
+from tmnet_jax.models.pixelsnail import PixelSNAILConfig
+from tmnet_jax.models.sp_vae import SPVAEConfig
+from tmnet_jax.models.texture_vae import TextureVAEConfig
+from tmnet_jax.train.config import OptimizerConfig, RunConfig, StageConfig
+
+SMALL = dict(channel=8, kernel_size=3, n_block=1, n_res_block=1, res_channel=8, n_head=2, dropout=0.1)
+
+def get_config():
+    short = StageConfig(batch_size=4, steps=4, log_every=2, checkpoint_every=4)
+    return RunConfig(name="micro", category="table", l=32,
+        part_vae=PartVAEConfig(channels=(9,), latent=8), part_vae_train=short,
+        sp_vae=SPVAEConfig(hidden=(32,), latent=4), sp_vae_train=short,
+        texture_vae=TextureVAEConfig(hidden=(8, 16), res_channels=8, res_blocks=1, n_codes=16, code_dim=8),
+        texture_train=short,
+        prior_top=PixelSNAILConfig(attention=True, cond_hidden=(16, 8), **SMALL),
+        prior_bottom=PixelSNAILConfig(attention=False, cond_kind="top_map", height=16, width=8, top_height=8, top_width=4,
+                                      n_cond_res_block=1, cond_res_channel=8, **SMALL),
+        prior_top_train=short, prior_bottom_train=short)
+"""
+
+
+@pytest.fixture(scope="module")
+def full_run(prepared_tables, tmp_path_factory):
+    root = tmp_path_factory.mktemp("full_run")
+    (root / "micro.py").write_text(CONFIG)
+    run = root / "run"
+    args = ["train", "all", "--config", str(root / "micro.py"), "--data", str(prepared_tables.root), "--workdir", str(run), "--quiet"]
+    assert main(args) == 0
+    return run, args
+
+
+def test_train_all_runs_every_stage_and_resumes(full_run, capsys):
+    run, args = full_run
+    for stage in ("part_vae/surface", "part_vae/leg", "sp_vae", "texture_vae", "pixelsnail_top_seed", "pixelsnail_bottom_seed",
+                  "pixelsnail_top_others", "pixelsnail_bottom_others"):
+        assert (run / stage / "config.json").exists(), stage
+    top_others = json.loads((run / "pixelsnail_top_others" / "config.json").read_text())
+    index = json.loads((run / "encoded" / "index.json").read_text())
+    # [PartVAE latent (8), one-hot of the part (9), seed texture features]
+    assert top_others["prior_top"]["cond_dim"] == 8 + 9 + index["feature_dim"]
+    capsys.readouterr()
+    assert main(args) == 0  # everything is done: nothing is trained again
+    out = capsys.readouterr().out
+    assert out.count("already trained") == 8 and "0 shapes encoded" in out
+
+
+def _generate(run: Path, out: Path, *extra: str) -> None:
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    subprocess.run([sys.executable, "-m", "tmnet_jax.cli", "generate", "--workdir", str(run), "--out", str(out), "--quiet",
+                    "--views", "2", "--size", "64", *extra], env=env, check=True, capture_output=True, text=True)
+
+
+def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tmp_path):
+    run, _ = full_run
+    _generate(run, tmp_path / "a", "--num", "2", "--seed", "3")
+    _generate(run, tmp_path / "b", "--num", "1", "--seed", "3")
+    shape = tmp_path / "a" / "shape_3_0000"
+    for name in ("shape.glb", "shape.obj", "shape.mtl", "structure.json", "views.png", "preview.png", "renders/view_01.png"):
+        assert (shape / name).exists(), name
+    atlas = sorted(shape.glob("*surface*.png"))
+    assert atlas, sorted(p.name for p in shape.iterdir())
+    rgba = read_png_rgba(atlas[0])
+    assert set(np.unique(rgba[..., 3])) <= {0, 255}
+    again = tmp_path / "b" / "shape_3_0000"
+    assert (shape / "shape.obj").read_text() == (again / "shape.obj").read_text()
+    np.testing.assert_array_equal(read_png_rgba(atlas[0]), read_png_rgba(again / atlas[0].name))
+    page = (tmp_path / "a" / "index.html").read_text()
+    assert "shape_3_0000/preview.png" in page and "shape_3_0001/shape.glb" in page
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["checks"]["finite"] == 2 and len(summary["seconds_per_shape"]) == 2
