@@ -86,3 +86,42 @@ def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tm
     assert "shape_3_0000/preview.png" in page and "shape_3_0001/shape.glb" in page
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["checks"]["finite"] == 2 and len(summary["seconds_per_shape"]) == 2
+
+
+def test_texture_a_given_shape(prepared_tables, full_run, tmp_path, capsys):
+    run, _ = full_run
+    raw = sorted((prepared_tables.root.parent / "raw").iterdir())[0]
+    out = tmp_path / "textured"
+    assert main(["texture", "--workdir", str(run), "--shape", str(raw), "--num", "2", "--out", str(out), "--quiet",
+                 "--views", "2", "--size", "64"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["results"] == [f"{raw.name}_0", f"{raw.name}_1"] and "surface" in summary["parts"]
+    assert 0.0 <= summary["diversity_1_minus_ssim"] <= 2.0
+    for name in summary["results"]:
+        assert (out / name / "shape.glb").exists() and (out / name / "views.png").exists()
+    assert "diversity" in capsys.readouterr().out
+    assert main(["texture", "--workdir", str(run), "--shape", str(tmp_path), "--num", "1", "--out", str(out)]) == 2
+
+
+def test_interpolate_two_shapes(prepared_tables, full_run, tmp_path):
+    run, _ = full_run
+    a, b = (prepared_tables.root / "shapes" / name for name in prepared_tables.split("train")[:2])
+    out = tmp_path / "interp"
+    assert main(["interpolate", "--workdir", str(run), "--a", str(a), "--b", str(b), "--steps", "3", "--out", str(out),
+                 "--quiet", "--views", "2", "--size", "64"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["results"] == ["step_00", "step_01", "step_02"] and summary["latent_distance"] > 0
+    assert (out / "strip.png").exists() and (out / "step_01" / "shape.glb").exists()
+    assert main(["interpolate", "--workdir", str(run), "--a", str(tmp_path), "--b", str(b), "--out", str(out)]) == 2
+
+
+def test_eval_reports_every_metric(prepared_tables, full_run, tmp_path):
+    run, _ = full_run
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--workdir", str(run), "--data", str(prepared_tables.root), "--json", str(out), "--quiet",
+                 "--views", "2", "--size", "64", "--generated", "2", "--diversity-shapes", "1", "--diversity-k", "2"]) == 0
+    report = json.loads(out.read_text())
+    assert 0 < report["autoencoding"]["ssim"] <= 1 and report["autoencoding"]["shapes"] == len(prepared_tables.split("test"))
+    assert {"psnr", "alpha_accuracy", "perplexity_top"} <= set(report["texture"])
+    assert set(report["priors"]) == {"top_seed", "top_others", "bottom_seed", "bottom_others"}
+    assert report["diversity"]["textures_per_shape"] == 2 and report["novelty"]["nearest_training"]["count"] == 2

@@ -104,6 +104,14 @@ def test_stage_layout_config_metrics_and_keep_last(prepared_tables, tmp_path):
         train_texture_vae(override(config, ["texture_vae.n_codes=32"]), prepared_tables, tmp_path, progress=False)
     longer = train_texture_vae(override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, mesh=data_mesh(2), progress=False)
     assert longer["resumed_from"] == 12 and longer["trained_steps"] == 2
+    # a config.json written before a field existed (here: prior_geometry, sp_vae) still resumes at the defaults
+    written = json.loads((stage / "config.json").read_text())
+    del written["prior_geometry"], written["sp_vae"]
+    (stage / "config.json").write_text(json.dumps(written))
+    assert train_texture_vae(override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, progress=False)["trained_steps"] == 0
+    with pytest.raises(ConfigError, match="prior_geometry: 'part_latent' -> 'descriptor'"):
+        train_texture_vae(override(config, ["texture_train.steps=14", "prior_geometry=descriptor"]), prepared_tables, tmp_path,
+                          progress=False)
 
 
 def test_checkpoint_from_four_devices_restores_on_one_and_for_inference(prepared_tables, tmp_path):

@@ -379,6 +379,45 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_texture(args: argparse.Namespace) -> int:
+    from tmnet_jax.pipeline.texture import texture_shape
+
+    summary = texture_shape(args.workdir, args.shape, args.num, args.out, seed=args.seed, temperature=args.temperature,
+                            vgg16=args.vgg16, views=args.views, size=args.size, progress=not args.quiet)
+    print(f"{args.num} textures of {Path(args.shape).name} in {args.out}/ (registration {summary['registration_seconds']:.1f} s, "
+          f"{sum(summary['seconds_per_texture']) / args.num:.1f} s per texture); diversity (mean pairwise 1 - SSIM) "
+          f"{summary['diversity_1_minus_ssim']:.3f}; gallery {Path(args.out) / 'index.html'}")
+    return 0
+
+
+def _cmd_interpolate(args: argparse.Namespace) -> int:
+    from tmnet_jax.pipeline.interpolate import interpolate_shapes
+
+    summary = interpolate_shapes(args.workdir, args.a, args.b, args.steps, args.out, views=args.views, size=args.size,
+                                 progress=not args.quiet)
+    print(f"{args.steps} steps from {Path(args.a).name} to {Path(args.b).name} in {args.out}/ (strip.png, index.html); "
+          f"SP-VAE latent distance {summary['latent_distance']:.2f}")
+    return 0
+
+
+def _cmd_eval_run(args: argparse.Namespace) -> int:
+    if not (args.workdir and args.data):
+        raise TmnetError("tmnet eval needs --workdir RUN and --data DATASET (or a WHAT: representation, texture-vae)")
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.pipeline.evaluate import evaluate_run
+
+    r = evaluate_run(args.workdir, Dataset.open(args.data), args.json, views=args.views, size=args.size,
+                     max_shapes=args.max_shapes, diversity_shapes=args.diversity_shapes, diversity_k=args.diversity_k,
+                     generated=args.generated, vgg16=args.vgg16, progress=not args.quiet)
+    nll = ", ".join(f"{k} {v['nll_bits_per_token']:.2f} (unigram {v['unigram_bits_per_token']:.2f})"
+                    for k, v in r["priors"].items() if v)
+    print(f"autoencoding SSIM {r['autoencoding']['ssim']:.3f} over {r['autoencoding']['shapes']} test shapes; texture PSNR "
+          f"{r['texture']['psnr']:.2f} dB; prior NLL bits/token: {nll}; texturing diversity (1 - SSIM) "
+          f"{r['diversity']['mean_1_minus_ssim']:.3f}; novelty: median nearest-training Chamfer "
+          f"{r['novelty']['nearest_training']['median']:.4f} ({r['seconds']:.0f} s)" + (f"; report {args.json}" if args.json else ""))
+    return 0
+
+
 def _cmd_train_texture_vae(args: argparse.Namespace) -> int:
     from tmnet_jax.train.mesh import initialize_distributed
 
@@ -477,6 +516,16 @@ def _add_train_flags(p: argparse.ArgumentParser, example_override: str) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
+def _add_result_flags(p: argparse.ArgumentParser, vgg16: bool = True, quiet: bool = True) -> None:
+    """--vgg16, --views, --size (and --quiet) of the commands that write textured results."""
+    if vgg16:
+        p.add_argument("--vgg16", metavar="WEIGHTS.npz", help="the VGG16 weights the run was encoded with (if it was)")
+    p.add_argument("--views", type=int, default=12, help="rendered views per result (default 12)")
+    p.add_argument("--size", type=int, default=256, help="render size in pixels (default 256)")
+    if quiet:
+        p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
 def _add_registration_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--oriented", action="store_true", help="start from an oriented instead of an axis-aligned box")
     p.add_argument("--iterations", type=int, default=40, help="registration iterations (default 40)")
@@ -531,8 +580,24 @@ def build_parser() -> argparse.ArgumentParser:
     _add_split_flags(p)
     p.set_defaults(func=_cmd_render)
 
-    p = sub.add_parser("eval", help="evaluation commands")
-    eval_sub = p.add_subparsers(dest="eval_command", metavar="WHAT", required=True)
+    p = sub.add_parser("eval", help="evaluate a trained run (or, with WHAT, one part of the system)", description=(
+        "`tmnet eval --workdir RUN --data DATASET --json OUT`: the paper's evaluation of a trained run on the data "
+        "set's test split: autoencoding (12-view SSIM between input and decoded textured shapes), texture PSNR, "
+        "prior NLL, diversity of shape-conditioned texturing (mean pairwise 1 - SSIM), novelty of generated shapes "
+        "(nearest training shape by Chamfer on 1,024 surface points). `tmnet eval WHAT ...` evaluates one part."))
+    p.add_argument("--workdir", help="run folder with every stage trained")
+    p.add_argument("--data", help="prepared data set folder")
+    p.add_argument("--json", help="write the report here")
+    p.add_argument("--views", type=int, default=12, help="rendered views (default 12)")
+    p.add_argument("--size", type=int, default=256, help="render size in pixels (default 256)")
+    p.add_argument("--max-shapes", type=int, help="evaluate at most this many test shapes (default all)")
+    p.add_argument("--generated", type=int, default=32, help="generated shapes for novelty (default 32)")
+    p.add_argument("--diversity-shapes", type=int, default=4, help="test shapes textured for diversity (default 4)")
+    p.add_argument("--diversity-k", type=int, default=4, help="textures per shape for diversity (default 4)")
+    p.add_argument("--vgg16", metavar="WEIGHTS.npz", help="the VGG16 weights the run was encoded with (if it was)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_eval_run)
+    eval_sub = p.add_subparsers(dest="eval_command", metavar="WHAT", required=False)
     p = eval_sub.add_parser("representation", help="fidelity of the textured box representation", description=(
         "For a shape (mesh file or folder) or a folder of shapes: register a box to every part, bake its RGBA "
         "atlas, render input and boxes from the same viewpoints and report SSIM (representation fidelity), seam "
@@ -688,14 +753,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     p.add_argument("--temperature", type=float, default=1.0, help="scale of the SP-VAE prior draws (default 1.0)")
     p.add_argument("--geometry-only", action="store_true", help="untextured shapes (the boxes) only")
-    p.add_argument("--vgg16", metavar="WEIGHTS.npz", help="the VGG16 weights the run was encoded with (if it was)")
-    p.add_argument("--views", type=int, default=12, help="rendered views per textured shape (default 12)")
-    p.add_argument("--size", type=int, default=256, help="render size in pixels (default 256)")
+    _add_result_flags(p, quiet=False)
     p.add_argument("--data", help="geometry only: training data set, to also report novelty (nearest training shape by Chamfer)")
     p.add_argument("--no-mirror", dest="mirror", action="store_false", help="geometry only: do not make symmetric pairs exact mirrors")
     p.add_argument("--no-floor", dest="floor", action="store_false", help="geometry only: do not move floor parts to one floor level")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_generate)
+
+    p = sub.add_parser("texture", help="sample textures for a given untextured shape", description=(
+        "Shape-conditioned texturing: convert a raw shape folder (one mesh per part, named after the category's part "
+        "list) to the box representation, encode each part's geometry with its PartVAE and sample --num textures "
+        "(the seed part first, the others conditioned on it). Writes OUT/<shape>_<k>/ (GLB, OBJ + MTL + RGBA PNGs, "
+        "12 views), OUT/index.html and OUT/summary.json (timings, diversity as mean pairwise 1 - SSIM)."))
+    p.add_argument("--workdir", required=True, help="run folder with every stage trained (tmnet train all)")
+    p.add_argument("--shape", required=True, help="raw shape folder of the run's category")
+    p.add_argument("--num", type=int, default=4, help="number of textures (default 4)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--temperature", type=float, default=1.0, help="sampling temperature of the priors (default 1.0)")
+    _add_result_flags(p)
+    p.set_defaults(func=_cmd_texture)
+
+    p = sub.add_parser("interpolate", help="textured shapes between two prepared shapes", description=(
+        "Interpolate two prepared shapes (DATASET/shapes/<name> folders): geometry in the SP-VAE latent space, "
+        "textures in the TextureVAE's continuous z_e maps (quantised, then decoded). Writes OUT/step_<k>/ (GLB, OBJ, "
+        "views), OUT/strip.png, OUT/index.html and OUT/summary.json."))
+    p.add_argument("--workdir", required=True, help="run folder with the PartVAE, SP-VAE and TextureVAE stages trained")
+    p.add_argument("--a", required=True, help="first prepared shape folder (t = 0)")
+    p.add_argument("--b", required=True, help="second prepared shape folder (t = 1)")
+    p.add_argument("--steps", type=int, default=5, help="number of shapes including both ends (default 5)")
+    p.add_argument("--out", required=True, help="output folder")
+    _add_result_flags(p, vgg16=False)
+    p.set_defaults(func=_cmd_interpolate)
 
     p = sub.add_parser("categories", help="list categories, their part lists and box grids")
     p.set_defaults(func=_cmd_categories)

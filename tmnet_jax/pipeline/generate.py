@@ -130,18 +130,19 @@ def generate_geometry(workdir: str | Path, num: int, out: str | Path, *, seed: i
 
 
 
-def textured_parts(sample: GeneratedGeometry, textures: dict[int, dict], category: str, l: int) -> dict[str, TexturedMesh]:
-    """Every present part as its box with the sampled RGBA atlas (l x l patches, alpha thresholded)."""
+def textured_parts(vertices: np.ndarray, textures: dict[int, dict], category: str, l: int) -> dict[str, TexturedMesh]:
+    """Every textured part (part index -> {"patches"}) as its box, vertices (n, N, 3), with the sampled
+    RGBA atlas (l x l patches, alpha thresholded)."""
     from tmnet_jax.sampling.textures import patches_to_uint8
 
     box, part_names = template_box(category, l), get_category(category).parts
-    return {part_names[p]: box_part_mesh(sample.shape.vertices[p], patches_to_atlas(patches_to_uint8(t["patches"])), box,
-                                         part_names[p]) for p, t in sorted(textures.items())}
+    return {part_names[p]: box_part_mesh(vertices[p], patches_to_atlas(patches_to_uint8(t["patches"])), box, part_names[p])
+            for p, t in sorted(textures.items())}
 
 
 def write_textured(folder: Path, parts: dict[str, TexturedMesh], extra_json: dict[str, Any], views: int = 12,
-                   size: int = 256) -> None:
-    """One textured result's folder, written atomically (see the module docstring)."""
+                   size: int = 256) -> list[np.ndarray]:
+    """One textured result's folder, written atomically (see the module docstring); returns the renders."""
     with atomic_folder(folder) as tmp:
         export_glb(parts, tmp / "shape.glb")
         export_obj(parts, tmp, stem="shape")
@@ -153,6 +154,7 @@ def write_textured(folder: Path, parts: dict[str, TexturedMesh], extra_json: dic
             save_png(tmp / "renders" / f"view_{k:02d}.png", image)
         save_png(tmp / "views.png", contact_sheet(images, columns=min(6, len(images))))
         save_png(tmp / "preview.png", images[min(PREVIEW_VIEW, len(images) - 1)])
+    return images
 
 
 def gallery_item(name: str, caption: str = "") -> dict:
@@ -190,7 +192,7 @@ def generate(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, t
         sample = geometry_model.decode(z[k : k + 1])[0]
         vectors = geometry_vectors(kind, sample.exists, sample.part_latents, sample.features, sample.structure)
         drawn = textures.sample_shape(vectors, jax.random.fold_in(key, k), temperature)
-        meshes = textured_parts(sample, drawn, geometry_model.config.category, textures.config.l)
+        meshes = textured_parts(sample.shape.vertices, drawn, geometry_model.config.category, textures.config.l)
         name = sample_name(seed, k)
         write_textured(out / name, meshes, {"structure.json": structure_record(sample, parts)}, views, size)
         samples.append(sample)

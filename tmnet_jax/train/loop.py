@@ -76,12 +76,20 @@ def _differences(old: Any, new: Any, path: str = "") -> list[str]:
     return []
 
 
+def _with_defaults(old: Any, defaults: Any) -> Any:
+    """`old` with the keys it lacks taken from `defaults` (nested dicts)."""
+    if not (isinstance(old, dict) and isinstance(defaults, dict)):
+        return old
+    return {k: _with_defaults(old[k], defaults.get(k)) if k in old else defaults[k] for k in set(old) | set(defaults)}
+
+
 def write_stage_config(stage_dir: Path, config: RunConfig) -> None:
     """Write RUN/<stage>/config.json; ConfigError when an existing one differs in more than run length / logging."""
     path = stage_dir / "config.json"
     new = to_dict(config)
     if path.exists():
-        old = json.loads(path.read_text())
+        # a field added to RunConfig after the stage was written reads back as its default
+        old = _with_defaults(json.loads(path.read_text()), to_dict(RunConfig()))
         changed = _differences(old, new)
         if changed:
             raise ConfigError(f"{path}: this stage was started with a different config ({'; '.join(changed[:4])}); "
