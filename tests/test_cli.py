@@ -106,27 +106,26 @@ def test_represent_skips_a_bad_shape_and_goes_on(tmp_path):
 
 
 @pytest.mark.slow
-def test_demo_end_to_end(tmp_path):
+def test_demo_end_to_end_at_micro_size(tmp_path):
+    """The demo's whole chain (synth, prepare, train all, generate, texture, interpolate, eval, gallery) with micro
+    networks; the real demo runs the same code with the tiny config (README)."""
+    from test_end_to_end import CONFIG
+
+    (tmp_path / "micro.py").write_text(CONFIG)
     out = tmp_path / "demo"
-    result = tmnet("demo", "--out", out)
-    assert result.returncode == 0, result.stderr
-    assert str(out) in result.stdout
+    short = [f"{stage}.steps=4" for stage in ("part_vae_train", "sp_vae_train", "texture_train", "prior_top_train",
+                                             "prior_bottom_train")]
+    result = tmnet("demo", "--out", out, "--config", tmp_path / "micro.py", "--shapes", "10", "--generate", "2",
+                   "--views", "2", "--size", "48", "--quiet", *[a for kv in short for a in ("--set", kv)])
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "gallery:" in result.stdout
     summary = json.loads((out / "summary.json").read_text())
-    assert {s["name"] for s in summary["shapes"]} == {"simple_chair", "slatted_armchair", "round_table"}
-    assert summary["max_chamfer"] < 0.01
-    assert summary["mean_ssim"] >= 0.9
-    for shape in summary["shapes"]:
-        folder = out / shape["name"]
-        assert shape["ssim"] >= 0.9, shape["name"]
-        for name in ("boxes.obj", "boxes.mtl", "boxes.glb", "geometry.npz", "input.png", "boxes.png"):
-            assert (folder / name).exists(), name
-        assert len(list((folder / "boxes").glob("*.obj"))) == shape["num_parts"]
-        g = load_geometry(folder / "geometry.npz")
-        assert np.isfinite(g["vertices"]).all() and np.isfinite(g["features"]).all()
-    # the slatted back is one part: its gaps are transparent texels of its atlas
-    assert summary["shapes"][1]["transparent_fraction"]["back"] > 0.01
-    assert summary["dataset"]["info"]["shapes"] == 4 and not summary["dataset"]["prepare"]["failed"]
-    assert (out / "dataset_chairs" / "manifest.json").exists() and len(list((out / "raw_chairs").iterdir())) == 4
+    assert set(summary["seconds"]) == {"data", "training", "generate", "texture", "interpolate", "evaluate"}
+    page = (out / "index.html").read_text()
+    for name in summary["generated"] + summary["textured"]:
+        assert name in page
+    assert (out / "eval.json").exists() and (out / "generated" / summary["generated"][0] / "shape.glb").exists()
+    assert len(summary["interpolated"]["steps"]) == 5 and (out / "interpolated" / "strip.png").exists()
 
 
 def test_missing_texture_warning_on_the_cli(tmp_path):

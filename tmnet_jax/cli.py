@@ -17,19 +17,16 @@ from tmnet_jax.errors import TmnetError
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from tmnet_jax.pipeline.demo import run_demo
+    from tmnet_jax.pipeline.demo import DEMO_OVERRIDES, run_demo
 
-    summary = run_demo(args.out, progress=not args.quiet)
-    print(
-        f"textured box representations of {len(summary['shapes'])} built-in shapes written to {summary['out']}/ "
-        f"(12-view SSIM {summary['mean_ssim']:.4f}, mean Chamfer {summary['mean_chamfer']:.4%} of part diagonal, "
-        f"mean feature round-trip error {summary['mean_roundtrip_error']:.2e}, "
-        f"{summary['total_seconds']:.1f} s); numbers in {Path(summary['out']) / 'summary.json'}"
-    )
-    if summary["dataset"]:
-        info = summary["dataset"]["info"]
-        print(f"procedural chairs in {summary['out']}/raw_chairs/, prepared data set in {info['root']}/ "
-              f"({info['shapes']} shapes: {info['train']} train, {info['test']} test)")
+    summary = run_demo(args.out, config_path=args.config, overrides=DEMO_OVERRIDES + tuple(args.set or ()),
+                       num_shapes=args.shapes, generate_num=args.generate, views=args.views, size=args.size,
+                       progress=not args.quiet)
+    steps = ", ".join(f"{k} {v / 60:.1f} min" for k, v in summary["seconds"].items())
+    print(f"demo done in {summary['total_seconds'] / 60:.1f} min ({steps}): {summary['shapes']['train']} train / "
+          f"{summary['shapes']['test']} test chairs; autoencoding SSIM {summary['autoencoding_ssim']:.3f}, texture PSNR "
+          f"{summary['texture_psnr']:.2f} dB, texturing diversity {summary['diversity']:.3f}")
+    print(f"gallery: {summary['gallery']}; numbers: {summary['eval']}; everything under {summary['out']}/")
     return 0
 
 
@@ -539,12 +536,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"tmnet-jax {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("demo", help="run the main job on the embedded default data", description=(
-        "Build the textured box representation of the built-in shapes (registration, features, structure codes, "
-        "baked RGBA atlases), export GLB and OBJ, render 12 views and write the numbers; then synthesize procedural "
-        "chairs and prepare them into a training data set."))
+    p = sub.add_parser("demo", help="the whole system on embedded data, in one command", description=(
+        "Synthesize procedural textured chairs, prepare them, train every stage (the tiny config, shortened), then "
+        "generate textured chairs, texture a held-out shape, interpolate two shapes, evaluate, and write a gallery "
+        "(OUT/index.html). About 25 minutes on 2 CPU cores; running it again resumes."))
     p.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--config", help="run config (default: configs/tiny.py of this source tree)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field after the demo's own (repeatable)")
+    p.add_argument("--shapes", type=int, default=40, help="procedural chairs to synthesize (default 40)")
+    p.add_argument("--generate", type=int, default=8, help="shapes to generate (default 8)")
+    _add_result_flags(p, vgg16=False)
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("represent", help="box representation of raw shape folders", description=(

@@ -1,91 +1,105 @@
-"""`tmnet demo`: the most complete job there is, on embedded data.
+"""`tmnet demo`: the whole system on embedded data, in one command.
 
-For now (geometry and texture front end): for each built-in shape, build the
-box representation (registration, ACAP features, structure codes), bake every
-part's RGBA atlas, export the textured boxes (GLB and OBJ + MTL + PNG), render
-input and boxes from the 12 evaluation viewpoints and score representation
-fidelity by SSIM.
+1. synthesize procedural textured chairs (OUT/raw) and prepare them (OUT/dataset);
+2. train every stage (`train all`) with the tiny config shortened by DEMO_OVERRIDES (OUT/run);
+3. generate textured chairs from scratch (OUT/generated), texture a held-out
+   shape (OUT/textured), interpolate two shapes (OUT/interpolated);
+4. evaluate the run (OUT/eval.json) and write OUT/index.html, a gallery of every result.
+
+Every step resumes: running the demo again after an interruption continues
+where it stopped (finished stages are skipped).
 """
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
-import numpy as np
-
-from tmnet_jax.data.builtin import BUILTIN_SHAPES, part_color
+from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json
-from tmnet_jax.geometry.baking import BakeConfig
-from tmnet_jax.geometry.box import seam_consistency
-from tmnet_jax.geometry.registration import RegistrationConfig
-from tmnet_jax.geometry.shape import build_box_shape
-from tmnet_jax.geometry.textured import TexturedMesh
-from tmnet_jax.pipeline.fidelity import bake_parts, compare_renders, write_textured_boxes
-from tmnet_jax.geometry.export import box_part_mesh
-from tmnet_jax.geometry.box import patches_to_atlas
-from tmnet_jax.pipeline.represent import write_box_shape
-from tmnet_jax.progress import Progress
+
+# The tiny config's stages, shortened so that the whole demo takes under 30 minutes on 2 CPU cores.
+DEMO_OVERRIDES = (
+    "part_vae_train.steps=400",
+    "sp_vae_train.steps=800",
+    "texture_train.steps=500",
+    "prior_top_train.steps=150",
+    "prior_bottom_train.steps=100",
+)
 
 
-def demo_dataset(out_dir: Path, num: int = 4, workers: int = 2, progress: bool = True) -> dict:
-    """Synthesize `num` procedural chairs into OUT/raw_chairs and prepare them into OUT/dataset_chairs."""
+def default_config_path() -> Path:
+    """configs/tiny.py of the source tree this package runs from."""
+    return Path(__file__).resolve().parents[2] / "configs" / "tiny.py"
+
+
+def _card(section: str, item: dict) -> dict:
+    """A gallery card of a sub-gallery, with its paths relative to OUT."""
+    return dict(item, image=f"{section}/{item['image']}", links={k: f"{section}/{v}" for k, v in item["links"].items()})
+
+
+def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, overrides: tuple[str, ...] = DEMO_OVERRIDES,
+             num_shapes: int = 40, workers: int = 2, generate_num: int = 8, texture_num: int = 4, steps: int = 5,
+             views: int = 12, size: int = 256, progress: bool = True) -> dict[str, Any]:
+    """Run the demo (see the module docstring) under out_dir; returns the summary (also OUT/summary.json)."""
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.data.prepare import PrepareConfig, prepare
     from tmnet_jax.data.synth import synthesize
+    from tmnet_jax.geometry.baking import BakeConfig
+    from tmnet_jax.pipeline.evaluate import evaluate_run
+    from tmnet_jax.pipeline.gallery import write_gallery
+    from tmnet_jax.pipeline.generate import gallery_item, generate
+    from tmnet_jax.pipeline.interpolate import interpolate_shapes
+    from tmnet_jax.pipeline.texture import texture_shape
+    from tmnet_jax.progress import Progress
+    from tmnet_jax.train.all import train_all
+    from tmnet_jax.train.config import load_config, override
 
-    synthesize("chair", num, 0, out_dir / "raw_chairs")
-    bar = Progress(num, "prepare chairs", enabled=progress, min_interval=0.0)
-    result = prepare(out_dir / "raw_chairs", out_dir / "dataset_chairs", PrepareConfig("chair"), workers=workers,
-                     progress=lambda name, reason: bar.update(shape=name))
+    out = Path(out_dir)
+    config = override(load_config(config_path or default_config_path()), list(overrides))
+    seconds: dict[str, float] = {}
+    t0 = time.perf_counter()
+
+    def lap(name: str) -> None:
+        seconds[name] = round(time.perf_counter() - t0 - sum(seconds.values()), 1)
+
+    synthesize(config.category, num_shapes, 0, out / "raw")
+    bar = Progress(num_shapes, "prepare", enabled=progress)
+    prepare(out / "raw", out / "dataset", PrepareConfig(config.category, test_fraction=0.15, bake=BakeConfig(l=config.l)),
+            workers=workers, progress=lambda name, reason: bar.update(shape=name))
     bar.close()
-    return {"prepare": {k: result[k] for k in ("done", "failed", "seconds")}, "info": Dataset.open(out_dir / "dataset_chairs").info()}
-
-
-def run_demo(out_dir: str | Path, shapes: list[str] | None = None, progress: bool = True, views: int = 12, size: int = 256,
-             synthetic: int = 4) -> dict:
-    """Build, bake, export, render and score the built-in shapes, and synthesize and prepare
-    `synthetic` procedural chairs; returns the summary dict.
-
-    Writes OUT/<shape>/ (boxes, geometry.npz, boxes.glb, boxes.obj, input.png,
-    boxes.png, summary.json), OUT/raw_chairs/, OUT/dataset_chairs/ and OUT/summary.json.
-    """
-    out_dir = Path(out_dir)
-    names = shapes or list(BUILTIN_SHAPES)
-    start = time.perf_counter()
-    made = []
-    for name in names:
-        category, build = BUILTIN_SHAPES[name]
-        shape_name, parts = build()
-        bar = Progress(len(parts), f"{shape_name:>18}", enabled=progress, min_interval=0.0)
-        shape = build_box_shape(parts, category, name=shape_name, registration=RegistrationConfig(), progress=lambda p: bar.update(part=p))
-        bar.close()
-        summary = write_box_shape(shape, out_dir / shape_name)
-        textured = {p: TexturedMesh.plain(m, part_color(p)) for p, m in parts.items()}
-        patches = bake_parts({p: bp.vertices for p, bp in shape.parts.items()}, textured, shape.box, BakeConfig())
-        meshes = {p: box_part_mesh(shape.parts[p].vertices, patches_to_atlas(patches[p]), shape.box, p) for p in patches}
-        ssims, renders_in, renders_box = compare_renders(list(textured.values()), list(meshes.values()), views, size)
-        write_textured_boxes(meshes, out_dir / shape_name, renders_in, renders_box)
-        summary["ssim"] = round(float(np.mean(ssims)), 5)
-        summary["view_ssim"] = [round(float(s), 5) for s in ssims]
-        summary["seam"] = round(float(np.mean([seam_consistency(p / 255.0) for p in patches.values()])), 6)
-        summary["transparent_fraction"] = {p: round(float((v[..., 3] == 0).mean()), 4) for p, v in patches.items()}
-        atomic_write_json(out_dir / shape_name / "summary.json", summary)
-        made.append(summary)
-    all_chamfer = [p["chamfer"] for s in made for p in s["parts"].values()]
-    all_error = [p["roundtrip_error"] for s in made for p in s["parts"].values()]
-    reg_seconds = [p["seconds"]["registration"] for s in made for p in s["parts"].values()]
-    data = demo_dataset(out_dir, synthetic, progress=progress) if synthetic else None
-    result = {
-        "out": str(out_dir),
-        "shapes": made,
-        "dataset": data,
-        "mean_ssim": round(float(np.mean([s["ssim"] for s in made])), 5),
-        "mean_chamfer": round(float(np.mean(all_chamfer)), 6),
-        "max_chamfer": round(float(np.max(all_chamfer)), 6),
-        "mean_roundtrip_error": round(float(np.mean(all_error)), 7),
-        "mean_registration_seconds": round(float(np.mean(reg_seconds)), 3),
-        "total_seconds": round(time.perf_counter() - start, 2),
-    }
-    atomic_write_json(out_dir / "summary.json", result)
-    return result
+    dataset = Dataset.open(out / "dataset")
+    train, test = dataset.split("train"), dataset.split("test")
+    if len(train) < 2 or not test:
+        raise TmnetError(f"{out / 'dataset'}: {len(train)} train / {len(test)} test shapes; the demo needs more shapes")
+    lap("data")
+    train_all(config, dataset, out / "run", progress=progress)
+    lap("training")
+    generated = generate(out / "run", generate_num, out / "generated", views=views, size=size, progress=progress)
+    lap("generate")
+    textured = texture_shape(out / "run", out / "raw" / test[0], texture_num, out / "textured", views=views, size=size,
+                             progress=progress)
+    lap("texture")
+    a, b = train[0], train[-1]
+    interpolated = interpolate_shapes(out / "run", out / "dataset" / "shapes" / a, out / "dataset" / "shapes" / b, steps,
+                                      out / "interpolated", views=views, size=size, progress=progress)
+    lap("interpolate")
+    report = evaluate_run(out / "run", dataset, out / "eval.json", views=views, size=size, progress=progress)
+    lap("evaluate")
+    items = ([_card("generated", gallery_item(n, "generated")) for n in generated["shapes"]]
+             + [_card("textured", gallery_item(n, f"texture of held-out {test[0]}")) for n in textured["results"]]
+             + [_card("interpolated", gallery_item(n, f"{a} -> {b}")) for n in interpolated["results"]])
+    notes = [f"{len(train)} training / {len(test)} test procedural chairs, tiny config with {', '.join(overrides)}.",
+             f"Autoencoding SSIM {report['autoencoding']['ssim']:.3f}, texture PSNR {report['texture']['psnr']:.2f} dB, "
+             f"texturing diversity (1 - SSIM) {report['diversity']['mean_1_minus_ssim']:.3f}; all numbers in eval.json."]
+    write_gallery(out, "tmnet demo", items, notes)
+    summary = {"out": str(out), "config": str(config_path or default_config_path()), "overrides": list(overrides),
+               "shapes": {"train": len(train), "test": len(test)}, "seconds": seconds,
+               "total_seconds": round(time.perf_counter() - t0, 1), "eval": str(out / "eval.json"),
+               "gallery": str(out / "index.html"), "generated": generated["shapes"], "textured": textured["results"],
+               "interpolated": {"a": a, "b": b, "steps": interpolated["results"]},
+               "autoencoding_ssim": report["autoencoding"]["ssim"], "texture_psnr": report["texture"]["psnr"],
+               "diversity": report["diversity"]["mean_1_minus_ssim"]}
+    atomic_write_json(out / "summary.json", summary)
+    return summary
