@@ -34,6 +34,7 @@ from tmnet_jax.models.pixelsnail import PixelSNAIL
 from tmnet_jax.models.texture_vae import TextureVAE, texture_features
 from tmnet_jax.sampling import sample
 from tmnet_jax.train.config import RunConfig
+from tmnet_jax.train.encode import vgg_features
 from tmnet_jax.train.pixelsnail import ENCODED, load_prior, read_index
 from tmnet_jax.train.state import model_of, split_model
 from tmnet_jax.train.texture_vae import load_texture_vae
@@ -104,9 +105,7 @@ class TextureModel:
     def seed_features(self, patches: np.ndarray) -> np.ndarray:
         """Seed texture features (P, F) of patches (P, 6, l, l, C) in [-1, 1], as the priors were trained on."""
         if self.vgg16 is not None:
-            from tmnet_jax.train.encode import _vgg_features
-
-            return np.asarray(_vgg_features(self.vgg16, jnp.asarray(patches, jnp.float32)))
+            return np.asarray(vgg_features(self.vgg16, jnp.asarray(patches, jnp.float32)))
         return np.asarray(_features(*split_model(self.texture_vae), jnp.asarray(patches, jnp.float32)))
 
     def _draw(self, top_model, bottom_model, cond: np.ndarray, key, temperature: float) -> tuple[np.ndarray, np.ndarray]:

@@ -46,7 +46,7 @@ def _vgg_features_jit(graphdef, state, patches):
     return seed_texture_features(patches, nnx.merge(graphdef, state))
 
 
-def _vgg_features(extractor, patches):
+def vgg_features(extractor, patches):
     """(P, 6, l, l, 4) in [-1, 1] -> (P, 6000) VGG16 logits of the premultiplied RGB patches."""
     graphdef, state = nnx.split(extractor)
     return _vgg_features_jit(graphdef, state, patches)
@@ -114,7 +114,7 @@ def encode_dataset(workdir: str | Path, dataset: Dataset, out: str | Path | None
         flat = patches.reshape((-1,) + patches.shape[2:]).astype(np.float32) / 127.5 - 1.0
         top, bottom, features = (np.asarray(x) for x in _encode(graphdef, params, extra, flat))
         if extractor is not None:
-            features = np.asarray(_vgg_features(extractor, jnp.asarray(patches.astype(np.float32) / 127.5 - 1.0)))
+            features = np.asarray(vgg_features(extractor, jnp.asarray(patches.astype(np.float32) / 127.5 - 1.0)))
         atomic_write_npz(target, parts=part_ids.astype(np.int32), top=_stack(top).astype(np.int16),
                          bottom=_stack(bottom).astype(np.int16), texture_features=features.astype(np.float32),
                          checkpoint_step=np.int64(step))
