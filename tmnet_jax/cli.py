@@ -539,7 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the whole system on embedded data, in one command", description=(
         "Synthesize procedural textured chairs, prepare them, train every stage (the tiny config, shortened), then "
         "generate textured chairs, texture a held-out shape, interpolate two shapes, evaluate, and write a gallery "
-        "(OUT/index.html). About 25 minutes on 2 CPU cores; running it again resumes."))
+        "(OUT/index.html). About 20 minutes on 2 CPU cores; running it again resumes."))
     p.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
     p.add_argument("--config", help="run config (default: configs/tiny.py of this source tree)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field after the demo's own (repeatable)")
