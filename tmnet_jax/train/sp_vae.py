@@ -33,7 +33,7 @@ from tmnet_jax.train.mesh import DATA_AXIS
 from tmnet_jax.train.part_vae import LATENTS
 from tmnet_jax.train.part_vae import STAGE as PART_STAGE
 from tmnet_jax.train.state import TrainState, model_of, split_model
-from tmnet_jax.train.steps import device_mean_gradient, optimizer_update
+from tmnet_jax.train.steps import finish_step
 
 STAGE = "sp_vae"
 
@@ -52,10 +52,7 @@ def make_sp_vae_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, m
             return losses["loss"], losses
 
         grads, losses = jax.grad(loss_fn, has_aux=True)(state.params)
-        grads = device_mean_gradient(grads)
-        losses = jax.lax.pmean(losses, DATA_AXIS)
-        params, opt_state = optimizer_update(tx, state.params, state.opt_state, grads)
-        return TrainState(state.step + 1, params, state.extra, opt_state, rng), dict(losses, grad_norm=optax.tree.norm(grads))
+        return finish_step(tx, state, grads, losses, rng)
 
     sharded = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P(DATA_AXIS), P(DATA_AXIS)), out_specs=(P(), P()))
     return jax.jit(lambda state, batch: sharded(state, batch["latents"], batch["structure"]), donate_argnums=0)

@@ -6,6 +6,7 @@ import jax
 import optax
 
 from tmnet_jax.train.mesh import DATA_AXIS
+from tmnet_jax.train.state import TrainState
 
 
 def device_mean_gradient(grads):
@@ -22,3 +23,13 @@ def optimizer_update(tx: optax.GradientTransformation, params, opt_state, grads)
     """(new params, new optimizer state) after one optax step."""
     updates, opt_state = tx.update(grads, opt_state, params)
     return optax.apply_updates(params, updates), opt_state
+
+
+def finish_step(tx: optax.GradientTransformation, state, grads, losses: dict, rng):
+    """The end of a VAE-style data-parallel step: mean gradient over devices, losses pmean'd, one optax
+    update -> (next TrainState with `rng`, metrics = losses + grad_norm). `state` is the TrainState the
+    gradients were taken at (its `extra` is kept)."""
+    grads = device_mean_gradient(grads)
+    losses = jax.lax.pmean(losses, DATA_AXIS)
+    params, opt_state = optimizer_update(tx, state.params, state.opt_state, grads)
+    return TrainState(state.step + 1, params, state.extra, opt_state, rng), dict(losses, grad_norm=optax.tree.norm(grads))
