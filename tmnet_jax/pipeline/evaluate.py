@@ -41,11 +41,6 @@ from tmnet_jax.train.pixelsnail import evaluate_prior, load_prior, prior_sources
 from tmnet_jax.train.texture_vae import evaluate_texture_vae, reconstruct
 
 
-def _stats(values) -> dict[str, float]:
-    a = np.asarray(values, np.float64)
-    return {"mean": float(a.mean()), "min": float(a.min()), "max": float(a.max()), "count": int(a.size)} if a.size else {"count": 0}
-
-
 def autoencoding(geometry: GeometryModel, textures: TextureModel, dataset: Dataset, workdir, names: list[str],
                  views: int = 12, size: int = 256, progress: bool = True) -> dict[str, Any]:
     """12-view SSIM between input textured boxes and their reconstruction, per shape and overall."""

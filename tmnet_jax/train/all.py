@@ -26,7 +26,6 @@ from tmnet_jax.train.sp_vae import train_sp_vae
 from tmnet_jax.train.texture_vae import train_texture_vae
 
 PRIOR_ORDER = (("top", "seed"), ("bottom", "seed"), ("top", "others"), ("bottom", "others"))
-STAGES = ("part_vae", "sp_vae", "texture_vae", "encode") + tuple(stage_name(*p) for p in PRIOR_ORDER)
 
 
 def train_all(config: RunConfig, dataset: Dataset, workdir: str | Path, *, mesh=None, progress: bool = True,
