@@ -15,6 +15,7 @@ from tmnet_jax.models.texture_vae import (
     apply_codebook_updates,
     ema_update,
     perplexity,
+    hole_loss,
     pick_candidates,
     reseed_dead_codes,
     seam_loss,
@@ -81,6 +82,24 @@ def test_seam_loss_zero_for_consistent_patches_and_matches_the_metric():
     value = float(seam_loss(rough))
     assert value > 0.1
     np.testing.assert_allclose(value, seam_consistency(np.asarray(rough)), rtol=1e-5)
+
+
+def test_hole_loss_counts_only_transparent_texels():
+    target = jnp.ones((1, 6, 8, 8, 4))
+    target = target.at[0, 2, :, 3, 3].set(-1.0)  # an 8-texel slit of patch 2
+    opaque = jnp.ones_like(target)
+    assert float(hole_loss(target, target)) == 0.0
+    assert float(hole_loss(opaque, target)) == pytest.approx(2.0 * 8 / (6 * 8 * 8))
+    # alpha errors on opaque texels and any RGB error do not count
+    off = opaque.at[..., :3].set(-1.0).at[0, 0, 0, 0, 3].set(-1.0)
+    assert float(hole_loss(off, target)) == pytest.approx(float(hole_loss(opaque, target)))
+    weighted = TextureVAEConfig(channels=4, hole_weight=3.0, seam_weight=0.0)
+    plain = TextureVAEConfig(channels=4, hole_weight=0.0, seam_weight=0.0)
+    zero = jnp.zeros(())
+    gap = texture_losses(opaque, target, zero, weighted)["loss"] - texture_losses(opaque, target, zero, plain)["loss"]
+    assert float(gap) == pytest.approx(3.0 * float(hole_loss(opaque, target)))
+    rgb_only = TextureVAEConfig(channels=3, hole_weight=3.0)
+    assert float(texture_losses(opaque[..., :3], target[..., :3], zero, rgb_only)["hole"]) == 0.0
 
 
 def test_straight_through_gradients_reach_the_encoder():

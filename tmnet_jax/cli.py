@@ -237,9 +237,14 @@ def _run_config(args: argparse.Namespace):
     return override(load_config(args.config), args.set or [])
 
 
+def _percent(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1%}"
+
+
 def _print_texture_eval(result: dict) -> None:
     print(f"held-out {result['split']} ({result['parts']} parts): PSNR {result['psnr']:.2f} dB, "
-          f"alpha accuracy {result['alpha_accuracy']:.2%}, perplexity top {result['perplexity_top']:.1f} "
+          f"alpha accuracy {result['alpha_accuracy']:.2%}, holes kept {_percent(result['hole_recall'])} "
+          f"(precision {_percent(result['hole_precision'])}), perplexity top {result['perplexity_top']:.1f} "
           f"({result['perplexity_top_fraction']:.0%} of codes), bottom {result['perplexity_bottom']:.1f} "
           f"({result['perplexity_bottom_fraction']:.0%}), seam {result['seam']:.4f} (input {result['seam_input']:.4f})")
 

@@ -125,6 +125,9 @@ def evaluate_texture_vae(model: TextureVAE, dataset: Dataset, split: str = "test
 
     psnr: dB over RGB of texels whose input alpha is 1 (values in [0, 1], pooled MSE);
     alpha_accuracy: fraction of texels whose decoded alpha (thresholded at 0.5) matches;
+    hole_recall: fraction of the input's transparent texels decoded transparent (None
+    when the split has none); hole_precision: fraction of the decoded transparent
+    texels that are transparent in the input (None when none is decoded);
     perplexity_top / _bottom: effective codes used over the split, also as fractions of
     the codebook; seam / seam_input: mean seam consistency of decoded / input atlases
     (mean |RGBA difference| in [0, 1] over the 12 seam pairs).
@@ -134,6 +137,7 @@ def evaluate_texture_vae(model: TextureVAE, dataset: Dataset, split: str = "test
         raise ConfigError(f"{dataset.root}: split {split!r} has no parts to evaluate")
     k = model.config.n_codes
     sq_err, opaque, alpha_ok, texels = 0.0, 0, 0, 0
+    holes, decoded_holes, holes_kept = 0, 0, 0
     counts_t, counts_b = np.zeros(k), np.zeros(k)
     seams, seams_in = [], []
     for start in range(0, len(source), batch_size):
@@ -146,6 +150,9 @@ def evaluate_texture_vae(model: TextureVAE, dataset: Dataset, split: str = "test
         opaque += int(target_alpha.sum()) * 3
         alpha_ok += int((target_alpha == decoded_alpha).sum())
         texels += target_alpha.size
+        holes += int((~target_alpha).sum())
+        decoded_holes += int((~decoded_alpha).sum())
+        holes_kept += int((~target_alpha & ~decoded_alpha).sum())
         counts_t += np.bincount(top.ravel(), minlength=k)
         counts_b += np.bincount(bottom.ravel(), minlength=k)
         for decoded, original in zip(recon, patches):
@@ -158,6 +165,8 @@ def evaluate_texture_vae(model: TextureVAE, dataset: Dataset, split: str = "test
         "parts": len(source),
         "psnr": float(10 * np.log10(1.0 / max(mse, 1e-12))),
         "alpha_accuracy": alpha_ok / max(texels, 1),
+        "hole_recall": holes_kept / holes if holes else None,
+        "hole_precision": holes_kept / decoded_holes if decoded_holes else None,
         "perplexity_top": p_top,
         "perplexity_bottom": p_bottom,
         "perplexity_top_fraction": p_top / k,
