@@ -29,7 +29,7 @@ def _library(tmp_path) -> str:
     stool = {"seat": P.cylinder(0.18, 0.04, center=(0, 0.6, 0)), "leg": P.cylinder(0.02, 0.58, center=(0, 0.29, 0))}
     models = {"chair1": ("Dining chair", chair), "table1": ("Round table", table), "stool1": ("Bar stool", stool),
               "lamp1": ("Lamp", {"shade": P.cylinder(0.2, 0.3)})}
-    catalog = ["id=Test", "license=CC-BY 4.0"]
+    catalog = ["id=Test", "license=CC-BY 4.0", "height#1=85.0"]  # the chair's catalog height in cm
     path = tmp_path / "furniture.sh3f"
     with zipfile.ZipFile(path, "w") as z:
         for k, (folder, (name, parts)) in enumerate(models.items(), start=1):
@@ -53,6 +53,15 @@ def test_import_names_chair_parts(tmp_path):
     fl = parts["leg_ver_1"].vertices.mean(0)
     assert fl[0] < seat_center[0] and fl[2] > seat_center[2]  # front-left
     assert parts["hand_1"].vertices[:, 0].mean() < seat_center[0] < parts["hand_2"].vertices[:, 0].mean()
+    # brought to metres: the catalog height, centred in x and z, on the floor, proportions kept
+    every = np.concatenate([m.vertices for m in parts.values()])
+    lo, hi = every.min(0), every.max(0)
+    assert hi[1] - lo[1] == pytest.approx(0.85) and lo[1] == pytest.approx(0.0, abs=1e-9)
+    assert lo[0] + hi[0] == pytest.approx(0.0, abs=1e-9) and lo[2] + hi[2] == pytest.approx(0.0, abs=1e-9)
+    _, original = slatted_armchair()
+    o = np.concatenate([m.vertices for m in original.values()])
+    o_extent, extent = o.max(0) - o.min(0), hi - lo
+    np.testing.assert_allclose(extent / extent[1], o_extent / o_extent[1], rtol=1e-5)  # OBJ text precision
     source = json.loads((folder / "source.json").read_text())
     assert source["name"] == "Dining chair" and source["creator"] == "Maker 1" and source["license"] == "CC-BY 4.0"
 
@@ -62,6 +71,9 @@ def test_import_names_table_parts(tmp_path):
     assert [i["name"] for i in report["imported"]] == ["Round table"]
     labels = json.loads((tmp_path / "raw" / report["imported"][0]["folder"] / "labels.json").read_text())["parts"]
     assert set(labels) == {"surface", "left_leg1", "left_leg2", "right_leg1", "right_leg2"}
+    parts = load_textured_shape(tmp_path / "raw" / report["imported"][0]["folder"])
+    every = np.concatenate([m.vertices for m in parts.values()])
+    assert every[:, 1].max() - every[:, 1].min() == pytest.approx(0.75)  # no catalog height: the table default
 
 
 def test_chair_without_back_is_refused():

@@ -8,6 +8,7 @@ refused, so nothing is ever written outside the target folder.
 
 from __future__ import annotations
 
+import math
 import re
 import shutil
 import zipfile
@@ -64,7 +65,8 @@ def _unescape(s: str) -> str:
 @dataclass(frozen=True)
 class CatalogEntry:
     """One model of a library: catalog index, id, name, category, model path inside the archive,
-    creator, license, tags, and `model_rotation` (9 numbers of a row-major 3x3 matrix, or "")."""
+    creator, license, tags, `model_rotation` (9 numbers of a row-major 3x3 matrix, or "") and
+    `height`, the catalog's height in centimetres (None when missing or not a positive number)."""
 
     index: int
     id: str
@@ -75,11 +77,20 @@ class CatalogEntry:
     license: str
     tags: str
     model_rotation: str = ""
+    height: float | None = None
 
     @property
     def folder(self) -> str:
         """The archive folder holding the model's files."""
         return str(PurePosixPath(self.model.lstrip("/")).parent)
+
+
+def _positive(text: str) -> float | None:
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) and value > 0 else None
 
 
 def read_catalog(library: str | Path) -> list[CatalogEntry]:
@@ -101,7 +112,8 @@ def read_catalog(library: str | Path) -> list[CatalogEntry]:
     for i in indices:
         get = lambda key: props.get(f"{key}#{i}", "")  # noqa: E731
         entries.append(CatalogEntry(
-            i, get("id"), get("name"), get("category"), get("model"), get("creator"), license_text, get("tags"), get("modelRotation")
+            i, get("id"), get("name"), get("category"), get("model"), get("creator"), license_text, get("tags"), get("modelRotation"),
+            _positive(get("height")),
         ))
     return entries
 

@@ -13,6 +13,12 @@ table
   surface  the horizontal slab at the top (with any other pieces at that height)
   legs     the pieces below it, left (x < center) and right, numbered front to back
 
+Every model is brought to one frame before labelling: uniformly scaled to the
+catalog's height in metres (Sweet Home 3D models come in arbitrary units,
+usually centimetres; DEFAULT_HEIGHT_M when the catalog has no height),
+centred in x and z, standing on y = 0. The procedural data use the same frame,
+and the ACAP scale features depend on it.
+
 Pieces no rule claims (stretchers, aprons, screws) join the nearest named
 part, so nothing of the model is lost. A model without a seat and back
 (chairs) or a top (tables) is skipped with the reason. Each shape folder keeps
@@ -42,6 +48,10 @@ from tmnet_jax.geometry.textured import TexturedMesh, concatenate
 CHAIR_NAMES = re.compile(r"\b(chair|armchair|seat)\b", re.IGNORECASE)
 TABLE_NAMES = re.compile(r"\btable\b", re.IGNORECASE)
 NOT_FURNITURE = re.compile(r"wheel|fan|tennis|tablet|football|pool|changing|dressing|bedside|workbench|high chair|baby|deck|beach", re.IGNORECASE)
+
+
+# metres, for a catalog entry without a height
+DEFAULT_HEIGHT_M = {"chair": 0.9, "table": 0.75}
 
 
 class LabelError(TmnetError, ValueError):
@@ -188,6 +198,18 @@ def _rotated(mesh: TexturedMesh, rotation: str) -> TexturedMesh:
     return TexturedMesh(mesh.vertices @ matrix.T, mesh.faces, mesh.materials, mesh.face_material, mesh.uv, mesh.vertex_colors, mesh.source)
 
 
+def to_metric_frame(meshes: list[TexturedMesh], height_m: float) -> list[TexturedMesh]:
+    """Scale meshes together (uniformly) to a bounding-box height of height_m, centred in x and z, min y = 0."""
+    vertices = np.concatenate([m.vertices for m in meshes])
+    lo, hi = vertices.min(0), vertices.max(0)
+    if hi[1] - lo[1] <= 0:
+        raise LabelError("the model has no height (all vertices at one y)")
+    scale = height_m / (hi[1] - lo[1])
+    origin = np.array([0.5 * (lo[0] + hi[0]), lo[1], 0.5 * (lo[2] + hi[2])])
+    return [TexturedMesh((m.vertices - origin) * scale, m.faces, m.materials, m.face_material, m.uv, m.vertex_colors, m.source)
+            for m in meshes]
+
+
 def import_model(archive: zipfile.ZipFile, entry: CatalogEntry, category: str, out: Path, library_name: str) -> Path:
     """Extract, split, label and write one model as OUT/<slug>/ (atomically); LabelError when unlabelled."""
     slug = re.sub(r"[^a-z0-9]+", "_", f"{Path(library_name).stem}_{entry.index:03d}_{entry.name}".lower()).strip("_")
@@ -198,6 +220,8 @@ def import_model(archive: zipfile.ZipFile, entry: CatalogEntry, category: str, o
         pieces_meshes = list(load_textured_shape(model_file if model_file.exists() else model_dir, SplitConfig(max_parts=24)).values())
         if entry.model_rotation:
             pieces_meshes = [_rotated(m, entry.model_rotation) for m in pieces_meshes]
+        height_m = entry.height / 100.0 if entry.height else DEFAULT_HEIGHT_M[category]
+        pieces_meshes = to_metric_frame(pieces_meshes, height_m)
         pieces = _pieces(pieces_meshes)
         labels = label_chair(pieces) if category == "chair" else label_table(pieces)
         final = out / slug
