@@ -25,7 +25,10 @@ def get_config() -> RunConfig:
         sp_vae=SPVAEConfig(hidden=(256, 128), latent=32, kl_weight=1.0, binary_weight=10.0),
         sp_vae_train=StageConfig(batch_size=16, steps=1500, log_every=50, checkpoint_every=500, keep_checkpoints=2),
         sp_vae_optimizer=OptimizerConfig(learning_rate=1e-3, schedule="cosine", warmup_steps=50),
-        texture_vae=TextureVAEConfig(hidden=(32, 64), top_downsamples=1, res_channels=32, res_blocks=2, n_codes=64, code_dim=32),
+        # hole_weight 4: 72 % of held-out hole texels (slat gaps) decoded transparent after 400 steps on 240
+        # chairs, 0 % without it; the extra holes are nearly all within 2 texels of true ones
+        texture_vae=TextureVAEConfig(hidden=(32, 64), top_downsamples=1, res_channels=32, res_blocks=2, n_codes=64, code_dim=32,
+                                     hole_weight=4.0),
         texture_train=StageConfig(batch_size=8, steps=1000, log_every=10, checkpoint_every=250, keep_checkpoints=2),
         texture_optimizer=OptimizerConfig(learning_rate=1e-3, schedule="cosine", warmup_steps=50, clip_norm=1.0),
         # grids, codebook and condition sizes come from the encoded maps (48 x 8 top, 96 x 16 bottom here)
