@@ -126,6 +126,24 @@ def test_demo_end_to_end_at_micro_size(tmp_path):
         assert name in page
     assert (out / "eval.json").exists() and (out / "generated" / summary["generated"][0] / "shape.glb").exists()
     assert len(summary["interpolated"]["steps"]) == 5 and (out / "interpolated" / "strip.png").exists()
+    manifest = json.loads((out / "dataset" / "manifest.json").read_text())
+    assert summary["textured_shape"] in manifest["splits"]["test"]
+    assert summary["generated_holes"][manifest["seed_part"]]["of"] == 2
+
+
+def test_demo_textures_the_held_out_shape_with_most_holes(tmp_path):
+    from tmnet_jax.geometry.box import patches_to_atlas
+    from tmnet_jax.geometry.export import encode_png
+    from tmnet_jax.pipeline.demo import most_holes
+
+    for name, holes in (("solid", 0), ("slatted", 40), ("cut_out", 10)):
+        patches = np.full((6, 16, 16, 4), 255, np.uint8)
+        patches[1].reshape(-1, 4)[:holes, 3] = 0
+        (tmp_path / "shapes" / name).mkdir(parents=True)
+        (tmp_path / "shapes" / name / "atlas_back.png").write_bytes(encode_png(patches_to_atlas(patches)))
+    assert most_holes(tmp_path, ["solid", "cut_out", "slatted"], "back") == "slatted"
+    assert most_holes(tmp_path, ["solid", "no_such_shape"], "back") == "solid"
+    assert most_holes(tmp_path, ["solid", "cut_out"], "seat") == "solid"  # no seat atlas anywhere: the first
 
 
 def test_missing_texture_warning_on_the_cli(tmp_path):

@@ -13,6 +13,7 @@ import pytest
 
 from tmnet_jax.cli import main
 from tmnet_jax.data.dataset import read_png_rgba
+from tmnet_jax.geometry.box import atlas_to_patches
 
 CONFIG = """
 from tmnet_jax.models.part_vae import PartVAEConfig
@@ -86,6 +87,10 @@ def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tm
     assert "shape_3_0000/preview.png" in page and "shape_3_0001/shape.glb" in page
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["checks"]["finite"] == 2 and len(summary["seconds_per_shape"]) == 2
+    # each part's share of transparent texels, as in its written atlas
+    transparent = json.loads((shape / "structure.json").read_text())["transparent"]
+    assert transparent["surface"] == pytest.approx(float((atlas_to_patches(rgba)[..., 3] == 0).mean()), abs=1e-5)
+    assert summary["holes"]["surface"]["of"] == 2
 
 
 def test_texture_a_given_shape(prepared_tables, full_run, tmp_path, capsys):

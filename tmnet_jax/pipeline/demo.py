@@ -3,7 +3,8 @@
 1. synthesize procedural textured chairs (OUT/raw) and prepare them (OUT/dataset);
 2. train every stage (`train all`) with the tiny config shortened by DEMO_OVERRIDES (OUT/run);
 3. generate textured chairs from scratch (OUT/generated), texture a held-out
-   shape (OUT/textured), interpolate two shapes (OUT/interpolated);
+   shape (OUT/textured: the test chair with the most holes in its back atlas, so
+   that the gallery shows alpha), interpolate two shapes (OUT/interpolated);
 4. evaluate the run (OUT/eval.json) and write OUT/index.html, a gallery of every result.
 
 Every step resumes: running the demo again after an interruption continues
@@ -15,6 +16,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json
@@ -39,6 +42,20 @@ def _card(section: str, item: dict) -> dict:
     return dict(item, image=f"{section}/{item['image']}", links={k: f"{section}/{v}" for k, v in item["links"].items()})
 
 
+def most_holes(dataset_root: Path, names: list[str], part: str) -> str:
+    """The shape of `names` whose prepared `part` atlas has the largest fraction of transparent texels
+    (the first on ties, or when none has the part)."""
+    from tmnet_jax.data.dataset import read_png_rgba
+    from tmnet_jax.geometry.box import atlas_to_patches
+
+    def holes(name: str) -> float:
+        atlas = dataset_root / "shapes" / name / f"atlas_{part}.png"
+        return float((atlas_to_patches(read_png_rgba(atlas))[..., 3] == 0).mean()) if atlas.exists() else -1.0
+
+    scores = [holes(n) for n in names]
+    return names[int(np.argmax(scores))]
+
+
 def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, overrides: tuple[str, ...] = DEMO_OVERRIDES,
              num_shapes: int = 40, workers: int = 2, generate_num: int = 8, texture_num: int = 4, steps: int = 5,
              views: int = 12, size: int = 256, progress: bool = True) -> dict[str, Any]:
@@ -46,6 +63,7 @@ def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, over
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.data.prepare import PrepareConfig, prepare
     from tmnet_jax.data.synth import synthesize
+    from tmnet_jax.geometry.categories import get_category
     from tmnet_jax.geometry.baking import BakeConfig
     from tmnet_jax.pipeline.evaluate import evaluate_run
     from tmnet_jax.pipeline.gallery import write_gallery
@@ -78,7 +96,8 @@ def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, over
     lap("training")
     generated = generate(out / "run", generate_num, out / "generated", views=views, size=size, progress=progress)
     lap("generate")
-    textured = texture_shape(out / "run", out / "raw" / test[0], texture_num, out / "textured", views=views, size=size,
+    held_out = most_holes(out / "dataset", test, get_category(config.category).seed)
+    textured = texture_shape(out / "run", out / "raw" / held_out, texture_num, out / "textured", views=views, size=size,
                              progress=progress)
     lap("texture")
     a, b = train[0], train[-1]
@@ -87,17 +106,22 @@ def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, over
     lap("interpolate")
     report = evaluate_run(out / "run", dataset, out / "eval.json", views=views, size=size, progress=progress)
     lap("evaluate")
+    seed = get_category(config.category).seed
+    seed_holes = generated["holes"].get(seed, {"with_holes": 0, "of": 0})
     items = ([_card("generated", gallery_item(n, "generated")) for n in generated["shapes"]]
-             + [_card("textured", gallery_item(n, f"texture of held-out {test[0]}")) for n in textured["results"]]
+             + [_card("textured", gallery_item(n, f"texture of held-out {held_out}")) for n in textured["results"]]
              + [_card("interpolated", gallery_item(n, f"{a} -> {b}")) for n in interpolated["results"]])
     notes = [f"{len(train)} training / {len(test)} test procedural chairs, tiny config with {', '.join(overrides)}.",
              f"Autoencoding SSIM {report['autoencoding']['ssim']:.3f}, texture PSNR {report['texture']['psnr']:.2f} dB, "
-             f"texturing diversity (1 - SSIM) {report['diversity']['mean_1_minus_ssim']:.3f}; all numbers in eval.json."]
+             f"texturing diversity (1 - SSIM) {report['diversity']['mean_1_minus_ssim']:.3f}; all numbers in eval.json.",
+             f"Generated shapes whose {seed} has holes (transparent texels): {seed_holes['with_holes']} of {seed_holes['of']}; "
+             f"the textured held-out chair is the test chair with the most holes in its {seed} atlas."]
     write_gallery(out, "tmnet demo", items, notes)
     summary = {"out": str(out), "config": str(config_path or default_config_path()), "overrides": list(overrides),
                "shapes": {"train": len(train), "test": len(test)}, "seconds": seconds,
                "total_seconds": round(time.perf_counter() - t0, 1), "eval": str(out / "eval.json"),
-               "gallery": str(out / "index.html"), "generated": generated["shapes"], "textured": textured["results"],
+               "gallery": str(out / "index.html"), "generated": generated["shapes"], "generated_holes": generated["holes"],
+               "textured": textured["results"], "textured_shape": held_out, "textured_holes": textured["holes"],
                "interpolated": {"a": a, "b": b, "steps": interpolated["results"]},
                "autoencoding_ssim": report["autoencoding"]["ssim"], "texture_psnr": report["texture"]["psnr"],
                "diversity": report["diversity"]["mean_1_minus_ssim"]}

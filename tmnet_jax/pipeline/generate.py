@@ -5,12 +5,14 @@ OUT/shape_<seed>_<k>/ holds
 
     shape.glb                    the textured boxes (one material per part, alphaMode MASK)
     shape.obj, shape.mtl, *.png  the same as OBJ + MTL + RGBA atlases
-    structure.json               the decoded structure (as below)
+    structure.json               the decoded structure (as below) and, under "transparent", each part's
+                                 fraction of transparent texels (its holes)
     renders/view_NN.png          the 12 evaluation views; views.png: them as one sheet
     preview.png                  view 1
 
 and OUT/index.html is a static gallery page of every result, OUT/summary.json
-the settings, the geometry checks and timings.
+the settings, the geometry checks, per part how many shapes have holes
+("holes") and timings.
 
 Geometry only (`generate --geometry-only`): for each sample k (deterministic per (seed, k), so a second process with the
 same seed reproduces it) OUT/shape_<seed>_<k>/ holds
@@ -140,6 +142,22 @@ def textured_parts(vertices: np.ndarray, textures: dict[int, dict], category: st
             for p, t in sorted(textures.items())}
 
 
+def transparent_fractions(textures: dict[int, dict], category: str) -> dict[str, float]:
+    """Per textured part (part index -> {"patches"}): the fraction of its six patches' texels that are
+    transparent (decoded alpha <= 0), i.e. how much of the part shows holes."""
+    from tmnet_jax.sampling.textures import patches_to_uint8
+
+    names = get_category(category).parts
+    return {names[p]: round(float((patches_to_uint8(t["patches"])[..., 3] == 0).mean()), 5) for p, t in sorted(textures.items())}
+
+
+def holes_summary(fractions: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Over results' transparent_fractions: per part, how many results have any hole and the largest fraction."""
+    parts = sorted({p for f in fractions for p in f})
+    return {p: {"with_holes": sum(f.get(p, 0.0) > 0 for f in fractions), "of": sum(p in f for f in fractions),
+                "max_fraction": max(f.get(p, 0.0) for f in fractions)} for p in parts}
+
+
 def write_textured(folder: Path, parts: dict[str, TexturedMesh], extra_json: dict[str, Any], views: int = 12,
                    size: int = 256) -> list[np.ndarray]:
     """One textured result's folder, written atomically (see the module docstring); returns the renders."""
@@ -185,7 +203,7 @@ def generate(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, t
     out.mkdir(parents=True, exist_ok=True)
     z = geometry_model.sample_latents(num, seed=seed, temperature=temperature)
     key = jax.random.key(seed)
-    samples, items, seconds = [], [], []
+    samples, items, seconds, transparent = [], [], [], []
     bar = Progress(num, label="generate", enabled=progress)
     for k in range(num):
         t0 = time.perf_counter()
@@ -194,7 +212,9 @@ def generate(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, t
         drawn = textures.sample_shape(vectors, jax.random.fold_in(key, k), temperature)
         meshes = textured_parts(sample.shape.vertices, drawn, geometry_model.config.category, textures.config.l)
         name = sample_name(seed, k)
-        write_textured(out / name, meshes, {"structure.json": structure_record(sample, parts)}, views, size)
+        transparent.append(transparent_fractions(drawn, geometry_model.config.category))
+        record = structure_record(sample, parts) | {"transparent": transparent[-1]}
+        write_textured(out / name, meshes, {"structure.json": record}, views, size)
         samples.append(sample)
         seconds.append(time.perf_counter() - t0)
         items.append(gallery_item(name, f"{int(sample.exists.sum())} parts"))
@@ -203,6 +223,6 @@ def generate(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, t
     write_gallery(out, f"tmnet generate: {num} shapes from {workdir} (seed {seed}, temperature {temperature})", items)
     summary = {"workdir": str(workdir), "num": num, "seed": seed, "temperature": temperature,
                "shapes": [sample_name(seed, k) for k in range(num)], "checks": sample_checks(samples, parts),
-               "seconds_per_shape": seconds}
+               "holes": holes_summary(transparent), "seconds_per_shape": seconds}
     atomic_write_json(out / "summary.json", summary)
     return summary

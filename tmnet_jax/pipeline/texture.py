@@ -27,7 +27,7 @@ from tmnet_jax.geometry.metrics import render_ssim
 from tmnet_jax.geometry.shape import build_box_shape
 from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.pipeline.gallery import write_gallery
-from tmnet_jax.pipeline.generate import gallery_item, textured_parts, write_textured
+from tmnet_jax.pipeline.generate import gallery_item, holes_summary, textured_parts, transparent_fractions, write_textured
 from tmnet_jax.progress import Progress
 from tmnet_jax.sampling.textures import TextureModel, geometry_vectors
 from tmnet_jax.train.part_vae import load_part_vaes
@@ -74,14 +74,16 @@ def texture_shape(workdir: str | Path, shape_dir: str | Path, num: int, out: str
     key = jax.random.key(seed)
     layout = StructureLayout(n)
     structure = {category.parts[i]: {"center": boxed.structure[i, layout.center].tolist()} for i in np.flatnonzero(exists)}
-    names, renders, seconds, items = [], [], [], []
+    names, renders, seconds, items, transparent = [], [], [], [], []
     bar = Progress(num, label="texture", enabled=progress)
     for k in range(num):
         t1 = time.perf_counter()
         drawn = textures.sample_shape(vectors, jax.random.fold_in(key, k), temperature)
         parts = textured_parts(vertices, drawn, category.name, textures.config.l)
         name = f"{shape_dir.name}_{k}"
-        renders.append(write_textured(out / name, parts, {"structure.json": {"parts": structure}}, views, size))
+        transparent.append(transparent_fractions(drawn, category.name))
+        record = {"parts": structure, "transparent": transparent[-1]}
+        renders.append(write_textured(out / name, parts, {"structure.json": record}, views, size))
         names.append(name)
         items.append(gallery_item(name, f"texture {k}"))
         seconds.append(time.perf_counter() - t1)
@@ -91,6 +93,6 @@ def texture_shape(workdir: str | Path, shape_dir: str | Path, num: int, out: str
     summary = {"workdir": str(workdir), "shape": str(shape_dir), "num": num, "seed": seed, "temperature": temperature,
                "results": names, "parts": [category.parts[i] for i in np.flatnonzero(exists)],
                "registration_seconds": registration_seconds, "seconds_per_texture": seconds,
-               "diversity_1_minus_ssim": pairwise_diversity(renders)}
+               "diversity_1_minus_ssim": pairwise_diversity(renders), "holes": holes_summary(transparent)}
     atomic_write_json(out / "summary.json", summary)
     return summary
