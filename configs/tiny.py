@@ -26,7 +26,7 @@ def get_config() -> RunConfig:
         sp_vae_train=StageConfig(batch_size=16, steps=1500, log_every=50, checkpoint_every=500, keep_checkpoints=2),
         sp_vae_optimizer=OptimizerConfig(learning_rate=1e-3, schedule="cosine", warmup_steps=50),
         # hole_weight 4: 72 % of held-out hole texels (slat gaps) decoded transparent after 400 steps on 240
-        # chairs, 0 % without it; the extra holes are nearly all within 2 texels of true ones
+        # chairs, 0 % without it; 4 in 5 of the extra hole texels lie within 2 texels of true holes
         texture_vae=TextureVAEConfig(hidden=(32, 64), top_downsamples=1, res_channels=32, res_blocks=2, n_codes=64, code_dim=32,
                                      hole_weight=4.0),
         texture_train=StageConfig(batch_size=8, steps=1000, log_every=10, checkpoint_every=250, keep_checkpoints=2),
