@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -91,6 +92,30 @@ def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tm
     transparent = json.loads((shape / "structure.json").read_text())["transparent"]
     assert transparent["surface"] == pytest.approx(float((atlas_to_patches(rgba)[..., 3] == 0).mean()), abs=1e-5)
     assert summary["holes"]["surface"]["of"] == 2
+    for target, source in json.loads((shape / "structure.json").read_text())["texture_from"].items():
+        np.testing.assert_array_equal(read_png_rgba(shape / f"shape_{target}.png"), read_png_rgba(shape / f"shape_{source}.png"))
+
+
+def test_mirror_partners_take_their_pairs_texture(full_run):
+    from tmnet_jax.errors import TmnetError
+    from tmnet_jax.sampling.geometry import GeometryModel
+    from tmnet_jax.sampling.textures import TextureModel, geometry_vectors
+
+    run, _ = full_run
+    geometry, textures = GeometryModel.load(run), TextureModel.load(run)
+    sample = geometry.decode(geometry.sample_latents(1, seed=5))[0]
+    vectors = geometry_vectors(textures.config.prior_geometry, sample.exists, sample.part_latents)
+    present = sorted(p for p in vectors if p != 0)
+    assert len(present) >= 2, present
+    a, b = present[:2]
+    key = jax.random.key(0)
+    drawn = textures.sample_shape(vectors, key, shared={b: a})
+    np.testing.assert_array_equal(drawn[b]["patches"], drawn[a]["patches"])
+    independent = textures.sample_shape(vectors, key)
+    assert set(independent) == set(drawn) == set(vectors)
+    for bad in ({0: a}, {b: 99}, {b: a, a: 0}):
+        with pytest.raises(TmnetError, match="cannot take"):
+            textures.sample_shape(vectors, key, shared=bad)
 
 
 def test_texture_a_given_shape(prepared_tables, full_run, tmp_path, capsys):

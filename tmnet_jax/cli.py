@@ -357,7 +357,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         from tmnet_jax.pipeline.generate import generate
 
         summary = generate(args.workdir, args.num, args.out, seed=args.seed, temperature=args.temperature,
-                           vgg16=args.vgg16, views=args.views, size=args.size, progress=not args.quiet)
+                           vgg16=args.vgg16, views=args.views, size=args.size, share_mirrored=args.share_mirrored,
+                           progress=not args.quiet)
         per_shape = sum(summary["seconds_per_shape"]) / max(len(summary["seconds_per_shape"]), 1)
         print(f"{args.num} textured shapes in {args.out}/ ({per_shape:.1f} s per shape); gallery {Path(args.out) / 'index.html'}")
         return 0
@@ -763,6 +764,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", help="geometry only: training data set, to also report novelty (nearest training shape by Chamfer)")
     p.add_argument("--no-mirror", dest="mirror", action="store_false", help="geometry only: do not make symmetric pairs exact mirrors")
     p.add_argument("--no-floor", dest="floor", action="store_false", help="geometry only: do not move floor parts to one floor level")
+    p.add_argument("--independent-pairs", dest="share_mirrored", action="store_false",
+                   help="textured: sample both parts of a mirror pair (left / right legs, arms) on their own, as the paper "
+                        "does, instead of giving the second the first one's texture")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_generate)
 

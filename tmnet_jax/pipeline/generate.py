@@ -5,8 +5,9 @@ OUT/shape_<seed>_<k>/ holds
 
     shape.glb                    the textured boxes (one material per part, alphaMode MASK)
     shape.obj, shape.mtl, *.png  the same as OBJ + MTL + RGBA atlases
-    structure.json               the decoded structure (as below) and, under "transparent", each part's
-                                 fraction of transparent texels (its holes)
+    structure.json               the decoded structure (as below); "transparent": each part's fraction
+                                 of transparent texels (its holes); "texture_from": the mirror partners
+                                 that took their pair's texture
     renders/view_NN.png          the 12 evaluation views; views.png: them as one sheet
     preview.png                  view 1
 
@@ -36,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from tmnet_jax.fileio import atomic_folder, atomic_write_json
+from tmnet_jax.geometry.assembly import AssembledShape
 from tmnet_jax.geometry.box import patches_to_atlas, template_box
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import box_part_mesh, export_glb, export_obj
@@ -142,6 +144,11 @@ def textured_parts(vertices: np.ndarray, textures: dict[int, dict], category: st
             for p, t in sorted(textures.items())}
 
 
+def mirror_shared(shape: AssembledShape) -> dict[int, int]:
+    """Target part -> source part of every mirror pair of an assembled shape whose two parts exist."""
+    return {p.target: p.source for p in shape.pairs if shape.exists[p.target] and shape.exists[p.source]}
+
+
 def transparent_fractions(textures: dict[int, dict], category: str) -> dict[str, float]:
     """Per textured part (part index -> {"patches"}): the fraction of its six patches' texels that are
     transparent (decoded alpha <= 0), i.e. how much of the part shows holes."""
@@ -182,12 +189,15 @@ def gallery_item(name: str, caption: str = "") -> dict:
 
 
 def generate(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, temperature: float = 1.0,
-             vgg16: str | Path | None = None, views: int = 12, size: int = 256, progress: bool = True) -> dict[str, Any]:
+             vgg16: str | Path | None = None, views: int = 12, size: int = 256, share_mirrored: bool = True,
+             progress: bool = True) -> dict[str, Any]:
     """Sample `num` textured shapes from scratch into `out` (see the module docstring); returns the summary.
 
     Per shape: SP-VAE sample -> geometry -> seed part's top and bottom priors -> TextureVAE decoder ->
     seed texture features -> the other parts' priors -> decoded atlases. Shape k uses the SP-VAE draw
-    of (seed, k) and the texture key fold_in(key(seed), k).
+    of (seed, k) and the texture key fold_in(key(seed), k). With share_mirrored, the second part of
+    each mirror pair (left / right legs, arms) takes its partner's texture instead of its own draw
+    (the paper samples every part on its own: share_mirrored=False).
     """
     import jax
 
@@ -209,11 +219,13 @@ def generate(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, t
         t0 = time.perf_counter()
         sample = geometry_model.decode(z[k : k + 1])[0]
         vectors = geometry_vectors(kind, sample.exists, sample.part_latents, sample.features, sample.structure)
-        drawn = textures.sample_shape(vectors, jax.random.fold_in(key, k), temperature)
+        shared = mirror_shared(sample.shape) if share_mirrored else {}
+        drawn = textures.sample_shape(vectors, jax.random.fold_in(key, k), temperature, shared)
         meshes = textured_parts(sample.shape.vertices, drawn, geometry_model.config.category, textures.config.l)
         name = sample_name(seed, k)
         transparent.append(transparent_fractions(drawn, geometry_model.config.category))
-        record = structure_record(sample, parts) | {"transparent": transparent[-1]}
+        record = structure_record(sample, parts) | {"transparent": transparent[-1],
+                                                    "texture_from": {parts[t]: parts[s] for t, s in shared.items()}}
         write_textured(out / name, meshes, {"structure.json": record}, views, size)
         samples.append(sample)
         seconds.append(time.perf_counter() - t0)

@@ -19,6 +19,7 @@ are a function of (key, geometry, temperature).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -113,16 +114,25 @@ class TextureModel:
         bottom = sample(bottom_model, top, jax.random.fold_in(key, 1), temperature=temperature, batch=len(cond))
         return np.asarray(top), np.asarray(bottom)
 
-    def sample_shape(self, geometry: dict[int, np.ndarray], key, temperature: float = 1.0) -> dict[int, dict]:
+    def sample_shape(self, geometry: dict[int, np.ndarray], key, temperature: float = 1.0,
+                     shared: Mapping[int, int] | None = None) -> dict[int, dict]:
         """Textures of one shape: geometry maps present part index -> geometry vector (G,) (the seed
-        part 0 must be present). Returns part -> {"patches" (6, l, l, C) in [-1, 1], "top", "bottom"}."""
+        part 0 must be present). Returns part -> {"patches" (6, l, l, C) in [-1, 1], "top", "bottom"}.
+
+        shared: part -> another present part whose texture it reuses instead of sampling its own
+        (the mirror partner of a symmetric pair, so that both legs of a pair match)."""
         if 0 not in geometry:
             raise TmnetError("texturing needs the seed part: every other part's texture is conditioned on it")
+        shared = dict(shared or {})
+        for target, source in shared.items():
+            if target == 0 or target not in geometry or source not in geometry or source in shared:
+                raise TmnetError(f"part {target} cannot take part {source}'s texture: both must be present, the "
+                                 "seed part samples its own and a part that takes another's cannot pass it on")
         seed_top, seed_bottom = self._draw(self.top_seed, self.bottom_seed, prior_condition(geometry[0])[None],
                                            jax.random.fold_in(key, 0), temperature)
         seed_patches = self.decode(seed_top, seed_bottom)
         out = {0: {"patches": seed_patches[0], "top": seed_top[0], "bottom": seed_bottom[0]}}
-        others = sorted(p for p in geometry if p != 0)
+        others = sorted(p for p in geometry if p != 0 and p not in shared)
         if others:
             feature = self.seed_features(seed_patches)[0]
             cond = prior_condition(np.stack([geometry[p] for p in others]), np.broadcast_to(feature, (len(others),) + feature.shape))
@@ -130,6 +140,8 @@ class TextureModel:
             patches = self.decode(top, bottom)
             for k, p in enumerate(others):
                 out[p] = {"patches": patches[k], "top": top[k], "bottom": bottom[k]}
+        for target, source in shared.items():
+            out[target] = out[source]
         return out
 
 
