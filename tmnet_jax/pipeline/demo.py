@@ -28,7 +28,10 @@ DEMO_OVERRIDES = (
     "sp_vae_train.steps=800",
     "texture_train.steps=500",
     "prior_top_train.steps=150",
-    "prior_bottom_train.steps=100",
+    # the bottom priors gain most from more steps: held-out NLL 3.3 / 3.1 -> 2.7 / 2.2 bits per token (seed / others)
+    # from 100 to 200 steps;
+    # the top seed prior, on one part per chair, overfits beyond 150 (2.7 -> 4.3 bits at 300)
+    "prior_bottom_train.steps=200",
 )
 
 
