@@ -129,6 +129,9 @@ def test_texture_a_given_shape(prepared_tables, full_run, tmp_path, capsys):
     assert 0.0 <= summary["diversity_1_minus_ssim"] <= 2.0
     for name in summary["results"]:
         assert (out / name / "shape.glb").exists() and (out / name / "views.png").exists()
+        for target, source in json.loads((out / name / "structure.json").read_text())["texture_from"].items():
+            np.testing.assert_array_equal(read_png_rgba(out / name / f"shape_{target}.png"),
+                                          read_png_rgba(out / name / f"shape_{source}.png"))
     assert "diversity" in capsys.readouterr().out
     assert main(["texture", "--workdir", str(run), "--shape", str(tmp_path), "--num", "1", "--out", str(out)]) == 2
 

@@ -237,6 +237,12 @@ def _run_config(args: argparse.Namespace):
     return override(load_config(args.config), args.set or [])
 
 
+def _add_pairs_flag(p: argparse.ArgumentParser, prefix: str = "") -> None:
+    p.add_argument("--independent-pairs", dest="share_mirrored", action="store_false",
+                   help=f"{prefix}sample both parts of a mirror pair (left / right legs, arms) on their own, as the paper "
+                        "does, instead of giving the second the first one's texture")
+
+
 def _percent(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.1%}"
 
@@ -386,7 +392,8 @@ def _cmd_texture(args: argparse.Namespace) -> int:
     from tmnet_jax.pipeline.texture import texture_shape
 
     summary = texture_shape(args.workdir, args.shape, args.num, args.out, seed=args.seed, temperature=args.temperature,
-                            vgg16=args.vgg16, views=args.views, size=args.size, progress=not args.quiet)
+                            vgg16=args.vgg16, views=args.views, size=args.size, share_mirrored=args.share_mirrored,
+                            progress=not args.quiet)
     print(f"{args.num} textures of {Path(args.shape).name} in {args.out}/ (registration {summary['registration_seconds']:.1f} s, "
           f"{sum(summary['seconds_per_texture']) / args.num:.1f} s per texture); diversity (mean pairwise 1 - SSIM) "
           f"{summary['diversity_1_minus_ssim']:.3f}; gallery {Path(args.out) / 'index.html'}")
@@ -764,9 +771,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", help="geometry only: training data set, to also report novelty (nearest training shape by Chamfer)")
     p.add_argument("--no-mirror", dest="mirror", action="store_false", help="geometry only: do not make symmetric pairs exact mirrors")
     p.add_argument("--no-floor", dest="floor", action="store_false", help="geometry only: do not move floor parts to one floor level")
-    p.add_argument("--independent-pairs", dest="share_mirrored", action="store_false",
-                   help="textured: sample both parts of a mirror pair (left / right legs, arms) on their own, as the paper "
-                        "does, instead of giving the second the first one's texture")
+    _add_pairs_flag(p, "textured: ")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_generate)
 
@@ -782,6 +787,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     p.add_argument("--temperature", type=float, default=1.0, help="sampling temperature of the priors (default 1.0)")
     _add_result_flags(p)
+    _add_pairs_flag(p)
     p.set_defaults(func=_cmd_texture)
 
     p = sub.add_parser("interpolate", help="textured shapes between two prepared shapes", description=(

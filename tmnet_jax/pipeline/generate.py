@@ -31,13 +31,14 @@ folders are written atomically (an existing one is replaced).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from tmnet_jax.fileio import atomic_folder, atomic_write_json
-from tmnet_jax.geometry.assembly import AssembledShape
+from tmnet_jax.geometry.assembly import MirrorPair
 from tmnet_jax.geometry.box import patches_to_atlas, template_box
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import box_part_mesh, export_glb, export_obj
@@ -144,9 +145,9 @@ def textured_parts(vertices: np.ndarray, textures: dict[int, dict], category: st
             for p, t in sorted(textures.items())}
 
 
-def mirror_shared(shape: AssembledShape) -> dict[int, int]:
-    """Target part -> source part of every mirror pair of an assembled shape whose two parts exist."""
-    return {p.target: p.source for p in shape.pairs if shape.exists[p.target] and shape.exists[p.source]}
+def mirror_shared(pairs: Sequence[MirrorPair], exists: np.ndarray) -> dict[int, int]:
+    """Target part -> source part of every mirror pair whose two parts exist (exists (n,) bool)."""
+    return {p.target: p.source for p in pairs if exists[p.target] and exists[p.source]}
 
 
 def transparent_fractions(textures: dict[int, dict], category: str) -> dict[str, float]:
@@ -219,7 +220,7 @@ def generate(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, t
         t0 = time.perf_counter()
         sample = geometry_model.decode(z[k : k + 1])[0]
         vectors = geometry_vectors(kind, sample.exists, sample.part_latents, sample.features, sample.structure)
-        shared = mirror_shared(sample.shape) if share_mirrored else {}
+        shared = mirror_shared(sample.shape.pairs, sample.shape.exists) if share_mirrored else {}
         drawn = textures.sample_shape(vectors, jax.random.fold_in(key, k), temperature, shared)
         meshes = textured_parts(sample.shape.vertices, drawn, geometry_model.config.category, textures.config.l)
         name = sample_name(seed, k)

@@ -27,7 +27,8 @@ from tmnet_jax.geometry.metrics import render_ssim
 from tmnet_jax.geometry.shape import build_box_shape
 from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.pipeline.gallery import write_gallery
-from tmnet_jax.pipeline.generate import gallery_item, holes_summary, textured_parts, transparent_fractions, write_textured
+from tmnet_jax.geometry.assembly import symmetric_pairs
+from tmnet_jax.pipeline.generate import gallery_item, holes_summary, mirror_shared, textured_parts, transparent_fractions, write_textured
 from tmnet_jax.progress import Progress
 from tmnet_jax.sampling.textures import TextureModel, geometry_vectors
 from tmnet_jax.train.part_vae import load_part_vaes
@@ -43,8 +44,10 @@ def pairwise_diversity(renders: list[list[np.ndarray]]) -> float:
 
 def texture_shape(workdir: str | Path, shape_dir: str | Path, num: int, out: str | Path, *, seed: int = 0,
                   temperature: float = 1.0, vgg16: str | Path | None = None, views: int = 12, size: int = 256,
-                  progress: bool = True) -> dict[str, Any]:
-    """Sample `num` textures for the shape in `shape_dir` into `out` (see the module docstring); returns the summary."""
+                  share_mirrored: bool = True, progress: bool = True) -> dict[str, Any]:
+    """Sample `num` textures for the shape in `shape_dir` into `out` (see the module docstring); returns the summary.
+    share_mirrored: the second part of each mirror pair (from the shape's structure codes) takes its partner's
+    texture, as in `generate`."""
     import jax
 
     if num < 1:
@@ -74,15 +77,17 @@ def texture_shape(workdir: str | Path, shape_dir: str | Path, num: int, out: str
     key = jax.random.key(seed)
     layout = StructureLayout(n)
     structure = {category.parts[i]: {"center": boxed.structure[i, layout.center].tolist()} for i in np.flatnonzero(exists)}
+    shared = mirror_shared(symmetric_pairs(boxed.structure, exists), exists) if share_mirrored else {}
     names, renders, seconds, items, transparent = [], [], [], [], []
     bar = Progress(num, label="texture", enabled=progress)
     for k in range(num):
         t1 = time.perf_counter()
-        drawn = textures.sample_shape(vectors, jax.random.fold_in(key, k), temperature)
+        drawn = textures.sample_shape(vectors, jax.random.fold_in(key, k), temperature, shared)
         parts = textured_parts(vertices, drawn, category.name, textures.config.l)
         name = f"{shape_dir.name}_{k}"
         transparent.append(transparent_fractions(drawn, category.name))
-        record = {"parts": structure, "transparent": transparent[-1]}
+        record = {"parts": structure, "transparent": transparent[-1],
+                  "texture_from": {category.parts[t]: category.parts[s] for t, s in shared.items()}}
         renders.append(write_textured(out / name, parts, {"structure.json": record}, views, size))
         names.append(name)
         items.append(gallery_item(name, f"texture {k}"))
