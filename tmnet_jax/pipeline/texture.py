@@ -22,13 +22,14 @@ import numpy as np
 from tmnet_jax.data.raw import load_raw_shape
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.fileio import atomic_write_json
+from tmnet_jax.geometry.assembly import symmetric_pairs
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.metrics import render_ssim
 from tmnet_jax.geometry.shape import build_box_shape
 from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.pipeline.gallery import write_gallery
-from tmnet_jax.geometry.assembly import symmetric_pairs
-from tmnet_jax.pipeline.generate import gallery_item, holes_summary, mirror_shared, textured_parts, transparent_fractions, write_textured
+from tmnet_jax.pipeline.generate import (gallery_item, holes_summary, mirror_shared, textured_parts, transparent_fractions,
+                                         write_textured)
 from tmnet_jax.progress import Progress
 from tmnet_jax.sampling.textures import TextureModel, geometry_vectors
 from tmnet_jax.train.part_vae import load_part_vaes
