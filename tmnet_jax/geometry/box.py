@@ -373,6 +373,11 @@ def seam_borders(patches: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return flat[..., idx_a, :], flat[..., idx_b, :]
 
 
+def transparent_fraction(patches: np.ndarray) -> float:
+    """Share of texels with alpha 0 in uint8 RGBA patches (..., l, l, 4): how much of a part is holes."""
+    return float((np.asarray(patches)[..., 3] == 0).mean())
+
+
 def seam_consistency(patches: np.ndarray) -> float:
     """Mean absolute difference over the 12 seam border pairs (input units)."""
     a, b = seam_borders(np.asarray(patches, dtype=np.float64))

@@ -49,11 +49,11 @@ def most_holes(dataset_root: Path, names: list[str], part: str) -> str:
     """The shape of `names` whose prepared `part` atlas has the largest fraction of transparent texels
     (the first on ties, or when none has the part)."""
     from tmnet_jax.data.dataset import read_png_rgba
-    from tmnet_jax.geometry.box import atlas_to_patches
+    from tmnet_jax.geometry.box import atlas_to_patches, transparent_fraction
 
     def holes(name: str) -> float:
         atlas = dataset_root / "shapes" / name / f"atlas_{part}.png"
-        return float((atlas_to_patches(read_png_rgba(atlas))[..., 3] == 0).mean()) if atlas.exists() else -1.0
+        return transparent_fraction(atlas_to_patches(read_png_rgba(atlas))) if atlas.exists() else -1.0
 
     scores = [holes(n) for n in names]
     return names[int(np.argmax(scores))]
@@ -99,7 +99,8 @@ def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, over
     lap("training")
     generated = generate(out / "run", generate_num, out / "generated", views=views, size=size, progress=progress)
     lap("generate")
-    held_out = most_holes(out / "dataset", test, get_category(config.category).seed)
+    seed = get_category(config.category).seed
+    held_out = most_holes(out / "dataset", test, seed)
     textured = texture_shape(out / "run", out / "raw" / held_out, texture_num, out / "textured", views=views, size=size,
                              progress=progress)
     lap("texture")
@@ -109,7 +110,6 @@ def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, over
     lap("interpolate")
     report = evaluate_run(out / "run", dataset, out / "eval.json", views=views, size=size, progress=progress)
     lap("evaluate")
-    seed = get_category(config.category).seed
     seed_holes = generated["holes"].get(seed, {"with_holes": 0, "of": 0})
     items = ([_card("generated", gallery_item(n, "generated")) for n in generated["shapes"]]
              + [_card("textured", gallery_item(n, f"texture of held-out {held_out}")) for n in textured["results"]]

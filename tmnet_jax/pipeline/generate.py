@@ -39,7 +39,7 @@ import numpy as np
 
 from tmnet_jax.fileio import atomic_folder, atomic_write_json
 from tmnet_jax.geometry.assembly import MirrorPair
-from tmnet_jax.geometry.box import patches_to_atlas, template_box
+from tmnet_jax.geometry.box import patches_to_atlas, template_box, transparent_fraction
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import box_part_mesh, export_glb, export_obj
 from tmnet_jax.geometry.mesh_io import Mesh, save_mesh
@@ -156,7 +156,7 @@ def transparent_fractions(textures: dict[int, dict], category: str) -> dict[str,
     from tmnet_jax.sampling.textures import patches_to_uint8
 
     names = get_category(category).parts
-    return {names[p]: round(float((patches_to_uint8(t["patches"])[..., 3] == 0).mean()), 5) for p, t in sorted(textures.items())}
+    return {names[p]: round(transparent_fraction(patches_to_uint8(t["patches"])), 5) for p, t in sorted(textures.items())}
 
 
 def holes_summary(fractions: list[dict[str, float]]) -> dict[str, dict[str, float]]:
