@@ -22,7 +22,8 @@ import time
 import numpy as np
 
 from tmnet_jax.geometry.box import template_box
-from tmnet_jax.geometry.render import contact_sheet, render_views, save_png
+from tmnet_jax.geometry.png import save_png
+from tmnet_jax.geometry.render import contact_sheet, render_views
 from tmnet_jax.geometry.textured import Material, TexturedMesh
 
 TARGET_S = 5.0

@@ -2,7 +2,7 @@
 
     python benchmarks/sampling.py [--presets tiny tmnet-top ...] [--batches 1 8] [--full] [--repeats 2]
 
-    # the sampler's targets (DESIGN.md 6): rosinality's top prior at full size
+    # the sampler's targets (docs/models.md#cached-sampler): rosinality's top prior at full size
     python benchmarks/sampling.py --presets rosinality-top --batches 1 64 --full --repeats 1
 
 For each preset and batch size: the cached sampler's wall time for whole samples

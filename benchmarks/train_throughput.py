@@ -23,18 +23,17 @@ from pathlib import Path
 import jax
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def measure(config_name: str, steps: int, batch_per_device: int | None) -> dict:
-    from tmnet_jax.train.config import load_config
+    from tmnet_jax.runs.config import load_config
     from tmnet_jax.train.mesh import batch_sharding, data_mesh, replicated
     from tmnet_jax.train.optim import make_optimizer
     from tmnet_jax.train.state import create_train_state
     from tmnet_jax.train.texture_vae import texture_stage
     from flax import nnx
 
-    config = load_config(ROOT / "configs" / f"{config_name}.py")
+    config = load_config(config_name)
     stage = texture_stage(config)
     mesh = data_mesh()
     devices = mesh.devices.size
@@ -73,7 +72,7 @@ def measure(config_name: str, steps: int, batch_per_device: int | None) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--configs", nargs="+", default=["tiny", "chair"], help="config names in configs/ (default: tiny chair)")
+    parser.add_argument("--configs", nargs="+", default=["tiny", "chair"], help="packaged config names or config files (default: tiny chair)")
     parser.add_argument("--steps", type=int, default=10, help="timed steps per config (default 10)")
     parser.add_argument("--batch-per-device", type=int, help="parts per device (default: the config's batch; 2 for 256-px configs on a CPU)")
     args = parser.parse_args()

@@ -2,7 +2,7 @@
 """Run a tmnet command as N cooperating JAX processes on this machine (127.0.0.1).
 
     python launch/local.py --processes 2 --cpu-devices 2 -- \
-        tmnet train texture-vae --config configs/tiny.py --data DATASET --workdir RUN
+        tmnet train texture-vae --config tiny --data DATASET --workdir RUN
 
 Each process gets TMNET_COORDINATOR (127.0.0.1 and a free port), TMNET_NUM_PROCESSES
 and TMNET_PROCESS_ID, which `tmnet train` passes to jax.distributed.initialize;

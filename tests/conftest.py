@@ -1,11 +1,13 @@
 """Shared fixtures: analytic registration targets and their registrations (computed once),
-a small prepared data set; and 4 simulated CPU devices for the multi-device tests."""
+a small prepared data set, the micro run config; and 4 simulated CPU devices for the multi-device tests."""
 
 from __future__ import annotations
 
 import jax
 
 jax.config.update("jax_num_cpu_devices", 4)  # before any JAX computation creates the backend
+
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -63,3 +65,10 @@ def prepared_tables(tmp_path_factory):
     config = PrepareConfig("table", test_fraction=0.2, registration=RegistrationConfig(iterations=8), bake=BakeConfig(l=32))
     prepare(root / "raw", root / "dataset", config)
     return Dataset.open(root / "dataset")
+
+
+
+@pytest.fixture(scope="session")
+def micro_config_file() -> Path:
+    """tests/micro_config.py, the micro run config as a config file (for --config)."""
+    return Path(__file__).resolve().parent / "micro_config.py"

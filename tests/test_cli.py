@@ -11,7 +11,6 @@ from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.mesh_io import save_mesh
 from tmnet_jax.pipeline.represent import load_geometry
 
-ROOT_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def tmnet(*args, cwd=None):
@@ -106,16 +105,13 @@ def test_represent_skips_a_bad_shape_and_goes_on(tmp_path):
 
 
 @pytest.mark.slow
-def test_demo_end_to_end_at_micro_size(tmp_path):
+def test_demo_end_to_end_at_micro_size(tmp_path, micro_config_file):
     """The demo's whole chain (synth, prepare, train all, generate, texture, interpolate, eval, gallery) with micro
     networks; the real demo runs the same code with the tiny config (README)."""
-    from test_end_to_end import CONFIG
-
-    (tmp_path / "micro.py").write_text(CONFIG)
     out = tmp_path / "demo"
     short = [f"{stage}.steps=4" for stage in ("part_vae_train", "sp_vae_train", "texture_train", "prior_top_train",
                                              "prior_bottom_train")]
-    result = tmnet("demo", "--out", out, "--config", tmp_path / "micro.py", "--shapes", "10", "--generate", "2",
+    result = tmnet("demo", "--out", out, "--config", micro_config_file, "--shapes", "10", "--generate", "2",
                    "--views", "2", "--size", "48", "--quiet", *[a for kv in short for a in ("--set", kv)])
     assert result.returncode == 0, result.stderr[-3000:]
     assert "gallery:" in result.stdout
@@ -132,18 +128,25 @@ def test_demo_end_to_end_at_micro_size(tmp_path):
 
 
 def test_demo_textures_the_held_out_shape_with_most_holes(tmp_path):
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.fileio import atomic_write_npz
     from tmnet_jax.geometry.box import patches_to_atlas
-    from tmnet_jax.geometry.export import encode_png
+    from tmnet_jax.geometry.png import encode_png
     from tmnet_jax.pipeline.demo import most_holes
 
-    for name, holes in (("solid", 0), ("slatted", 40), ("cut_out", 10)):
-        patches = np.full((6, 16, 16, 4), 255, np.uint8)
-        patches[1].reshape(-1, 4)[:holes, 3] = 0
-        (tmp_path / "shapes" / name).mkdir(parents=True)
-        (tmp_path / "shapes" / name / "atlas_back.png").write_bytes(encode_png(patches_to_atlas(patches)))
-    assert most_holes(tmp_path, ["solid", "cut_out", "slatted"], "back") == "slatted"
-    assert most_holes(tmp_path, ["solid", "no_such_shape"], "back") == "solid"
-    assert most_holes(tmp_path, ["solid", "cut_out"], "seat") == "solid"  # no seat atlas anywhere: the first
+    names = ("solid", "slatted", "cut_out", "no_back")
+    for name, holes in zip(names, (0, 40, 10, -1)):
+        folder = tmp_path / "shapes" / name
+        folder.mkdir(parents=True)
+        atomic_write_npz(folder / "geometry.npz", exists=np.array([holes >= 0, 0], np.uint8))
+        if holes >= 0:
+            patches = np.full((6, 16, 16, 4), 255, np.uint8)
+            patches[1].reshape(-1, 4)[:holes, 3] = 0
+            (folder / "atlas_back.png").write_bytes(encode_png(patches_to_atlas(patches)))
+    dataset = Dataset(tmp_path, {"parts": ["back", "seat"], "splits": {"train": [], "test": list(names)}})
+    assert most_holes(dataset, ["solid", "cut_out", "slatted"], "back") == "slatted"
+    assert most_holes(dataset, ["no_back", "solid"], "back") == "solid"
+    assert most_holes(dataset, ["solid", "cut_out"], "seat") == "solid"  # no seat atlas anywhere: the first
 
 
 def test_missing_texture_warning_on_the_cli(tmp_path):
@@ -155,11 +158,11 @@ def test_missing_texture_warning_on_the_cli(tmp_path):
 
 
 def test_train_texture_vae_cli_errors_are_one_line(tmp_path, prepared_tables):
-    result = tmnet("train", "texture-vae", "--config", ROOT_CONFIGS / "tiny.py", "--data", prepared_tables.root,
+    result = tmnet("train", "texture-vae", "--config", "tiny", "--data", prepared_tables.root,
                    "--workdir", tmp_path, "--set", "texture_vae.n_codez=3")
     assert result.returncode == 2 and "unknown config key 'texture_vae.n_codez'" in result.stderr
     assert "Traceback" not in result.stderr
-    result = tmnet("train", "texture-vae", "--config", ROOT_CONFIGS / "tiny.py", "--data", prepared_tables.root, "--workdir", tmp_path)
+    result = tmnet("train", "texture-vae", "--config", "tiny", "--data", prepared_tables.root, "--workdir", tmp_path)
     assert result.returncode == 2 and "patches are 32 px but the config says l = 64" in result.stderr
     result = tmnet("encode", "--workdir", tmp_path / "nothing", "--data", prepared_tables.root)
     assert result.returncode == 2 and "train the TextureVAE first" in result.stderr

@@ -1,30 +1,26 @@
 """Run configs: every shipped config loads; typed overrides; unknown keys and bad values are errors."""
 
-from pathlib import Path
-
 import pytest
 
-from tmnet_jax.train.config import ConfigError, RunConfig, from_dict, load_config, override, to_dict
-
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+from tmnet_jax.runs.config import ConfigError, RunConfig, config_source, from_dict, load_config, override, packaged_configs, to_dict
 
 
 @pytest.mark.parametrize("name", ["tiny", "chair", "table", "car", "plane"])
 def test_shipped_configs_load_and_round_trip(name):
-    config = load_config(CONFIGS / f"{name}.py")
+    config = load_config(name)
     assert isinstance(config, RunConfig) and config.name == name
     assert from_dict(to_dict(config)) == config
     assert config.texture_vae.grid(config.l)[1] >= 1
 
 
 def test_paper_sizes_and_car_rgb():
-    chair = load_config(CONFIGS / "chair.py")
+    chair = load_config("chair")
     assert chair.texture_vae.grid(256) == (32, 16) and chair.texture_vae.n_codes == 256 and chair.texture_vae.code_dim == 64
-    assert load_config(CONFIGS / "car.py").texture_vae.channels == 3
+    assert load_config("car").texture_vae.channels == 3
 
 
 def test_typed_overrides():
-    config = load_config(CONFIGS / "tiny.py")
+    config = load_config("tiny")
     new = override(config, ["texture_vae.n_codes=128", "texture_optimizer.learning_rate=2e-4", "texture_vae.hidden=8,16,32",
                             "name=mine", "texture_train.steps=7"])
     assert new.texture_vae.n_codes == 128 and new.texture_optimizer.learning_rate == 2e-4
@@ -44,7 +40,7 @@ def test_typed_overrides():
 )
 def test_bad_overrides(assignment, message):
     with pytest.raises(ConfigError, match=message):
-        override(load_config(CONFIGS / "tiny.py"), [assignment])
+        override(load_config("tiny"), [assignment])
 
 
 def test_bad_config_files(tmp_path):
@@ -58,3 +54,26 @@ def test_bad_config_files(tmp_path):
         load_config(tmp_path / "broken.py")
     with pytest.raises(ConfigError, match="unknown config key 'texture_vae.size'"):
         from_dict({"texture_vae": {"size": 3}})
+
+
+def test_packaged_names_and_paths(tmp_path, monkeypatch):
+    assert packaged_configs() == ["car", "chair", "plane", "table", "tiny"]
+    packaged = config_source("tiny")
+    assert packaged.name == "tiny.py" and packaged.parent.name == "configs" and packaged.parent.parent.name == "tmnet_jax"
+    assert load_config(packaged) == load_config("tiny")  # a path works as well as the name
+    mine = tmp_path / "mine.py"
+    mine.write_text(packaged.read_text().replace('name="tiny"', 'name="mine"'))
+    assert load_config(mine).name == "mine" and load_config(str(mine)).name == "mine"
+    monkeypatch.chdir(tmp_path)  # from any folder
+    assert load_config("tiny").name == "tiny"
+    with pytest.raises(ConfigError, match="neither a config file nor a packaged config .packaged: car, chair"):
+        load_config("tinny")
+    with pytest.raises(ConfigError, match="config file does not exist"):
+        load_config(tmp_path / "missing.py")
+
+
+def test_config_files_written_for_the_old_module_still_load(tmp_path):
+    old = tmp_path / "old.py"
+    old.write_text("from tmnet_jax.train.config import RunConfig, StageConfig\n\n"
+                   "def get_config():\n    return RunConfig(name='old', texture_train=StageConfig(steps=3))\n")
+    assert load_config(old).texture_train.steps == 3

@@ -16,35 +16,12 @@ from tmnet_jax.cli import main
 from tmnet_jax.data.dataset import read_png_rgba
 from tmnet_jax.geometry.box import atlas_to_patches
 
-CONFIG = """
-from tmnet_jax.models.part_vae import PartVAEConfig
-from tmnet_jax.models.pixelsnail import PixelSNAILConfig
-from tmnet_jax.models.sp_vae import SPVAEConfig
-from tmnet_jax.models.texture_vae import TextureVAEConfig
-from tmnet_jax.train.config import OptimizerConfig, RunConfig, StageConfig
-
-SMALL = dict(channel=8, kernel_size=3, n_block=1, n_res_block=1, res_channel=8, n_head=2, dropout=0.1)
-
-def get_config():
-    short = StageConfig(batch_size=4, steps=4, log_every=2, checkpoint_every=4)
-    return RunConfig(name="micro", category="table", l=32,
-        part_vae=PartVAEConfig(channels=(9,), latent=8), part_vae_train=short,
-        sp_vae=SPVAEConfig(hidden=(32,), latent=4), sp_vae_train=short,
-        texture_vae=TextureVAEConfig(hidden=(8, 16), res_channels=8, res_blocks=1, n_codes=16, code_dim=8),
-        texture_train=short,
-        prior_top=PixelSNAILConfig(attention=True, cond_hidden=(16, 8), **SMALL),
-        prior_bottom=PixelSNAILConfig(attention=False, cond_kind="top_map", height=16, width=8, top_height=8, top_width=4,
-                                      n_cond_res_block=1, cond_res_channel=8, **SMALL),
-        prior_top_train=short, prior_bottom_train=short)
-"""
 
 
 @pytest.fixture(scope="module")
-def full_run(prepared_tables, tmp_path_factory):
-    root = tmp_path_factory.mktemp("full_run")
-    (root / "micro.py").write_text(CONFIG)
-    run = root / "run"
-    args = ["train", "all", "--config", str(root / "micro.py"), "--data", str(prepared_tables.root), "--workdir", str(run), "--quiet"]
+def full_run(prepared_tables, micro_config_file, tmp_path_factory):
+    run = tmp_path_factory.mktemp("full_run") / "run"
+    args = ["train", "all", "--config", str(micro_config_file), "--data", str(prepared_tables.root), "--workdir", str(run), "--quiet"]
     assert main(args) == 0
     return run, args
 
@@ -158,3 +135,45 @@ def test_eval_reports_every_metric(prepared_tables, full_run, tmp_path):
     assert {"psnr", "alpha_accuracy", "perplexity_top"} <= set(report["texture"])
     assert set(report["priors"]) == {"top_seed", "top_others", "bottom_seed", "bottom_others"}
     assert report["diversity"]["textures_per_shape"] == 2 and report["novelty"]["nearest_training"]["count"] == 2
+
+
+INFERENCE_ONLY = """
+import json, sys
+import flax.nnx  # flax itself imports optax (flax.nnx.training.optimizer): the baseline
+baseline = sorted(m for m in sys.modules if m == "optax" or m.startswith("optax."))
+from tmnet_jax.inference import load_run
+run = load_run(sys.argv[1])
+shape = run.generate_one(0, seed=1)
+print(json.dumps({"train": sorted(m for m in sys.modules if m.startswith("tmnet_jax.train")),
+                  "optax_added": sorted(set(m for m in sys.modules if m == "optax" or m.startswith("optax.")) - set(baseline)),
+                  "name": shape.name, "parts": sorted(shape.parts)}))
+"""
+
+
+def test_loading_a_run_for_inference_imports_no_training_code(full_run):
+    """In a fresh process: load_run and a textured sample import nothing from tmnet_jax.train, and no optax
+    module beyond what flax.nnx itself imports."""
+    run, _ = full_run
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", INFERENCE_ONLY, str(run)], env=env, capture_output=True, text=True, check=True)
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report["train"] == [] and report["optax_added"] == []
+    assert report["name"] == "shape_1_0000" and "surface" in report["parts"]
+
+
+def test_inference_api_matches_the_cli_results(full_run, tmp_path):
+    from tmnet_jax.inference import load_run
+    from tmnet_jax.pipeline.results import write_textured
+
+    run, _ = full_run
+    _generate(run, tmp_path / "cli", "--num", "2", "--seed", "4")
+    loaded = load_run(run)
+    shapes = loaded.generate(2, seed=4)
+    assert [s.name for s in shapes] == ["shape_4_0000", "shape_4_0001"]
+    write_textured(tmp_path / "api" / shapes[1].name, shapes[1], views=2, size=64)
+    for name in ("shape.obj", "structure.json"):
+        assert (tmp_path / "api" / "shape_4_0001" / name).read_bytes() == (tmp_path / "cli" / "shape_4_0001" / name).read_bytes()
+    for atlas in (tmp_path / "cli" / "shape_4_0001").glob("shape_*.png"):
+        np.testing.assert_array_equal(read_png_rgba(atlas), read_png_rgba(tmp_path / "api" / "shape_4_0001" / atlas.name))
+    geometry = loaded.generate_geometry(2, seed=4)
+    np.testing.assert_array_equal(geometry[1].shape.vertices, shapes[1].geometry.shape.vertices)

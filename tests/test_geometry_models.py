@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax import nnx
+from micro_config import set_flags
 
 from tmnet_jax.cli import main
 from tmnet_jax.errors import TmnetError
@@ -23,20 +24,9 @@ from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.models.part_vae import MeshConv, PartVAE, PartVAEConfig, gaussian_kl, neighbourhood
 from tmnet_jax.models.sp_vae import SPVAE, SPVAEConfig, shape_statistics, sp_vae_losses
 
-CONFIG = """
-from tmnet_jax.models.part_vae import PartVAEConfig
-from tmnet_jax.models.sp_vae import SPVAEConfig
-from tmnet_jax.train.config import OptimizerConfig, RunConfig, StageConfig
-
-def get_config():
-    return RunConfig(name="micro", category="table", l=32,
-        part_vae=PartVAEConfig(channels=(9,), latent=8),
-        part_vae_train=StageConfig(batch_size=4, steps=6, log_every=2, checkpoint_every=3),
-        part_vae_optimizer=OptimizerConfig(learning_rate=1e-3),
-        sp_vae=SPVAEConfig(hidden=(32,), latent=4),
-        sp_vae_train=StageConfig(batch_size=4, steps=6, log_every=2, checkpoint_every=3),
-        sp_vae_optimizer=OptimizerConfig(learning_rate=1e-3))
-"""
+# the micro config's PartVAEs and SP-VAE, 6 steps each, checkpointed every 3
+GEOMETRY = [f"{stage}.{k}={v}" for stage in ("part_vae_train", "sp_vae_train") for k, v in (("steps", 6), ("checkpoint_every", 3))]
+GEOMETRY += ["part_vae_optimizer.learning_rate=1e-3", "sp_vae_optimizer.learning_rate=1e-3"]
 
 
 def _adjacency(category: str) -> np.ndarray:
@@ -135,12 +125,10 @@ def test_part_groups_share_left_right_and_numbered_copies():
 
 
 @pytest.fixture(scope="module")
-def geometry_run(prepared_tables, tmp_path_factory):
-    root = tmp_path_factory.mktemp("geometry_run")
-    config = root / "micro.py"
-    config.write_text(CONFIG)
-    run = root / "run"
-    common = ["--config", str(config), "--data", str(prepared_tables.root), "--workdir", str(run), "--quiet"]
+def geometry_run(prepared_tables, micro_config_file, tmp_path_factory):
+    run = tmp_path_factory.mktemp("geometry_run") / "run"
+    common = ["--config", str(micro_config_file), *set_flags(*GEOMETRY), "--data", str(prepared_tables.root),
+              "--workdir", str(run), "--quiet"]
     assert main(["train", "part-vae", *common]) == 0
     assert main(["train", "sp-vae", *common]) == 0
     return run, common

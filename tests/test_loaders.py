@@ -117,16 +117,16 @@ def test_structure_with_part_latents(prepared_tables, tmp_path):
 
 
 def test_index_map_source(tmp_path):
-    from tmnet_jax.data.loaders import IndexMapSource
+    from tmnet_jax.runs.sources import IndexMapSource
 
     rng = np.random.default_rng(0)
     for k in range(3):
         np.savez(tmp_path / f"shape_{k}.npz", parts=np.array([0, 1, 5]), top=rng.integers(0, 256, (3, 96, 16)),
-                 bottom=rng.integers(0, 256, (3, 192, 32)), condition=rng.normal(size=(3, 64)))
+                 bottom=rng.integers(0, 256, (3, 192, 32)))
     all_parts = IndexMapSource(tmp_path)
     assert len(all_parts) == 9
     ex = all_parts[4]
-    assert ex["top"].shape == (96, 16) and ex["bottom"].shape == (192, 32) and ex["condition"].shape == (64,)
+    assert ex["top"].shape == (96, 16) and ex["bottom"].shape == (192, 32)
     seed_only = IndexMapSource(tmp_path, parts=[0])
     assert len(seed_only) == 3 and all(int(seed_only[i]["part"]) == 0 for i in range(3))
     batch = next(Loader(seed_only, LoaderConfig(batch_size=2, seed=0), 0, 1))

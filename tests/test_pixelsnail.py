@@ -144,7 +144,7 @@ def test_presets_build_and_parameter_counts():
         out = jax.eval_shape(lambda s, x, y: nnx.merge(nnx.graphdef(model), s)(x, y), nnx.state(model), codes, cond)
         assert out.shape == (1, c.height, c.width, c.n_codes)
     print("parameter counts:", {k: f"{v / 1e6:.2f} M" for k, v in counts.items()})
-    assert 80e6 < counts["rosinality-top"] < 90e6  # DESIGN 5: about 85 M
+    assert 80e6 < counts["rosinality-top"] < 90e6  # docs/models.md#pixelsnail-priors: about 85 M
     assert counts["tiny"] < 50_000
     assert PRESETS["tmnet-top"] == PixelSNAILConfig()
     assert preset_config("tmnet-bottom").height == 192 and not preset_config("tmnet-bottom").attention

@@ -5,34 +5,29 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from micro_config import micro
+
 from tmnet_jax.data.conditions import geometry_descriptor, prior_condition
-from tmnet_jax.data.loaders import PriorSource
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.models.pixelsnail import PixelSNAILConfig
-from tmnet_jax.models.texture_vae import TextureVAEConfig, texture_features
+from tmnet_jax.models.texture_vae import texture_features
+from tmnet_jax.pipeline.stage_eval import evaluate_prior
+from tmnet_jax.runs.config import RunConfig
+from tmnet_jax.runs.restore import load_prior, load_texture_vae
+from tmnet_jax.runs.sources import PriorSource, prior_sources
 from tmnet_jax.sampling import sample
-from tmnet_jax.train.config import OptimizerConfig, RunConfig, StageConfig
 from tmnet_jax.train.encode import encode_dataset
 from tmnet_jax.train.metrics import read_metrics
 from tmnet_jax.train.mesh import data_mesh
-from tmnet_jax.train.pixelsnail import evaluate_prior, load_prior, prior_sources, train_prior
-from tmnet_jax.train.texture_vae import load_texture_vae, train_texture_vae
+from tmnet_jax.train.pixelsnail import train_prior
+from tmnet_jax.train.texture_vae import train_texture_vae
 
 
 def micro_run(steps: int = 4) -> RunConfig:
-    small = dict(channel=8, kernel_size=3, n_block=1, n_res_block=1, res_channel=8, n_head=2, dropout=0.1)
-    return RunConfig(
-        name="micro", category="table", l=32,
-        texture_vae=TextureVAEConfig(hidden=(8, 16), res_channels=8, res_blocks=1, n_codes=16, code_dim=8),
-        texture_train=StageConfig(batch_size=4, steps=2, checkpoint_every=2),
-        prior_top=PixelSNAILConfig(attention=True, cond_hidden=(16, 8), **small),
-        prior_bottom=PixelSNAILConfig(attention=False, cond_kind="top_map", height=16, width=8, top_height=8, top_width=4,
-                                      n_cond_res_block=1, cond_res_channel=8, **small),
-        prior_top_train=StageConfig(batch_size=4, steps=steps, log_every=1, checkpoint_every=2),
-        prior_bottom_train=StageConfig(batch_size=4, steps=steps, log_every=1, checkpoint_every=2),
-        prior_optimizer=OptimizerConfig(learning_rate=1e-3),
-        prior_geometry="descriptor",
-    )
+    """The micro config: 2 TextureVAE steps, `steps` steps per prior logged every step, descriptor conditions."""
+    priors = [f"{stage}.{k}={v}" for stage in ("prior_top_train", "prior_bottom_train")
+              for k, v in (("steps", steps), ("log_every", 1), ("checkpoint_every", 2))]
+    return micro("texture_train.steps=2", "texture_train.checkpoint_every=2", "texture_train.log_every=10", *priors,
+                 "prior_optimizer.learning_rate=1e-3", "prior_geometry=descriptor")
 
 
 @pytest.fixture(scope="module")

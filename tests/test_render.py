@@ -12,13 +12,13 @@ import trimesh
 
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.geometry.mesh_io import Mesh
+from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import (
     Camera,
     contact_sheet,
     lighting,
     render,
     render_views,
-    save_png,
     unit_cube_normalization,
     view_cameras,
 )

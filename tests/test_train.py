@@ -17,28 +17,30 @@ import numpy as np
 import optax
 import pytest
 
-from tmnet_jax.data.loaders import IndexMapSource, TexturePatchSource
-from tmnet_jax.models.texture_vae import TextureVAEConfig
-from tmnet_jax.train.checkpoints import Checkpoints
-from tmnet_jax.train.config import ConfigError, OptimizerConfig, RunConfig, StageConfig, override, to_dict
+from micro_config import PATH as MICRO_CONFIG
+from micro_config import micro, set_flags
+
+from tmnet_jax.data.loaders import TexturePatchSource
+from tmnet_jax.models.texture_vae import reconstruct
+from tmnet_jax.pipeline.stage_eval import evaluate_texture_vae
+from tmnet_jax.runs.checkpoints import Checkpoints
+from tmnet_jax.runs.config import ConfigError, OptimizerConfig, RunConfig, override, to_dict
+from tmnet_jax.runs.restore import load_texture_vae
+from tmnet_jax.runs.sources import IndexMapSource
 from tmnet_jax.train.encode import encode_dataset
 from tmnet_jax.train.loop import TrainingDiverged, run_stage
 from tmnet_jax.train.mesh import data_mesh
 from tmnet_jax.train.metrics import read_metrics
 from tmnet_jax.train.optim import learning_rate_schedule, make_optimizer
-from tmnet_jax.train.texture_vae import evaluate_texture_vae, load_texture_vae, texture_stage, train_texture_vae
+from tmnet_jax.train.texture_vae import texture_stage, train_texture_vae
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def micro_config(steps: int = 20, lr: float = 1e-4, **train) -> RunConfig:
-    """A TextureVAE small enough for a few seconds of CPU on the 32-px table fixture."""
-    return RunConfig(
-        name="micro", category="table", l=32,
-        texture_vae=TextureVAEConfig(hidden=(8, 16), res_channels=8, res_blocks=1, n_codes=16, code_dim=8),
-        texture_train=StageConfig(**{"batch_size": 4, "steps": steps, "log_every": 1, "checkpoint_every": 5, **train}),
-        texture_optimizer=OptimizerConfig(learning_rate=lr),
-    )
+    """The micro TextureVAE stage, `steps` long, logging every step, at learning rate `lr`."""
+    fields = {"steps": steps, "log_every": 1, "checkpoint_every": 5, **train}
+    return micro(*[f"texture_train.{k}={v}" for k, v in fields.items()], f"texture_optimizer.learning_rate={lr}")
 
 
 def _losses(run: Path) -> np.ndarray:
@@ -104,9 +106,9 @@ def test_stage_layout_config_metrics_and_keep_last(prepared_tables, tmp_path):
         train_texture_vae(override(config, ["texture_vae.n_codes=32"]), prepared_tables, tmp_path, progress=False)
     longer = train_texture_vae(override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, mesh=data_mesh(2), progress=False)
     assert longer["resumed_from"] == 12 and longer["trained_steps"] == 2
-    # a config.json written before a field existed (here: prior_geometry, sp_vae) still resumes at the defaults
+    # a config.json written before a field existed (here: prior_geometry, sp_vae_optimizer) still resumes at the defaults
     written = json.loads((stage / "config.json").read_text())
-    del written["prior_geometry"], written["sp_vae"]
+    del written["prior_geometry"], written["sp_vae_optimizer"]
     (stage / "config.json").write_text(json.dumps(written))
     assert train_texture_vae(override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, progress=False)["trained_steps"] == 0
     with pytest.raises(ConfigError, match="prior_geometry: 'part_latent' -> 'descriptor'"):
@@ -188,28 +190,18 @@ def _state_arrays(model):
     return nnx.to_pure_dict(nnx.state(model))
 
 
-def _train_command(config_file: Path, data: Path, workdir: Path) -> list[str]:
-    return [sys.executable, "-m", "tmnet_jax.cli", "train", "texture-vae", "--config", str(config_file), "--data", str(data),
-            "--workdir", str(workdir), "--quiet", "--no-eval"]
-
-
-def _write_config(path: Path, steps: int) -> Path:
-    path.write_text(
-        "from tmnet_jax.models.texture_vae import TextureVAEConfig\n"
-        "from tmnet_jax.train.config import OptimizerConfig, RunConfig, StageConfig\n\n"
-        "def get_config():\n"
-        "    return RunConfig(name='micro', category='table', l=32,\n"
-        "        texture_vae=TextureVAEConfig(hidden=(8, 16), res_channels=8, res_blocks=1, n_codes=16, code_dim=8),\n"
-        f"        texture_train=StageConfig(batch_size=4, steps={steps}, log_every=1, checkpoint_every=4),\n"
-        "        texture_optimizer=OptimizerConfig(learning_rate=1e-3))\n")
-    return path
+def _train_command(data: Path, workdir: Path, steps: int) -> list[str]:
+    """`tmnet train texture-vae` of the micro config, `steps` long, logging every step and checkpointing every 4."""
+    return [sys.executable, "-m", "tmnet_jax.cli", "train", "texture-vae", "--config", str(MICRO_CONFIG), "--data", str(data),
+            "--workdir", str(workdir), "--quiet", "--no-eval",
+            *set_flags(f"texture_train.steps={steps}", "texture_train.log_every=1", "texture_train.checkpoint_every=4",
+                       "texture_optimizer.learning_rate=1e-3")]
 
 
 def test_kill_9_then_resume_reproduces_the_uninterrupted_losses(prepared_tables, tmp_path):
-    config_file = _write_config(tmp_path / "micro.py", steps=400)
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(_train_command(config_file, prepared_tables.root, killed), env=env,
+    proc = subprocess.Popen(_train_command(prepared_tables.root, killed, 400), env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     metrics = killed / "texture_vae" / "metrics.jsonl"
     deadline = time.time() + 240
@@ -221,10 +213,9 @@ def test_kill_9_then_resume_reproduces_the_uninterrupted_losses(prepared_tables,
     done = len(read_metrics(metrics))
     assert 10 <= done < 400
     # finish the run with a shorter target: same config otherwise (steps may change on resume)
-    short = _write_config(tmp_path / "short.py", steps=done + 6)
-    subprocess.run(_train_command(short, prepared_tables.root, killed), env=env, check=True, capture_output=True)
+    subprocess.run(_train_command(prepared_tables.root, killed, done + 6), env=env, check=True, capture_output=True)
     whole = tmp_path / "whole"
-    subprocess.run(_train_command(short, prepared_tables.root, whole), env=env, check=True, capture_output=True)
+    subprocess.run(_train_command(prepared_tables.root, whole, done + 6), env=env, check=True, capture_output=True)
     a, b = _losses(killed), _losses(whole)
     assert len(a) == len(b) == done + 6
     np.testing.assert_array_equal(a, b)
@@ -245,7 +236,6 @@ def test_encode_writes_index_maps_for_the_priors(prepared_tables, tmp_path):
         assert data["texture_features"].shape == (len(data["parts"]), 12 * 8)
     # the maps are the model's encoding: decoding them reproduces the model's reconstruction
     model, _, _ = load_texture_vae(tmp_path)
-    from tmnet_jax.train.texture_vae import reconstruct
 
     shape = source.items[0][0]
     part = int(example["part"])
@@ -260,11 +250,10 @@ def test_encode_writes_index_maps_for_the_priors(prepared_tables, tmp_path):
 
 def test_two_processes_with_two_devices_each(prepared_tables, tmp_path):
     """launch/local.py runs 2 JAX processes x 2 CPU devices on 127.0.0.1: one 4-device data mesh."""
-    config_file = _write_config(tmp_path / "micro.py", steps=8)
     bin_dir = Path(sys.executable).parent
     env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
     run = subprocess.run([sys.executable, str(ROOT / "launch" / "local.py"), "--processes", "2", "--cpu-devices", "2", "--",
-                          *_train_command(config_file, prepared_tables.root, tmp_path / "run")],
+                          *_train_command(prepared_tables.root, tmp_path / "run", 8)],
                          env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout[-3000:]
     assert "[p0] texture_vae: trained steps 0..8 on 4 devices" in run.stdout

@@ -11,6 +11,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from tmnet_jax.errors import TmnetError
+
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write a file atomically (temporary file in the same folder, then rename)."""
@@ -32,6 +34,18 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write UTF-8 text atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def read_json(path: str | os.PathLike, missing: str, error: type[Exception] = TmnetError) -> Any:
+    """The parsed JSON of a file; `error` with one line naming the file when it is absent (`missing` says why
+    and what to do) or not valid JSON."""
+    path = Path(path)
+    if not path.exists():
+        raise error(f"{path}: {missing}")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: not valid JSON ({exc})") from None
 
 
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:

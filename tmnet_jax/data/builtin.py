@@ -1,5 +1,4 @@
-"""A few built-in shapes made of analytic primitives (the embedded default of
-`tmnet demo` until the procedural data set exists).
+"""A few built-in shapes made of analytic primitives (fixtures of the geometry and import tests).
 
 Coordinates: y up, +z front, floor at y = 0, sizes in metres. Chair legs are
 numbered leg_ver_1 front-left, leg_ver_2 front-right, leg_ver_3 back-left,

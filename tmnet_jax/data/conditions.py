@@ -1,9 +1,9 @@
 """Condition vectors of the PixelSNAIL priors, built the same way for training and sampling.
 
-The seed part (the category's first part, DESIGN.md 4) is conditioned on its
+The seed part (the category's first part, docs/representation.md#categories-and-parts) is conditioned on its
 geometry; every other part on its geometry and the seed part's texture, always
 in the order [geometry, seed texture] (the authors swap the order between
-training and sampling: DESIGN.md 8). `prior_condition` is the one place that
+training and sampling: docs/models.md#known-defects-of-the-authors-code). `prior_condition` is the one place that
 order is written; the training source and the generation pipeline both call it.
 
 The part's geometry vector (`part_geometry`) is one of

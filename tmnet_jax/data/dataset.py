@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import read_npz
+from tmnet_jax.fileio import read_json, read_npz
 from tmnet_jax.geometry.acap import FeatureNormalizer
 
 FORMAT_VERSION = 1
@@ -37,12 +37,12 @@ class DatasetError(TmnetError, ValueError):
 
 def read_png_rgba(path: Path) -> np.ndarray:
     """(H, W, 4) uint8 RGBA from a PNG; DatasetError naming the file when unreadable."""
-    import cv2
+    from tmnet_jax.geometry.png import ImageFileError, read_png_rgba as read_png
 
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None or image.ndim != 3 or image.shape[2] != 4:
-        raise DatasetError(f"{path}: not a readable RGBA PNG")
-    return cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA)
+    try:
+        return read_png(path)
+    except ImageFileError as exc:
+        raise DatasetError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -57,15 +57,21 @@ class Dataset:
         """Open a data set folder; DatasetError if it is not one."""
         root = Path(root)
         path = root / MANIFEST
-        if not path.exists():
-            raise DatasetError(f"{root}: no {MANIFEST}; not a prepared data set (run `tmnet data prepare`)")
-        try:
-            manifest = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+        manifest = read_json(path, "missing; not a prepared data set (run `tmnet data prepare`)", DatasetError)
         if manifest.get("format_version") != FORMAT_VERSION:
             raise DatasetError(f"{path}: format version {manifest.get('format_version')!r}, this tmnet reads {FORMAT_VERSION}")
         return cls(root, manifest)
+
+    @classmethod
+    def open_shape(cls, folder: str | Path) -> tuple["Dataset", str]:
+        """(data set, shape name) of a prepared shape folder DATASET/shapes/<name>; DatasetError otherwise."""
+        folder = Path(folder)
+        if not (folder / "geometry.npz").exists() or folder.parent.name != "shapes":
+            raise DatasetError(f"{folder}: not a prepared shape folder (use DATASET/shapes/<name>)")
+        dataset = cls.open(folder.parent.parent)
+        if folder.name not in dataset.shapes:
+            raise DatasetError(f"{folder}: not a shape of {dataset.root}'s manifest")
+        return dataset, folder.name
 
     @property
     def category(self) -> str:
@@ -95,9 +101,13 @@ class Dataset:
         """Feature normalisation fitted on the training split."""
         return FeatureNormalizer.from_dict(self.manifest["ranges"])
 
+    def shape_dir(self, shape: str) -> Path:
+        """DATASET/shapes/<shape>: a shape's folder."""
+        return self.root / "shapes" / shape
+
     def geometry(self, shape: str) -> dict[str, np.ndarray]:
         """The arrays of one shape (see the module docstring)."""
-        path = self.root / "shapes" / shape / "geometry.npz"
+        path = self.shape_dir(shape) / "geometry.npz"
         try:
             return read_npz(path)
         except (OSError, ValueError) as exc:
@@ -105,7 +115,7 @@ class Dataset:
 
     def atlas(self, shape: str, part: str) -> np.ndarray:
         """(3l, 4l, 4) uint8 RGBA atlas of one part."""
-        return read_png_rgba(self.root / "shapes" / shape / f"atlas_{part}.png")
+        return read_png_rgba(self.shape_dir(shape) / f"atlas_{part}.png")
 
     def info(self) -> dict:
         """A summary for `tmnet data info`."""

@@ -1,5 +1,5 @@
 """Loaders for the training stages: part features, structure codes (with part latents),
-texture patches, index maps.
+texture patches (the sources of the encoded index maps are `tmnet_jax.runs.sources`).
 
 Each source is map-style and reads one example from disk when asked (nothing
 holds the data set in memory). A `Loader` streams this host's share of the
@@ -22,7 +22,7 @@ import numpy as np
 
 from tmnet_jax.data.dataset import Dataset, DatasetError
 from tmnet_jax.fileio import NPZ_LOCK, read_npz
-from tmnet_jax.geometry.box import atlas_to_patches
+from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
 
 
 class Source(Protocol):
@@ -104,43 +104,7 @@ class TexturePatchSource:
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
         shape, part = self.items[index]
         atlas = self.dataset.atlas(shape, self.dataset.parts[part])
-        patches = atlas_to_patches(atlas).astype(np.float32) / 127.5 - 1.0
-        return {"patches": patches, "part": np.int32(part)}
-
-
-class IndexMapSource:
-    """TextureVAE index maps of single parts, for the PixelSNAIL priors.
-
-    Reads ENCODED/<shape>.npz files (as `tmnet encode` writes them): `parts`
-    (P,) int part indices, `top` (P, Ht, Wt) and `bottom` (P, Hb, Wb) integer
-    index maps of the six patches stacked vertically, and optional `condition`
-    (P, C) float vectors. Examples: {"top", "bottom", "part"[, "condition"]};
-    `parts` restricts to some part indices (e.g. the seed part only).
-    """
-
-    def __init__(self, encoded: str | Path, shapes: list[str] | None = None, parts: list[int] | None = None):
-        self.root = Path(encoded)
-        if not self.root.is_dir():
-            raise DatasetError(f"{self.root}: no encoded index maps (run `tmnet encode`)")
-        names = shapes if shapes is not None else sorted(p.stem for p in self.root.glob("*.npz"))
-        self.items = []
-        for name in names:
-            part_ids = read_npz(self.root / f"{name}.npz", ["parts"])["parts"].astype(np.int64)
-            self.items += [(name, k) for k, p in enumerate(part_ids) if parts is None or p in parts]
-        if not self.items:
-            raise DatasetError(f"{self.root}: no index maps of the requested parts")
-
-    def __len__(self) -> int:
-        return len(self.items)
-
-    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
-        name, k = self.items[index]
-        data = read_npz(self.root / f"{name}.npz")
-        out = {"top": data["top"][k].astype(np.int32), "bottom": data["bottom"][k].astype(np.int32),
-               "part": np.int32(data["parts"][k])}
-        if "condition" in data:
-            out["condition"] = data["condition"][k].astype(np.float32)
-        return out
+        return {"patches": texels_to_unit(atlas_to_patches(atlas)), "part": np.int32(part)}
 
 
 @dataclass(frozen=True)
@@ -217,77 +181,3 @@ def to_global(batch: dict[str, np.ndarray], sharding) -> dict[str, Any]:
     import jax
 
     return {k: jax.make_array_from_process_local_data(sharding, np.asarray(v)) for k, v in batch.items()}
-
-
-PRIOR_LEVELS = ("top", "bottom")
-PRIOR_PARTS = ("seed", "others")
-
-
-class PriorSource:
-    """Examples of one PixelSNAIL prior: `tmnet encode` index maps plus their conditions.
-
-    level "top": {"codes": (6 Ht, Wt) int32, "cond": (C,) float32}, the condition of
-    `tmnet_jax.data.conditions.prior_condition` (seed: geometry; others: geometry and
-    the seed part's texture features). level "bottom": {"codes": (6 Hb, Wb) int32,
-    "cond": (6 Ht, Wt) int32}, conditioned on the part's top map.
-    part "seed" takes the category's first part, "others" every other present part
-    of shapes whose seed part is present. shapes: the split to read (encoded names).
-    geometry: the kind of `part_geometry` ("part_latent" needs `latents`, the
-    PartVAE stage's latents.npz; "descriptor" needs nothing more).
-    """
-
-    def __init__(self, encoded: str | Path, dataset: Dataset, shapes: list[str], level: str, part: str,
-                 geometry: str = "descriptor", latents: str | Path | None = None):
-        from tmnet_jax.data.conditions import GEOMETRY_CONDITIONS, part_geometry, prior_condition
-
-        if level not in PRIOR_LEVELS or part not in PRIOR_PARTS:
-            raise DatasetError(f"prior level must be one of {PRIOR_LEVELS} and part one of {PRIOR_PARTS}, got {level!r}, {part!r}")
-        if geometry not in GEOMETRY_CONDITIONS:
-            raise DatasetError(f"geometry condition must be one of {GEOMETRY_CONDITIONS}, got {geometry!r}")
-        self._geometry, self._condition = part_geometry, prior_condition
-        self.root, self.dataset, self.level, self.part, self.geometry = Path(encoded), dataset, level, part, geometry
-        if not self.root.is_dir():
-            raise DatasetError(f"{self.root}: no encoded index maps (run `tmnet encode`)")
-        self._latents = None
-        if level == "top" and geometry == "part_latent":
-            if latents is None or not Path(latents).exists():
-                raise DatasetError(f"{latents}: no PartVAE latents; train the PartVAEs first (tmnet train part-vae) "
-                                   "or condition on the descriptor (prior_geometry=descriptor)")
-            self._latents = np.load(Path(latents), allow_pickle=False)
-        self.items: list[tuple[str, int]] = []
-        for name in shapes:
-            path = self.root / f"{name}.npz"
-            if not path.exists():
-                raise DatasetError(f"{path}: missing; run `tmnet encode` again for this data set")
-            if self._latents is not None and name not in self._latents.files:
-                raise DatasetError(f"{latents}: no part latents for {name!r}; train the PartVAEs on this data set")
-            part_ids = [int(p) for p in read_npz(path, ["parts"])["parts"]]
-            if 0 not in part_ids:
-                continue  # no seed part: nothing to condition the others on
-            self.items += [(name, k) for k, p in enumerate(part_ids) if (p == 0) == (part == "seed")]
-        if not self.items:
-            raise DatasetError(f"{self.root}: no {part} parts among {len(shapes)} shapes")
-
-    def __len__(self) -> int:
-        return len(self.items)
-
-    def _part_geometry(self, name: str, part: int) -> np.ndarray:
-        n = len(self.dataset.parts)
-        if self._latents is not None:
-            with NPZ_LOCK:
-                latent = self._latents[name][part]
-            return self._geometry("part_latent", part, n, latent=latent)
-        g = self.dataset.geometry(name)
-        features = self.dataset.normalizer.normalize(g["features"][part])
-        return self._geometry("descriptor", part, n, features=features, structure_row=g["structure"][part])
-
-    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
-        name, k = self.items[index]
-        data = read_npz(self.root / f"{name}.npz")
-        part_ids = data["parts"].astype(np.int64)
-        if self.level == "bottom":
-            return {"codes": data["bottom"][k].astype(np.int32), "cond": data["top"][k].astype(np.int32)}
-        codes = data["top"][k].astype(np.int32)
-        seed_texture = data["texture_features"][int(np.flatnonzero(part_ids == 0)[0])] if self.part == "others" else None
-        cond = self._condition(self._part_geometry(name, int(part_ids[k])), seed_texture)
-        return {"codes": codes, "cond": cond.astype(np.float32)}

@@ -30,7 +30,7 @@ from tmnet_jax.geometry.acap import ROTATION_CHANNELS, SCALE_CHANNELS, FeatureNo
 from tmnet_jax.geometry.baking import BakeConfig, bake_patches
 from tmnet_jax.geometry.box import patches_to_atlas, template_box
 from tmnet_jax.geometry.categories import get_category
-from tmnet_jax.geometry.export import encode_png
+from tmnet_jax.geometry.png import encode_png
 from tmnet_jax.geometry.mesh_io import Mesh
 from tmnet_jax.geometry.registration import RegistrationConfig, register_to_mesh
 from tmnet_jax.geometry.structure import StructureConfig, structure_codes

@@ -29,7 +29,7 @@ from tmnet_jax.fileio import atomic_folder, atomic_write_bytes, atomic_write_jso
 from tmnet_jax.geometry.acap import ROTATION_CHANNELS, SCALE_CHANNELS, reconstruct_vertices
 from tmnet_jax.geometry.box import TemplateBox, atlas_to_patches, patches_to_atlas, template_box
 from tmnet_jax.geometry.categories import get_category
-from tmnet_jax.geometry.export import encode_png
+from tmnet_jax.geometry.png import encode_png
 from tmnet_jax.geometry.mesh_io import Mesh
 from tmnet_jax.geometry.structure import StructureLayout, structure_codes
 

@@ -1,5 +1,5 @@
 """ACAP deformation features (9 per vertex), their normalisation, and the way back
-from features to vertices (DESIGN.md 3.3-3.4).
+from features to vertices (docs/representation.md#acap-features).
 
 Reference = the category's template box in [0, 1]^3; target = a registered box
 in world coordinates (same connectivity). Per vertex:
@@ -145,7 +145,7 @@ def polar_decomposition(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     From the eigen-decomposition T^T T = V diag(sigma^2) V^T (the SVD's V and
     singular values): u_k = T v_k / sigma_k for the two largest, u_3 = u_1 x u_2,
     so det R = +1; when det T < 0 this negates the smallest singular value, as
-    the SVD recipe of DESIGN 3.3 does. Robust to a rank-deficient T.
+    the SVD recipe of docs/representation.md#acap-features does. Robust to a rank-deficient T.
     """
     t = np.asarray(t, dtype=np.float64)
     _, v = np.linalg.eigh(np.swapaxes(t, -1, -2) @ t)  # ascending eigenvalues

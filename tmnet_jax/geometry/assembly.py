@@ -29,6 +29,7 @@ the input. Absent parts are all zeros and are skipped everywhere.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -36,13 +37,12 @@ import numpy as np
 
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.geometry.box import TemplateBox, box_for_grid
-from tmnet_jax.geometry.structure import StructureLayout
+from tmnet_jax.geometry.structure import MIN_NORMAL, StructureLayout, reflect_points, unit_plane
 
 # Flags (exists, symmetric, supported_by) count as set at or above this value.
 FLAG_THRESHOLD = 0.5
 
 # A decoded plane normal shorter than this is no direction: the part gets no partner.
-_MIN_NORMAL = 1e-9
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,26 +117,8 @@ def mirror_permutation(box: TemplateBox, axis: int) -> np.ndarray:
     return perm
 
 
-def _unit_plane(plane) -> np.ndarray:
-    """A plane (4,) rescaled so that its normal has unit length; ShapeError when it has none."""
-    p = np.asarray(plane, dtype=np.float64).reshape(-1)
-    if p.shape != (4,) or not np.all(np.isfinite(p)):
-        raise ShapeError(f"a plane must be four finite numbers (a, b, c, d), got {plane!r}")
-    norm = float(np.linalg.norm(p[:3]))
-    if norm < _MIN_NORMAL:
-        raise ShapeError(f"plane normal (a, b, c) must be non-zero, got {p[:3]}")
-    return p / norm
-
-
 def _dominant_axis(normal: np.ndarray) -> int:
     return int(np.argmax(np.abs(normal)))
-
-
-def reflect_points(points: np.ndarray, plane) -> np.ndarray:
-    """Points (..., 3) reflected in the plane (4,) a x + b y + c z + d = 0 (any non-zero normal length)."""
-    p = _unit_plane(plane)
-    points = np.asarray(points, dtype=np.float64)
-    return points - 2.0 * (points @ p[:3] + p[3])[..., None] * p[:3]
 
 
 def _part_array(vertices, box: TemplateBox, name: str) -> np.ndarray:
@@ -160,7 +142,7 @@ def mirror_part(vertices: np.ndarray, plane, box: TemplateBox, axis: int | None 
     come out split along their other diagonal, so it is preserved up to that.
     """
     v = _part_array(vertices, box, "part vertices")
-    p = _unit_plane(plane)
+    p = unit_plane(plane)
     axis = _dominant_axis(p[:3]) if axis is None else _check_axis(axis)
     return reflect_points(v, p)[mirror_permutation(box, axis)]
 
@@ -224,7 +206,7 @@ def symmetric_pairs(structure: np.ndarray, exists: np.ndarray) -> list[MirrorPai
     """
     s, e, lay = _check_structure(structure, exists)
     flagged = [i for i in range(len(s)) if e[i] and s[i, lay.symmetric] >= FLAG_THRESHOLD]
-    planes = {i: s[i, lay.plane] for i in flagged if np.linalg.norm(s[i, lay.plane][:3]) >= _MIN_NORMAL}
+    planes = {i: s[i, lay.plane] for i in flagged if np.linalg.norm(s[i, lay.plane][:3]) >= MIN_NORMAL}
     candidates = sorted(planes)
     centers = s[:, lay.center]
     partner = {i: _partner(i, candidates, centers, planes) for i in candidates}
@@ -233,7 +215,7 @@ def symmetric_pairs(structure: np.ndarray, exists: np.ndarray) -> list[MirrorPai
         j = partner[i]
         if j is None or j < i or partner.get(j) != i:
             continue
-        normals = np.abs(_unit_plane(planes[i])[:3]) + np.abs(_unit_plane(planes[j])[:3])
+        normals = np.abs(unit_plane(planes[i])[:3]) + np.abs(unit_plane(planes[j])[:3])
         axis = _dominant_axis(normals)
         normal = np.eye(3)[axis]
         midpoint = 0.5 * (centers[i] + centers[j])
@@ -349,3 +331,9 @@ def merge_parts(part_vertices: np.ndarray, exists: np.ndarray, box: TemplateBox)
     parts = np.flatnonzero(e)
     faces = box.faces[None] + (np.arange(len(parts)) * box.num_vertices)[:, None, None]
     return v[parts].reshape(-1, 3), faces.reshape(-1, 3).astype(np.int64)
+
+
+def mirror_sources(pairs: Sequence[MirrorPair], exists: np.ndarray) -> dict[int, int]:
+    """Target part -> source part of every mirror pair whose two parts exist (exists (n,) bool): the
+    parts that may take their partner's texture."""
+    return {p.target: p.source for p in pairs if exists[p.target] and exists[p.source]}

@@ -1,4 +1,4 @@
-"""Texture baking (DESIGN.md 3.6): the RGBA atlas of a registered box.
+"""Texture baking (docs/representation.md#texture-baking): the RGBA atlas of a registered box.
 
 For every texel of the six used atlas blocks: its point on the registered box
 (texel center -> triangle of the patch grid -> barycentric -> registered

@@ -7,7 +7,7 @@ Conventions (used everywhere in tmnet-jax):
   triangles (outward-facing, counter-clockwise seen from outside), shared
   vertices welded. y is up, +z is the front.
 - The atlas of a part is `3l` rows x `4l` columns. Six blocks are used, one per
-  box face (the *patches*), at the block origins (row, col) of DESIGN.md 2:
+  box face (the *patches*), at the block origins (row, col) of docs/representation.md#atlas-layout:
 
       patch 0  top    (+y)  origin (0,  l)
       patch 1  left   (-x)  origin (l,  0)
@@ -382,3 +382,17 @@ def seam_consistency(patches: np.ndarray) -> float:
     """Mean absolute difference over the 12 seam border pairs (input units)."""
     a, b = seam_borders(np.asarray(patches, dtype=np.float64))
     return float(np.mean(np.abs(a - b)))
+
+
+def texels_to_unit(texels: np.ndarray) -> np.ndarray:
+    """uint8 texels (..., C) -> float32 in [-1, 1], the range the TextureVAE reads and writes."""
+    return np.asarray(texels).astype(np.float32) / 127.5 - 1.0
+
+
+def texels_to_uint8(values) -> np.ndarray:
+    """Texels (..., C) in [-1, 1] -> uint8; with four channels alpha is thresholded at 0 (0 or 255)."""
+    values = np.asarray(values)
+    out = np.clip(np.rint((values + 1.0) * 127.5), 0, 255).astype(np.uint8)
+    if out.shape[-1] == 4:
+        out[..., 3] = np.where(values[..., 3] > 0.0, 255, 0)
+    return out

@@ -1,6 +1,6 @@
 """Shape categories: semantic part lists (seed part first), box grids, channels.
 
-Numbers from DESIGN.md sections 2 and 4 (the authors' part order).
+Numbers from docs/representation.md#categories-and-parts (the authors' part order).
 """
 
 from __future__ import annotations

@@ -12,6 +12,7 @@ from typing import Mapping
 import numpy as np
 
 from tmnet_jax.fileio import atomic_write_bytes, atomic_write_text
+from tmnet_jax.geometry.png import encode_png
 from tmnet_jax.geometry.box import TemplateBox
 from tmnet_jax.geometry.textured import Material, TexturedMesh
 
@@ -21,18 +22,6 @@ def box_part_mesh(box_vertices: np.ndarray, atlas: np.ndarray, box: TemplateBox,
     vertex_index, uv, faces = box.uv_split()
     material = Material(name, np.ones(4), np.ascontiguousarray(atlas, dtype=np.uint8))
     return TexturedMesh(np.asarray(box_vertices, dtype=np.float64)[vertex_index], faces, (material,), np.zeros(len(faces), np.int64), uv=uv, source=name)
-
-
-def encode_png(image: np.ndarray) -> bytes:
-    """PNG bytes of an RGB or RGBA uint8 image (H, W, 3|4)."""
-    import cv2
-
-    img = np.ascontiguousarray(image, dtype=np.uint8)
-    code = cv2.COLOR_RGBA2BGRA if img.shape[-1] == 4 else cv2.COLOR_RGB2BGR
-    ok, data = cv2.imencode(".png", cv2.cvtColor(img, code))
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    return data.tobytes()
 
 
 def _safe_name(name: str) -> str:

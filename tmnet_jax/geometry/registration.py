@@ -1,4 +1,4 @@
-"""Non-rigid registration of the template box to a part mesh (DESIGN.md 3.2).
+"""Non-rigid registration of the template box to a part mesh (docs/representation.md#registration-energy).
 
 A port of the energy of the authors' `NonRigidAlignment3Dnew`. Per iteration,
 over box vertices z (N, 3) and linearised per-vertex rotations w (N, 3):

@@ -15,7 +15,7 @@ Public API:
     render(meshes, camera, size=256, normalization=None, max_layers=8) -> (H, W, 3) uint8
     render_views(meshes, views=12, size=256, normalization=None) -> [(H, W, 3) uint8]
     contact_sheet(images, columns=None, padding=4)         -> (H', W', 3) uint8
-    save_png(path, image)
+    (tmnet_jax.geometry.png.save_png writes them)
 """
 
 from __future__ import annotations
@@ -24,13 +24,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Sequence
 
-import cv2
 import numpy as np
 import trimesh
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from tmnet_jax.errors import ShapeError
-from tmnet_jax.fileio import atomic_write_bytes
 from tmnet_jax.geometry.textured import TexturedMesh, concatenate
 
 # Lights in camera coordinates (right, up, towards the viewer): a key light from
@@ -344,15 +342,3 @@ def contact_sheet(images: list[np.ndarray], columns: int | None = None, padding:
         y, x = r * (h + padding), c * (w + padding)
         sheet[y : y + h, x : x + w] = im
     return sheet
-
-
-def save_png(path, image: np.ndarray) -> None:
-    """Write an (H, W, 3) RGB or (H, W, 4) RGBA uint8 image to path as a PNG, atomically."""
-    image = np.asarray(image)
-    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] not in (3, 4):
-        raise ShapeError(f"save_png expects an (H, W, 3|4) uint8 image, got {image.shape} {image.dtype}")
-    code = cv2.COLOR_RGB2BGR if image.shape[2] == 3 else cv2.COLOR_RGBA2BGRA
-    ok, buffer = cv2.imencode(".png", cv2.cvtColor(image, code))
-    if not ok:
-        raise ShapeError(f"could not encode a {image.shape} image as PNG")
-    atomic_write_bytes(path, buffer.tobytes())

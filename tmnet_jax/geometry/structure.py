@@ -1,4 +1,4 @@
-"""Structure code per part (DESIGN.md 3.5): 2n + 9 values for a category of n parts.
+"""Structure code per part (docs/representation.md#structure-code): 2n + 9 values for a category of n parts.
 
 Layout of one part's code (see `StructureLayout`):
 
@@ -83,9 +83,25 @@ class StructureConfig:
     symmetry: float = 0.02
 
 
-def _reflect(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
-    normal, d = plane[:3], plane[3]
-    return points - 2.0 * (points @ normal + d)[:, None] * normal
+MIN_NORMAL = 1e-9  # planes with a shorter normal have none
+
+
+def unit_plane(plane) -> np.ndarray:
+    """A plane (4,) rescaled so that its normal has unit length; ShapeError when it has none."""
+    p = np.asarray(plane, dtype=np.float64).reshape(-1)
+    if p.shape != (4,) or not np.all(np.isfinite(p)):
+        raise ShapeError(f"a plane must be four finite numbers (a, b, c, d), got {plane!r}")
+    norm = float(np.linalg.norm(p[:3]))
+    if norm < MIN_NORMAL:
+        raise ShapeError(f"plane normal (a, b, c) must be non-zero, got {p[:3]}")
+    return p / norm
+
+
+def reflect_points(points: np.ndarray, plane) -> np.ndarray:
+    """Points (..., 3) reflected in the plane (4,) a x + b y + c z + d = 0 (any non-zero normal length)."""
+    p = unit_plane(plane)
+    points = np.asarray(points, dtype=np.float64)
+    return points - 2.0 * (points @ p[:3] + p[3])[..., None] * p[:3]
 
 
 def _min_distance(a: Mesh, b: Mesh, dist_a: SurfaceDistance, dist_b: SurfaceDistance) -> float:
@@ -94,7 +110,7 @@ def _min_distance(a: Mesh, b: Mesh, dist_a: SurfaceDistance, dist_b: SurfaceDist
 
 def _mirror_error(a: Mesh, b: Mesh, dist_a: SurfaceDistance, dist_b: SurfaceDistance, plane: np.ndarray) -> float:
     """Mean distance between part a mirrored in `plane` and part b (both directions)."""
-    return float(0.5 * (dist_b(_reflect(a.vertices, plane)).mean() + dist_a(_reflect(b.vertices, plane)).mean()))
+    return float(0.5 * (dist_b(reflect_points(a.vertices, plane)).mean() + dist_a(reflect_points(b.vertices, plane)).mean()))
 
 
 def structure_codes(
@@ -133,7 +149,7 @@ def structure_codes(
     planes = [np.array([1.0, 0.0, 0.0, -mid[0]]), np.array([0.0, 0.0, 1.0, -mid[2]])]
     for i, mi in present:
         for plane in planes:
-            mirrored_center = _reflect(centers[i][None], plane)[0]
+            mirrored_center = reflect_points(centers[i][None], plane)[0]
             partners = [
                 (_mirror_error(mi, mj, surfaces[i], surfaces[j], plane), j)
                 for j, mj in present

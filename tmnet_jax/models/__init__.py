@@ -1,1 +1,1 @@
-"""Models (built by later issues; see README's roadmap)."""
+"""Flax NNX modules: PartVAE, SP-VAE, TextureVAE, PixelSNAIL, VGG16, and their pure boundary (`pure`)."""

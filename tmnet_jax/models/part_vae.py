@@ -1,4 +1,4 @@
-"""PartVAE: a variational autoencoder of one part's ACAP features on the template box (DESIGN.md 5).
+"""PartVAE: a variational autoencoder of one part's ACAP features on the template box (docs/models.md#partvae).
 
 The input is the part's normalised deformation features, (N, 9) values in
 [-0.95, 0.95] on the N template vertices. Two mesh convolutions run on the

@@ -1,4 +1,4 @@
-"""Conditional PixelSNAIL: the autoregressive prior over VQ index maps (DESIGN.md 5).
+"""Conditional PixelSNAIL: the autoregressive prior over VQ index maps (docs/models.md#pixelsnail-priors).
 
 The structure is rosinality's PyTorch port (vq-vae-2-pytorch `pixelsnail.py`,
 which TM-NET uses): weight-normalised convolutions, an input layer of two
@@ -123,7 +123,7 @@ PRESETS: dict[str, PixelSNAILConfig] = {
         height=8, width=4, n_codes=16, channel=16, kernel_size=3, n_block=1, n_res_block=1, res_channel=16,
         attention=True, n_head=2, dropout=0.1, cond_kind="vector", cond_dim=8, cond_hidden=(16, 16, 8),
     ),
-    # TM-NET's priors over the six stacked patch maps (DESIGN.md 5); the defaults are the top one.
+    # TM-NET's priors over the six stacked patch maps (docs/models.md#pixelsnail-priors); the defaults are the top one.
     "tmnet-top": PixelSNAILConfig(),
     "tmnet-bottom": PixelSNAILConfig(
         height=192, width=32, n_codes=256, channel=256, kernel_size=5, n_block=4, n_res_block=4, res_channel=256,
@@ -476,3 +476,11 @@ class PixelSNAIL(nnx.Module):
         for block in self.out_res:
             out = block(out, deterministic=deterministic, rngs=rngs)
         return self.out.point(jax.nn.elu(out))
+
+
+def token_nll(model: PixelSNAIL, codes, cond, deterministic: bool = True, rngs: nnx.Rngs | None = None):
+    """Per-token negative log-likelihood in nats (B, H, W) of index maps `codes` (B, H, W) under the prior:
+    the training loss (with dropout: deterministic=False and rngs) and the held-out NLL."""
+    logits = model(codes, cond, deterministic=deterministic, rngs=rngs)
+    label_logits = jnp.take_along_axis(logits, codes[..., None], axis=-1)[..., 0]
+    return jax.nn.logsumexp(logits, axis=-1) - label_logits

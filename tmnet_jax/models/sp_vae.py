@@ -1,4 +1,4 @@
-"""SP-VAE: a variational autoencoder of a whole shape's structure and part geometry (DESIGN.md 5).
+"""SP-VAE: a variational autoencoder of a whole shape's structure and part geometry (docs/models.md#sp-vae).
 
 Per part it sees the PartVAE latent z_p (d values) and the structure code
 (2n + 9 values: exists, supports, supported-by, center, symmetric, plane),
@@ -18,15 +18,16 @@ standardised part latents (both over existing parts) + kl_weight x KL.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from flax import nnx
 
 from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.models.part_vae import gaussian_kl, kl_scale
+from tmnet_jax.models.pure import model_of, split_model
 
 
 @dataclass(frozen=True)
@@ -164,6 +165,12 @@ class SPVAE(nnx.Module):
         return self.decode_standardised(z), mu, logvar
 
 
+def sigmoid_cross_entropy(logits, labels):
+    """Elementwise binary cross-entropy of logits against 0 / 1 labels (log-sigmoid form, stable)."""
+    labels = labels.astype(logits.dtype)
+    return -labels * jax.nn.log_sigmoid(logits) - (1.0 - labels) * jax.nn.log_sigmoid(-logits)
+
+
 def sp_vae_losses(model: SPVAE, output, latents, structure, mu, logvar, step) -> dict:
     """Loss terms (batch means); see the module docstring. output: `SPVAE.__call__`'s first value."""
     config, d = model.config, model.part_latent
@@ -171,7 +178,7 @@ def sp_vae_losses(model: SPVAE, output, latents, structure, mu, logvar, step) ->
     exists = structure[..., 0] > 0.5  # (B, n)
     binary = model.binary
     logits, labels = output[..., d:][..., binary], target[..., d:][..., binary]
-    ce = optax.sigmoid_binary_cross_entropy(logits, labels)  # (B, n, nb); column 0 is existence
+    ce = sigmoid_cross_entropy(logits, labels)  # (B, n, nb); column 0 is existence
     ce_exists = ce[..., 0].sum(-1)
     ce_flags = jnp.where(exists[..., None], ce[..., 1:], 0.0).sum((-1, -2))
     cont_err = jnp.where(exists[..., None], (output[..., d:][..., ~binary] - target[..., d:][..., ~binary]) ** 2, 0.0).sum((-1, -2))
@@ -188,3 +195,24 @@ def sp_vae_losses(model: SPVAE, output, latents, structure, mu, logvar, step) ->
         "kl": kl.mean(),
         "exists_accuracy": (predicted == exists).mean(),
     }
+
+
+@partial(jax.jit, static_argnums=0)
+def _encode(graphdef, params, extra, latents, structure):
+    return model_of(graphdef, params, extra).encode(latents, structure)[0]
+
+
+@partial(jax.jit, static_argnums=0)
+def _decode(graphdef, params, extra, z):
+    return model_of(graphdef, params, extra).decode(z)
+
+
+def encode_shapes(model: SPVAE, latents: np.ndarray, structure: np.ndarray) -> np.ndarray:
+    """Part latents (B, n, d) and structure codes (B, n, 2n+9) -> posterior means (B, L)."""
+    return np.asarray(_encode(*split_model(model), jnp.asarray(latents, jnp.float32), jnp.asarray(structure, jnp.float32)))
+
+
+def decode_shapes(model: SPVAE, z: np.ndarray) -> ShapeCode:
+    """Shape latents (B, L) -> ShapeCode of NumPy arrays (binary entries as probabilities)."""
+    code = _decode(*split_model(model), jnp.asarray(z, jnp.float32))
+    return jax.tree.map(np.asarray, code)

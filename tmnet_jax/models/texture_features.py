@@ -1,5 +1,9 @@
 """Seed-texture features: the texture half of the PixelSNAIL priors' condition for the
-parts after the seed part (DESIGN.md 5, "Seed-texture features").
+parts after the seed part (docs/models.md#seed-texture-features).
+
+`seed_features(texture_vae, patches, vgg16)` is the one function that picks the
+feature, for `tmnet encode` (the priors' training data) and for sampling alike:
+the VGG16 logits below when a VGG16 is given, else the pooled TextureVAE z_e.
 
 `seed_texture_features(patches, extractor)` maps one part's six RGBA patches to one
 flat vector. With a VGG16 (`tmnet_jax.models.vgg16.load_vgg16`, torchvision's
@@ -14,7 +18,7 @@ color, which is not part of the texture). Alpha is first thresholded at 0 in
 the binary alpha the data already has, so the same function gives the same feature
 for a training patch and for a decoded sample of it. Use this function at training
 *and* at sampling: the authors premultiply only when extracting latents, not in
-training (DESIGN.md 8); here both paths share this one rule.
+training (docs/models.md#known-defects-of-the-authors-code); here both paths share this one rule.
 
 Without a VGG16 weights file the default seed-texture feature is the self-contained
 TextureVAE one, `tmnet_jax.models.texture_vae.texture_features` (spatial means of the
@@ -23,12 +27,17 @@ encoder's z_e per patch and level; no external weights).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Protocol
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from flax import nnx
 
 from tmnet_jax.errors import ShapeError
+from tmnet_jax.models.pure import model_of, split_model
+from tmnet_jax.models.texture_vae import TextureVAE, texture_features
 
 
 class ImageFeatureExtractor(Protocol):
@@ -67,3 +76,29 @@ def seed_texture_features(patches, extractor: ImageFeatureExtractor, resize: boo
         raise ShapeError(f"seed texture: extractor returned shape {tuple(feats.shape)} for {b * 6} patches, expected ({b * 6}, K)")
     flat = feats.reshape(b, 6 * feats.shape[1])
     return flat[0] if single else flat
+
+
+@partial(jax.jit, static_argnums=0)
+def _vgg_features(graphdef, state, patches):
+    return seed_texture_features(patches, nnx.merge(graphdef, state))
+
+
+def vgg_features(extractor: nnx.Module, patches) -> jax.Array:
+    """(P, 6, l, l, 4) in [-1, 1] -> (P, 6000) VGG16 logits of the premultiplied RGB patches."""
+    graphdef, state = nnx.split(extractor)
+    return _vgg_features(graphdef, state, patches)
+
+
+@partial(jax.jit, static_argnums=0)
+def _pooled_z_e(graphdef, params, extra, patches):
+    flat = patches.reshape((-1,) + patches.shape[2:])
+    return texture_features(model_of(graphdef, params, extra).encode(flat))
+
+
+def seed_features(texture_vae: TextureVAE, patches, vgg16: nnx.Module | None = None) -> np.ndarray:
+    """Seed-texture features (P, F) of parts' patches (P, 6, l, l, C) in [-1, 1]: with a VGG16, its logits
+    (F = 6000); without, the TextureVAE's pooled z_e (`texture_features`, F = 12 D)."""
+    patches = jnp.asarray(patches, jnp.float32)
+    if vgg16 is not None:
+        return np.asarray(vgg_features(vgg16, patches))
+    return np.asarray(_pooled_z_e(*split_model(texture_vae), patches))

@@ -1,4 +1,4 @@
-"""TextureVAE: a two-level VQ-VAE-2 over the six RGBA patches of a part (DESIGN.md 5).
+"""TextureVAE: a two-level VQ-VAE-2 over the six RGBA patches of a part (docs/models.md#texturevae).
 
 Flax NNX modules with a pure boundary. The codebooks are `Codebook` variables,
 kept out of the optimizer (split the model with `nnx.Param` for gradients and
@@ -17,12 +17,15 @@ one 16 x 16 per patch.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
 from tmnet_jax.geometry.box import seam_texel_indices
+from tmnet_jax.models.pure import model_of, split_model
 
 
 @dataclass(frozen=True)
@@ -275,6 +278,11 @@ class TextureVAE(nnx.Module):
         """Patches (N, l, l, C) from index maps (N, Ht, Wt), (N, Hb, Wb)."""
         return self.decode(self.quant_t.lookup(top), self.quant_b.lookup(bottom))
 
+    def decode_z_e(self, z_top, z_bottom):
+        """Patches (N, l, l, C) from continuous maps z_e (N, Ht, Wt, D), (N, Hb, Wb, D) (e.g. blended
+        encodings of two textures): each map is quantised to its nearest codes first."""
+        return self.decode(self.quant_t(z_top)[0], self.quant_b(z_bottom)[0])
+
     def encode(self, patches) -> Encoded:
         """Index maps and z_e of patches (N, l, l, C)."""
         return self._encode(patches)[2]
@@ -341,3 +349,18 @@ def texture_features(encoded: Encoded) -> jax.Array:
     bottom = encoded.z_e_bottom.mean(axis=(1, 2))
     per_patch = jnp.concatenate([top, bottom], axis=-1)
     return per_patch.reshape(-1, 6 * per_patch.shape[-1])
+
+
+@partial(jax.jit, static_argnums=0)
+def _reconstruct(graphdef, params, extra, patches):
+    model = model_of(graphdef, params, extra)
+    flat = patches.reshape((-1,) + patches.shape[2:])
+    codes = model.encode(flat)
+    recon = jnp.clip(model.decode_codes(codes.top, codes.bottom), -1.0, 1.0)
+    return recon.reshape(patches.shape), codes.top, codes.bottom
+
+
+def reconstruct(model: TextureVAE, patches: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """patches (B, 6, l, l, C) in [-1, 1] -> (decoded patches clipped to [-1, 1], top (B*6, Ht, Wt), bottom (B*6, Hb, Wb))."""
+    out = _reconstruct(*split_model(model), jnp.asarray(patches))
+    return tuple(np.asarray(x) for x in out)

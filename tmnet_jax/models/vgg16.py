@@ -1,5 +1,5 @@
 """VGG16 (torchvision's `vgg16` layout) as a Flax NNX module, and a loader for its
-ImageNet weights from a local .npz file (DESIGN.md 5, "Seed-texture features").
+ImageNet weights from a local .npz file (docs/models.md#seed-texture-features).
 
 Layout (configuration "D"): 13 3x3 convolutions (padding 1) with ReLU in five stages
 [64, 64 | 128, 128 | 256, 256, 256 | 512, 512, 512 | 512, 512, 512], each stage ended

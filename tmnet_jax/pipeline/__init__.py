@@ -1,1 +1,2 @@
-"""Pipelines: the jobs behind the CLI (representation, demo; later generate, texture, evaluate)."""
+"""Pipelines: the jobs behind the CLI (represent, stages, generate, texture, interpolate, evaluate, demo) and
+the result writer (`results`)."""

@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_write_json
 
 # The tiny config's stages, shortened so that the whole demo takes under 30 minutes on 2 CPU cores.
 DEMO_OVERRIDES = (
@@ -35,25 +34,20 @@ DEMO_OVERRIDES = (
 )
 
 
-def default_config_path() -> Path:
-    """configs/tiny.py of the source tree this package runs from."""
-    return Path(__file__).resolve().parents[2] / "configs" / "tiny.py"
+DEFAULT_CONFIG = "tiny"  # the packaged config (tmnet_jax/configs/tiny.py)
 
 
-def _card(section: str, item: dict) -> dict:
-    """A gallery card of a sub-gallery, with its paths relative to OUT."""
-    return dict(item, image=f"{section}/{item['image']}", links={k: f"{section}/{v}" for k, v in item["links"].items()})
-
-
-def most_holes(dataset_root: Path, names: list[str], part: str) -> str:
-    """The shape of `names` whose prepared `part` atlas has the largest fraction of transparent texels
-    (the first on ties, or when none has the part)."""
-    from tmnet_jax.data.dataset import read_png_rgba
+def most_holes(dataset, names: list[str], part: str) -> str:
+    """The shape of `names` (of a Dataset) whose prepared `part` atlas has the largest fraction of transparent
+    texels (the first on ties, or when none has the part)."""
     from tmnet_jax.geometry.box import atlas_to_patches, transparent_fraction
 
+    index = dataset.parts.index(part)
+
     def holes(name: str) -> float:
-        atlas = dataset_root / "shapes" / name / f"atlas_{part}.png"
-        return transparent_fraction(atlas_to_patches(read_png_rgba(atlas))) if atlas.exists() else -1.0
+        if not dataset.geometry(name)["exists"][index]:
+            return -1.0
+        return transparent_fraction(atlas_to_patches(dataset.atlas(name, part)))
 
     scores = [holes(n) for n in names]
     return names[int(np.argmax(scores))]
@@ -69,16 +63,16 @@ def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, over
     from tmnet_jax.geometry.categories import get_category
     from tmnet_jax.geometry.baking import BakeConfig
     from tmnet_jax.pipeline.evaluate import evaluate_run
-    from tmnet_jax.pipeline.gallery import write_gallery
-    from tmnet_jax.pipeline.generate import gallery_item, generate
+    from tmnet_jax.pipeline.generate import generate
     from tmnet_jax.pipeline.interpolate import interpolate_shapes
+    from tmnet_jax.pipeline.results import gallery_item, write_gallery, write_summary
+    from tmnet_jax.pipeline.stages import ALL, StageContext, run_stages
     from tmnet_jax.pipeline.texture import texture_shape
     from tmnet_jax.progress import Progress
-    from tmnet_jax.train.all import train_all
-    from tmnet_jax.train.config import load_config, override
+    from tmnet_jax.runs.config import load_config, override
 
     out = Path(out_dir)
-    config = override(load_config(config_path or default_config_path()), list(overrides))
+    config = override(load_config(config_path or DEFAULT_CONFIG), list(overrides))
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
 
@@ -95,32 +89,32 @@ def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, over
     if len(train) < 2 or not test:
         raise TmnetError(f"{out / 'dataset'}: {len(train)} train / {len(test)} test shapes; the demo needs more shapes")
     lap("data")
-    train_all(config, dataset, out / "run", progress=progress)
+    run_stages(ALL, StageContext(config, dataset, out / "run", progress=progress))
     lap("training")
     generated = generate(out / "run", generate_num, out / "generated", views=views, size=size, progress=progress)
     lap("generate")
     seed = get_category(config.category).seed
-    held_out = most_holes(out / "dataset", test, seed)
+    held_out = most_holes(dataset, test, seed)
     textured = texture_shape(out / "run", out / "raw" / held_out, texture_num, out / "textured", views=views, size=size,
                              progress=progress)
     lap("texture")
     a, b = train[0], train[-1]
-    interpolated = interpolate_shapes(out / "run", out / "dataset" / "shapes" / a, out / "dataset" / "shapes" / b, steps,
+    interpolated = interpolate_shapes(out / "run", dataset.shape_dir(a), dataset.shape_dir(b), steps,
                                       out / "interpolated", views=views, size=size, progress=progress)
     lap("interpolate")
     report = evaluate_run(out / "run", dataset, out / "eval.json", views=views, size=size, progress=progress)
     lap("evaluate")
     seed_holes = generated["holes"].get(seed, {"with_holes": 0, "of": 0})
-    items = ([_card("generated", gallery_item(n, "generated")) for n in generated["shapes"]]
-             + [_card("textured", gallery_item(n, f"texture of held-out {held_out}")) for n in textured["results"]]
-             + [_card("interpolated", gallery_item(n, f"{a} -> {b}")) for n in interpolated["results"]])
+    items = ([gallery_item(n, "generated", "generated") for n in generated["shapes"]]
+             + [gallery_item(n, f"texture of held-out {held_out}", "textured") for n in textured["results"]]
+             + [gallery_item(n, f"{a} -> {b}", "interpolated") for n in interpolated["results"]])
     notes = [f"{len(train)} training / {len(test)} test procedural chairs, tiny config with {', '.join(overrides)}.",
              f"Autoencoding SSIM {report['autoencoding']['ssim']:.3f}, texture PSNR {report['texture']['psnr']:.2f} dB, "
              f"texturing diversity (1 - SSIM) {report['diversity']['mean_1_minus_ssim']:.3f}; all numbers in eval.json.",
              f"Generated shapes whose {seed} has holes (transparent texels): {seed_holes['with_holes']} of {seed_holes['of']}; "
              f"the textured held-out chair is the test chair with the most holes in its {seed} atlas."]
     write_gallery(out, "tmnet demo", items, notes)
-    summary = {"out": str(out), "config": str(config_path or default_config_path()), "overrides": list(overrides),
+    summary = {"out": str(out), "config": str(config_path or DEFAULT_CONFIG), "overrides": list(overrides),
                "shapes": {"train": len(train), "test": len(test)}, "seconds": seconds,
                "total_seconds": round(time.perf_counter() - t0, 1), "eval": str(out / "eval.json"),
                "gallery": str(out / "index.html"), "generated": generated["shapes"], "generated_holes": generated["holes"],
@@ -128,5 +122,5 @@ def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, over
                "interpolated": {"a": a, "b": b, "steps": interpolated["results"]},
                "autoencoding_ssim": report["autoencoding"]["ssim"], "texture_psnr": report["texture"]["psnr"],
                "diversity": report["diversity"]["mean_1_minus_ssim"]}
-    atomic_write_json(out / "summary.json", summary)
+    write_summary(out, summary)
     return summary

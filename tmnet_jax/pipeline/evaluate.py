@@ -1,4 +1,4 @@
-"""`tmnet eval`: the paper's evaluation of a trained run on a data set (DESIGN.md 7).
+"""`tmnet eval`: the paper's evaluation of a trained run on a data set (docs/evaluation.md).
 
 - autoencoding: every test shape's textured boxes (registered boxes + baked
   atlases) against its reconstruction (geometry through the PartVAEs and the
@@ -26,25 +26,26 @@ import numpy as np
 
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.fileio import atomic_write_json
-from tmnet_jax.geometry.box import atlas_to_patches, template_box
+from tmnet_jax.geometry.box import atlas_to_patches, template_box, texels_to_unit
 from tmnet_jax.geometry.export import box_part_mesh
 from tmnet_jax.geometry.render import render_views, unit_cube_normalization
+from tmnet_jax.models.texture_vae import reconstruct
 from tmnet_jax.pipeline.fidelity import compare_renders
 from tmnet_jax.pipeline.geometry_eval import novelty
-from tmnet_jax.pipeline.generate import textured_parts
+from tmnet_jax.pipeline.stage_eval import evaluate_prior, evaluate_texture_vae
 from tmnet_jax.pipeline.texture import pairwise_diversity
 from tmnet_jax.progress import Progress
+from tmnet_jax.runs.layout import PRIOR_LEVELS, PRIOR_PARTS, RunLayout
+from tmnet_jax.runs.restore import load_prior
+from tmnet_jax.runs.sources import prior_sources
 from tmnet_jax.sampling.geometry import GeometryModel
-from tmnet_jax.sampling.textures import TextureModel, geometry_vectors
-from tmnet_jax.train.part_vae import read_part_latents
-from tmnet_jax.train.pixelsnail import evaluate_prior, load_prior, prior_sources
-from tmnet_jax.train.texture_vae import evaluate_texture_vae, reconstruct
+from tmnet_jax.sampling.textures import TextureModel, geometry_vectors, textured_parts
 
 
 def autoencoding(geometry: GeometryModel, textures: TextureModel, dataset: Dataset, workdir, names: list[str],
                  views: int = 12, size: int = 256, progress: bool = True) -> dict[str, Any]:
     """12-view SSIM between input textured boxes and their reconstruction, per shape and overall."""
-    latents = read_part_latents(workdir)
+    latents = RunLayout(workdir).read_part_latents()
     box = template_box(dataset.category, dataset.l)
     parts = dataset.parts
     rows = []
@@ -56,7 +57,7 @@ def autoencoding(geometry: GeometryModel, textures: TextureModel, dataset: Datas
         original = [box_part_mesh(g["vertices"][p], atlases[p], box, parts[p]) for p in atlases]
         z = geometry.encode(latents[name][None], g["structure"][None].astype(np.float32))
         decoded = geometry.decode(z)[0]
-        patches = np.stack([atlas_to_patches(atlases[p]) for p in atlases]).astype(np.float32) / 127.5 - 1.0
+        patches = texels_to_unit(np.stack([atlas_to_patches(atlases[p]) for p in atlases]))
         recon = dict(zip(atlases, reconstruct(textures.texture_vae, patches)[0]))
         drawn = {int(p): {"patches": recon[p] if p in recon else recon[0]} for p in np.flatnonzero(decoded.exists)}
         rebuilt = list(textured_parts(decoded.shape.vertices, drawn, dataset.category, dataset.l).values())
@@ -70,7 +71,7 @@ def autoencoding(geometry: GeometryModel, textures: TextureModel, dataset: Datas
 def texturing_diversity(textures: TextureModel, geometry: GeometryModel, dataset: Dataset, workdir, names: list[str],
                         k: int = 4, seed: int = 0, views: int = 12, size: int = 128, progress: bool = True) -> dict[str, Any]:
     """Mean pairwise 1 - SSIM of k textures sampled for each shape's own boxes and geometry."""
-    latents = read_part_latents(workdir)
+    latents = RunLayout(workdir).read_part_latents()
     kind = textures.config.prior_geometry
     values = []
     bar = Progress(len(names), label="diversity", enabled=progress)
@@ -105,8 +106,8 @@ def evaluate_run(workdir: str | Path, dataset: Dataset, json_path: str | Path | 
     report["autoencoding"] = autoencoding(geometry, textures, dataset, workdir, test, views, size, progress)
     report["texture"] = evaluate_texture_vae(textures.texture_vae, dataset, "test")
     priors = {}
-    for level in ("top", "bottom"):
-        for part in ("seed", "others"):
+    for level in PRIOR_LEVELS:
+        for part in PRIOR_PARTS:
             model, config, _ = load_prior(workdir, level, part)
             _, train, held_out = prior_sources(workdir, dataset, level, part, geometry=config.prior_geometry)
             priors[f"{level}_{part}"] = evaluate_prior(model, train, held_out) if held_out is not None else None

@@ -24,7 +24,8 @@ from tmnet_jax.geometry.export import box_part_mesh, export_glb, export_obj
 from tmnet_jax.geometry.metrics import chamfer_distance, render_ssim
 from tmnet_jax.geometry.parts import SplitConfig
 from tmnet_jax.geometry.registration import RegistrationConfig, register_to_mesh
-from tmnet_jax.geometry.render import contact_sheet, render_views, save_png, unit_cube_normalization
+from tmnet_jax.geometry.png import save_png
+from tmnet_jax.geometry.render import contact_sheet, render_views, unit_cube_normalization
 from tmnet_jax.geometry.textured import TexturedMesh, concatenate
 from tmnet_jax.progress import Progress
 

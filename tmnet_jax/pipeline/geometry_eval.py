@@ -28,7 +28,7 @@ from tmnet_jax.geometry.metrics import chamfer_distance, sample_surface
 from tmnet_jax.geometry.render import unit_cube_normalization
 from tmnet_jax.progress import Progress
 from tmnet_jax.sampling.geometry import GeneratedGeometry, GeometryModel
-from tmnet_jax.train.part_vae import read_part_latents
+from tmnet_jax.runs.layout import RunLayout
 
 NOVELTY_POINTS = 1024
 
@@ -53,7 +53,7 @@ def true_shape(dataset: Dataset, name: str) -> tuple[np.ndarray, np.ndarray, np.
 def evaluate_reconstruction(model: GeometryModel, dataset: Dataset, workdir, split: str = "test",
                             progress: bool = True) -> dict[str, Any]:
     """SP-VAE + PartVAE reconstruction of `split` (see the module docstring); chamfer is symmetric and relative."""
-    latents = read_part_latents(workdir)
+    latents = RunLayout(workdir).read_part_latents()
     names = dataset.split(split)
     bar = Progress(len(names), label="reconstruct", enabled=progress)
     chamfers, exists_ok, parts, rows = [], 0, 0, []

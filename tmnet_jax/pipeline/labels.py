@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from tmnet_jax.data.shapes import load_textured_shape
-from tmnet_jax.geometry.render import contact_sheet, render, save_png, unit_cube_normalization, view_cameras
+from tmnet_jax.geometry.png import save_png
+from tmnet_jax.geometry.render import contact_sheet, render, unit_cube_normalization, view_cameras
 from tmnet_jax.geometry.textured import TexturedMesh
 
 # One color per part name (RGBA in [0, 1]); the legend of label renders.

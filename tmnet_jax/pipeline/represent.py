@@ -1,4 +1,4 @@
-"""Building and writing the box representation of shapes (geometry only for now).
+"""Building and writing the geometry of the box representation of shapes (`tmnet represent`; no textures).
 
 Output folder of one shape:
 

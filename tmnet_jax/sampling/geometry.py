@@ -29,10 +29,10 @@ from tmnet_jax.geometry.assembly import AssembledShape, assemble
 from tmnet_jax.geometry.box import template_box
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.structure import StructureLayout
-from tmnet_jax.models.sp_vae import SPVAE, ShapeCode
-from tmnet_jax.train.config import RunConfig
-from tmnet_jax.train.part_vae import PartVAEs, load_part_vaes
-from tmnet_jax.train.sp_vae import decode_shapes, encode_shapes, load_sp_vae
+from tmnet_jax.models.part_vaes import PartVAEs
+from tmnet_jax.models.sp_vae import SPVAE, ShapeCode, decode_shapes, encode_shapes
+from tmnet_jax.runs.config import RunConfig
+from tmnet_jax.runs.restore import load_part_vaes, load_sp_vae
 
 
 @dataclass(frozen=True, eq=False)

@@ -15,6 +15,8 @@ part's geometry vector (`tmnet_jax.data.conditions.part_geometry`):
 Keys: the seed part draws from fold_in(key, 0), the other parts from
 fold_in(key, 1) (each level from sub-key 0 / 1 of those), so a shape's textures
 are a function of (key, geometry, temperature).
+
+`textured_parts` turns sampled patches into textured box meshes.
 """
 
 from __future__ import annotations
@@ -31,41 +33,26 @@ from flax import nnx
 
 from tmnet_jax.data.conditions import prior_condition
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.geometry.box import patches_to_atlas, template_box, texels_to_uint8, transparent_fraction
+from tmnet_jax.geometry.categories import get_category
+from tmnet_jax.geometry.export import box_part_mesh
+from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.models.pixelsnail import PixelSNAIL
-from tmnet_jax.models.texture_vae import TextureVAE, texture_features
+from tmnet_jax.models.pure import model_of, split_model
+from tmnet_jax.models.texture_features import seed_features
+from tmnet_jax.models.texture_vae import TextureVAE
+from tmnet_jax.runs.config import RunConfig
+from tmnet_jax.runs.encoded import read_index, unstack_patch_maps
+from tmnet_jax.runs.layout import PRIOR_LEVELS, PRIOR_PARTS, RunLayout
+from tmnet_jax.runs.restore import load_prior, load_texture_vae
 from tmnet_jax.sampling import sample
-from tmnet_jax.train.config import RunConfig
-from tmnet_jax.train.encode import vgg_features
-from tmnet_jax.train.pixelsnail import ENCODED, load_prior, read_index
-from tmnet_jax.train.state import model_of, split_model
-from tmnet_jax.train.texture_vae import load_texture_vae
-
-
-def _unstack(maps: jax.Array) -> jax.Array:
-    """(P, 6 H, W) stacked index maps -> (6 P, H, W) per patch."""
-    p, h6, w = maps.shape
-    return maps.reshape(p * 6, h6 // 6, w)
 
 
 @partial(jax.jit, static_argnums=0)
 def _decode(graphdef, params, extra, top, bottom):
-    patches = model_of(graphdef, params, extra).decode_codes(_unstack(top), _unstack(bottom))
+    patches = model_of(graphdef, params, extra).decode_codes(unstack_patch_maps(top), unstack_patch_maps(bottom))
     patches = jnp.clip(patches, -1.0, 1.0)
     return patches.reshape((top.shape[0], 6) + patches.shape[1:])
-
-
-@partial(jax.jit, static_argnums=0)
-def _features(graphdef, params, extra, patches):
-    flat = patches.reshape((-1,) + patches.shape[2:])
-    return texture_features(model_of(graphdef, params, extra).encode(flat))
-
-
-def patches_to_uint8(patches: np.ndarray) -> np.ndarray:
-    """Decoded patches (..., l, l, C) in [-1, 1] -> uint8, alpha thresholded at 0 (0 or 255)."""
-    rgb = np.clip(np.rint((np.asarray(patches) + 1.0) * 127.5), 0, 255).astype(np.uint8)
-    if rgb.shape[-1] == 4:
-        rgb[..., 3] = np.where(np.asarray(patches)[..., 3] > 0.0, 255, 0)
-    return rgb
 
 
 @dataclass
@@ -85,8 +72,8 @@ class TextureModel:
     def load(cls, workdir: str | Path, vgg16: str | Path | None = None) -> "TextureModel":
         """Every texture stage of RUN (parameters only); vgg16: the weights file the run was encoded with, if any."""
         texture_vae, _, _ = load_texture_vae(workdir)
-        index = read_index(Path(workdir) / ENCODED)
-        priors = {(level, part): load_prior(workdir, level, part)[0] for level in ("top", "bottom") for part in ("seed", "others")}
+        index = read_index(RunLayout(workdir).encoded_dir)
+        priors = {(level, part): load_prior(workdir, level, part)[0] for level in PRIOR_LEVELS for part in PRIOR_PARTS}
         config = load_prior(workdir, "top", "seed")[1]
         kind = index.get("texture_features", "texture_vae")
         extractor = None
@@ -105,9 +92,7 @@ class TextureModel:
 
     def seed_features(self, patches: np.ndarray) -> np.ndarray:
         """Seed texture features (P, F) of patches (P, 6, l, l, C) in [-1, 1], as the priors were trained on."""
-        if self.vgg16 is not None:
-            return np.asarray(vgg_features(self.vgg16, jnp.asarray(patches, jnp.float32)))
-        return np.asarray(_features(*split_model(self.texture_vae), jnp.asarray(patches, jnp.float32)))
+        return seed_features(self.texture_vae, patches, self.vgg16)
 
     def _draw(self, top_model, bottom_model, cond: np.ndarray, key, temperature: float) -> tuple[np.ndarray, np.ndarray]:
         top = sample(top_model, jnp.asarray(cond), jax.random.fold_in(key, 0), temperature=temperature, batch=len(cond))
@@ -160,3 +145,18 @@ def geometry_vectors(kind: str, exists: np.ndarray, part_latents: np.ndarray | N
         else:
             out[p] = part_geometry(kind, p, n, features=features[p], structure_row=structure[p])
     return out
+
+
+def textured_parts(vertices: np.ndarray, textures: dict[int, dict], category: str, l: int) -> dict[str, TexturedMesh]:
+    """Every textured part (part index -> {"patches" (6, l, l, C) in [-1, 1]}) as its box, vertices (n, N, 3),
+    with the RGBA atlas (3l, 4l) of its patches (alpha thresholded)."""
+    box, part_names = template_box(category, l), get_category(category).parts
+    return {part_names[p]: box_part_mesh(vertices[p], patches_to_atlas(texels_to_uint8(t["patches"])), box, part_names[p])
+            for p, t in sorted(textures.items())}
+
+
+def transparent_fractions(textures: dict[int, dict], category: str) -> dict[str, float]:
+    """Per textured part (part index -> {"patches"}): the fraction of its six patches' texels that are
+    transparent (decoded alpha <= 0), i.e. how much of the part shows holes."""
+    names = get_category(category).parts
+    return {names[p]: round(transparent_fraction(texels_to_uint8(t["patches"])), 5) for p, t in sorted(textures.items())}

@@ -1,1 +1,2 @@
-"""Training: typed run configs (config.py); the data-parallel stack (mesh, steps, checkpoints, loops) follows."""
+"""Training: the data-parallel stack (mesh, steps, state, optimizer, metrics, the shared loop) and one
+module per stage. Writes run folders through `tmnet_jax.runs`; inference never imports this package."""

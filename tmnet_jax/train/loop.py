@@ -12,7 +12,6 @@ A stage whose last checkpoint is at its final step is not trained again.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -26,20 +25,17 @@ from flax import nnx
 
 from tmnet_jax.data.loaders import Loader, LoaderConfig, Source, to_global
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_write_json
+from tmnet_jax.models.pure import abstract_like
 from tmnet_jax.progress import Progress
-from tmnet_jax.train.checkpoints import Checkpoints
-from tmnet_jax.train.config import ConfigError, OptimizerConfig, RunConfig, StageConfig, to_dict
+from tmnet_jax.runs.checkpoints import Checkpoints
+from tmnet_jax.runs.config import OptimizerConfig, RunConfig, StageConfig
+from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.train.mesh import batch_sharding, check_batch_size, data_mesh, replicated
-from tmnet_jax.train.metrics import MetricsWriter
+from tmnet_jax.train.metrics import MetricsWriter, read_metrics
 from tmnet_jax.train.optim import learning_rate_schedule, make_optimizer
-from tmnet_jax.train.state import TrainState, abstract_like, create_train_state, model_of, split_model
+from tmnet_jax.train.state import TrainState, create_train_state
 
 StepFn = Callable[[TrainState, dict[str, jax.Array]], tuple[TrainState, dict[str, jax.Array]]]
-
-# Fields that may change between a run and its resumption (train longer, log differently).
-_RESUMABLE_FIELDS = {"steps", "log_every", "checkpoint_every", "keep_checkpoints"}
-
 
 class TrainingDiverged(TmnetError):
     """A non-finite loss or gradient: training stopped, the last good checkpoint is kept."""
@@ -66,41 +62,6 @@ class Stage:
     unit: str = "examples"
 
 
-def _differences(old: Any, new: Any, path: str = "") -> list[str]:
-    if isinstance(old, dict) and isinstance(new, dict):
-        keys = sorted(set(old) | set(new))
-        return [d for k in keys for d in _differences(old.get(k), new.get(k), f"{path}{k}.")]
-    key = path.rstrip(".")
-    if old != new and key.rsplit(".", 1)[-1] not in _RESUMABLE_FIELDS:
-        return [f"{key}: {old!r} -> {new!r}"]
-    return []
-
-
-def _with_defaults(old: Any, defaults: Any) -> Any:
-    """`old` with the keys it lacks taken from `defaults` (nested dicts)."""
-    if not (isinstance(old, dict) and isinstance(defaults, dict)):
-        return old
-    return {k: _with_defaults(old[k], defaults.get(k)) if k in old else defaults[k] for k in set(old) | set(defaults)}
-
-
-def write_stage_config(stage_dir: Path, config: RunConfig) -> None:
-    """Write RUN/<stage>/config.json; ConfigError when an existing one differs in more than run length / logging."""
-    path = stage_dir / "config.json"
-    new = to_dict(config)
-    if path.exists():
-        # a field added to RunConfig after the stage was written reads back as its default
-        old = _with_defaults(json.loads(path.read_text()), to_dict(RunConfig()))
-        changed = _differences(old, new)
-        if changed:
-            raise ConfigError(f"{path}: this stage was started with a different config ({'; '.join(changed[:4])}); "
-                              "use the same config to resume, or a new --workdir")
-    atomic_write_json(path, new)
-
-
-def _log_line(step: int, metrics: dict[str, float]) -> str:
-    return f"step {step}: " + " ".join(f"{k}={v:.4g}" for k, v in metrics.items())
-
-
 def run_stage(stage: Stage, config: RunConfig, source: Source, workdir: str | Path, *, mesh=None,
               progress: bool = True) -> dict[str, Any]:
     """Train `stage` on `source` (a map-style source of examples) under workdir/<stage.name>/.
@@ -108,30 +69,33 @@ def run_stage(stage: Stage, config: RunConfig, source: Source, workdir: str | Pa
     Returns {"stage", "steps", "resumed_from", "trained_steps", "seconds", "final": last logged metrics,
     "checkpoint": newest checkpoint step}. Raises TrainingDiverged on a non-finite loss.
     """
-    stage_dir = Path(workdir) / stage.name
+    layout = RunLayout(workdir)
+    stage_dir = layout.stage_dir(stage.name)
     mesh = mesh if mesh is not None else data_mesh()
     cfg = stage.train
     check_batch_size(cfg.batch_size, mesh, f"{stage.name}: batch_size")
     lead = jax.process_index() == 0
     if lead:
         stage_dir.mkdir(parents=True, exist_ok=True)
-        write_stage_config(stage_dir, config)
+        layout.write_stage_config(stage.name, config)
 
     tx = make_optimizer(stage.optimizer, cfg.steps)
     schedule = learning_rate_schedule(stage.optimizer, cfg.steps)
     graphdef, fresh = create_train_state(stage.init_model(nnx.Rngs(cfg.seed)), tx, cfg.seed)
     state = jax.device_put(fresh, replicated(mesh))
-    checkpoints = Checkpoints(stage_dir / "checkpoints", keep=cfg.keep_checkpoints)
+    checkpoints = Checkpoints(layout.checkpoints_dir(stage.name), keep=cfg.keep_checkpoints)
     loader = Loader(source, LoaderConfig(batch_size=cfg.batch_size, seed=cfg.seed))
     start = 0
     if checkpoints.latest_step() is not None:
-        state, loader_state, start = checkpoints.restore(abstract_like(fresh, replicated(mesh)))
+        target = abstract_like(fresh, replicated(mesh))
+        model, train, loader_state, start = checkpoints.restore(target.model_item(), target.train_item())
+        state = TrainState.from_items(model, train)
         loader.restore(loader_state)
     summary = {"stage": stage.name, "steps": cfg.steps, "resumed_from": start, "trained_steps": 0, "seconds": 0.0,
                "final": {}, "checkpoint": checkpoints.latest_step()}
     if start >= cfg.steps:
         checkpoints.close()
-        summary["final"] = _last_logged(stage_dir)
+        summary["final"] = _last_logged(layout.metrics_path(stage.name))
         return summary
 
     step_fn = stage.make_step(graphdef, tx, mesh)
@@ -165,11 +129,11 @@ def run_stage(stage: Stage, config: RunConfig, source: Source, workdir: str | Pa
                     writer.write(step, logged)
                 summary["final"] = logged
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                checkpoints.save(state, loader.state(), step)
+                checkpoints.save(state.model_item(), state.train_item(), loader.state(), step)
             bar.update(1, loss=f"{metrics['loss']:.4f}", **{f"{stage.unit}/s": f"{per_step * bar.rate:.1f}"})
     except KeyboardInterrupt:
         if step > start and step != checkpoints.latest_step():
-            checkpoints.save(state, loader.state(), step)
+            checkpoints.save(state.model_item(), state.train_item(), loader.state(), step)
         checkpoints.wait()
         raise TmnetError(f"{stage.name}: interrupted at step {step}; checkpoint saved, run the same command to resume") from None
     finally:
@@ -182,30 +146,6 @@ def run_stage(stage: Stage, config: RunConfig, source: Source, workdir: str | Pa
     return summary
 
 
-def load_stage_model(workdir: str | Path, stage: str, build: Callable[[RunConfig], nnx.Module], step: int | None = None,
-                     hint: str = "train this stage first") -> tuple[nnx.Module, RunConfig, int]:
-    """(model, run config, checkpoint step) of RUN/<stage>: the resolved config.json, a model built
-    abstractly by `build(config)` and the checkpoint's `model` item only (no optimizer state),
-    on the first local device; works in a fresh process."""
-    from tmnet_jax.train.config import from_dict
-
-    stage_dir = Path(workdir) / stage
-    config_path = stage_dir / "config.json"
-    if not config_path.exists():
-        raise ConfigError(f"{config_path}: missing; {hint}")
-    config = from_dict(json.loads(config_path.read_text()))
-    graphdef, params, extra = split_model(nnx.eval_shape(lambda: build(config)))
-    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-    checkpoints = Checkpoints(stage_dir / "checkpoints", read_only=True)
-    try:
-        params, extra, step = checkpoints.restore_model(abstract_like(params, device), abstract_like(extra, device), step)
-    finally:
-        checkpoints.close()
-    return model_of(graphdef, params, extra), config, step
-
-
-def _last_logged(stage_dir: Path) -> dict[str, float]:
-    from tmnet_jax.train.metrics import read_metrics
-
-    records = read_metrics(stage_dir / "metrics.jsonl")
+def _last_logged(metrics_path: Path) -> dict[str, float]:
+    records = read_metrics(metrics_path)
     return {k: v for k, v in records[-1].items() if k != "step"} if records else {}

@@ -1,9 +1,8 @@
 """The train state: one pytree of plain arrays, what step functions take and return.
 
-A model is split at the pure boundary into its graph definition (static), its
-trainable parameters (`nnx.Param`) and every other variable (`extra`: EMA
-codebooks, ...), both as pure nested dicts of arrays so that optax and orbax
-see ordinary pytrees. `model_of(graphdef, state)` merges them back.
+A model is split at the pure boundary (`tmnet_jax.models.pure`) into its graph
+definition, its parameters and its other variables (`extra`: EMA codebooks,
+...); the TrainState adds the optimizer state, the step and the RNG.
 """
 
 from __future__ import annotations
@@ -15,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import nnx
+
+from tmnet_jax.models.pure import split_model
 
 
 @dataclass
@@ -33,19 +34,20 @@ class TrainState:
         key, sub = jax.random.split(jax.random.wrap_key_data(self.rng))
         return sub, jax.random.key_data(key)
 
+    def model_item(self) -> dict[str, Any]:
+        """The checkpoint's `model` item: {"params", "extra"}."""
+        return {"params": self.params, "extra": self.extra}
+
+    def train_item(self) -> dict[str, Any]:
+        """The checkpoint's `train` item: {"step", "opt_state", "rng"}."""
+        return {"step": self.step, "opt_state": self.opt_state, "rng": self.rng}
+
+    @classmethod
+    def from_items(cls, model: dict[str, Any], train: dict[str, Any]) -> "TrainState":
+        return cls(train["step"], model["params"], model["extra"], train["opt_state"], train["rng"])
+
 
 jax.tree_util.register_dataclass(TrainState, data_fields=["step", "params", "extra", "opt_state", "rng"], meta_fields=[])
-
-
-def split_model(model: nnx.Module) -> tuple[nnx.GraphDef, dict, dict]:
-    """(graphdef, params, extra) with params / extra as pure dicts of arrays."""
-    graphdef, params, extra = nnx.split(model, nnx.Param, ...)
-    return graphdef, nnx.to_pure_dict(params), nnx.to_pure_dict(extra)
-
-
-def model_of(graphdef: nnx.GraphDef, params, extra) -> nnx.Module:
-    """The module from its graphdef and pure-dict state."""
-    return nnx.merge(graphdef, params, extra)
 
 
 def create_train_state(model: nnx.Module, tx: optax.GradientTransformation, seed: int) -> tuple[nnx.GraphDef, TrainState]:
@@ -55,8 +57,3 @@ def create_train_state(model: nnx.Module, tx: optax.GradientTransformation, seed
     state = TrainState(jnp.zeros((), jnp.int32), params, extra, tx.init(params), rng)
     # distinct buffers for every leaf (initialisers may share one array), so the step can donate them
     return graphdef, jax.tree.map(lambda x: jnp.array(x, copy=True), state)
-
-
-def abstract_like(tree, sharding) -> Any:
-    """ShapeDtypeStructs of a pytree's arrays, laid out by `sharding` (a restore target)."""
-    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x), sharding=sharding), tree)

@@ -1,9 +1,12 @@
-"""Pieces every data-parallel step shares (inside `jax.shard_map` over the `data` axis)."""
+"""The data-parallel step builder and the pieces every step shares (inside `jax.shard_map` over `data`)."""
 
 from __future__ import annotations
 
+from typing import Callable
+
 import jax
 import optax
+from jax.sharding import PartitionSpec as P
 
 from tmnet_jax.train.mesh import DATA_AXIS
 from tmnet_jax.train.state import TrainState
@@ -33,3 +36,14 @@ def finish_step(tx: optax.GradientTransformation, state, grads, losses: dict, rn
     losses = jax.lax.pmean(losses, DATA_AXIS)
     params, opt_state = optimizer_update(tx, state.params, state.opt_state, grads)
     return TrainState(state.step + 1, params, state.extra, opt_state, rng), dict(losses, grad_norm=optax.tree.norm(grads))
+
+
+def data_parallel_step(per_device: Callable, mesh, batch_keys: tuple[str, ...]) -> Callable:
+    """The compiled step (TrainState, global batch dict) -> (TrainState, metrics).
+
+    per_device(state, *arrays) runs on each device's share of the batch (the arrays of `batch_keys`, split on
+    their first axis over the mesh's data axis) and returns the replicated (next state, metrics); the state
+    is replicated and donated."""
+    sharded = jax.shard_map(per_device, mesh=mesh, in_specs=(P(),) + (P(DATA_AXIS),) * len(batch_keys),
+                            out_specs=(P(), P()))
+    return jax.jit(lambda state, batch: sharded(state, *(batch[k] for k in batch_keys)), donate_argnums=0)

@@ -1,8 +1,9 @@
-"""Orbax checkpoints of a stage: RUN/<stage>/checkpoints/<step>/.
+"""Orbax checkpoints of a stage: RUN/<stage>/checkpoints/<step>/ (the only code that reads or writes them).
 
-Each checkpoint holds three items: `model` (params and extra variables: all
-inference needs), `train` (step, optimizer state, RNG) and `loader` (the data
-loader's position, JSON). Orbax writes a step to a temporary folder and renames
+Each checkpoint holds three items: `model` ({"params", "extra"}: all inference
+needs), `train` ({"step", "opt_state", "rng"}) and `loader` (the data loader's
+position, JSON). Inference restores `model` alone (`restore_model`), so it
+needs neither optax nor the training code. Orbax writes a step to a temporary folder and renames
 it when complete, so a kill at any moment leaves the earlier checkpoints intact;
 the last `keep` are kept. Restoring takes an abstract target whose shardings say
 where the arrays go, so a checkpoint written on N devices restores on M.
@@ -18,7 +19,6 @@ import orbax.checkpoint as ocp
 from orbax.checkpoint.checkpoint_managers import preservation_policy
 
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.train.state import TrainState
 
 logging.getLogger("absl").setLevel(logging.ERROR)  # orbax logs every save, and read-only opens, below that
 
@@ -28,7 +28,7 @@ class CheckpointError(TmnetError):
 
 
 class Checkpoints:
-    """Save / restore TrainStates of one stage. keep: the last K checkpoints are kept."""
+    """Save / restore the checkpoints of one stage. keep: the last K checkpoints are kept."""
 
     def __init__(self, directory: str | Path, keep: int = 3, read_only: bool = False):
         self.directory = Path(directory).resolve()
@@ -47,13 +47,15 @@ class Checkpoints:
         return self._manager.latest_step()
 
     def all_steps(self) -> list[int]:
+        """Steps of every complete checkpoint, oldest first."""
         return list(self._manager.all_steps())
 
-    def save(self, state: TrainState, loader_state: dict[str, Any], step: int) -> None:
-        """Start writing `state` as checkpoint `step` (asynchronously; `wait()` to finish)."""
+    def save(self, model: dict[str, Any], train: dict[str, Any], loader_state: dict[str, Any], step: int) -> None:
+        """Start writing checkpoint `step` (asynchronously; `wait()` to finish). model: {"params", "extra"};
+        train: {"step", "opt_state", "rng"}; loader_state: JSON-ready."""
         args = ocp.args.Composite(
-            model=ocp.args.StandardSave({"params": state.params, "extra": state.extra}),
-            train=ocp.args.StandardSave({"step": state.step, "opt_state": state.opt_state, "rng": state.rng}),
+            model=ocp.args.StandardSave(model),
+            train=ocp.args.StandardSave(train),
             loader=ocp.args.JsonSave(loader_state),
         )
         self._manager.save(int(step), args=args, force=True)
@@ -68,21 +70,20 @@ class Checkpoints:
             raise CheckpointError(f"{self.directory}: no checkpoint" + ("" if step is None else f" at step {step}"))
         return step
 
-    def restore(self, target: TrainState, step: int | None = None) -> tuple[TrainState, dict[str, Any], int]:
-        """(state, loader state, step) of checkpoint `step` (default: latest) into the
-        abstract `target` (ShapeDtypeStructs with shardings)."""
+    def restore(self, model_target: dict[str, Any], train_target: dict[str, Any], step: int | None = None
+                ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any], int]:
+        """(model, train, loader state, step) of checkpoint `step` (default: latest) into the abstract
+        targets (ShapeDtypeStructs with shardings, laid out like `save`'s items)."""
         step = self._step(step)
         try:
             out = self._manager.restore(step, args=ocp.args.Composite(
-                model=ocp.args.StandardRestore({"params": target.params, "extra": target.extra}),
-                train=ocp.args.StandardRestore({"step": target.step, "opt_state": target.opt_state, "rng": target.rng}),
+                model=ocp.args.StandardRestore(model_target),
+                train=ocp.args.StandardRestore(train_target),
                 loader=ocp.args.JsonRestore(),
             ))
         except (ValueError, KeyError, FileNotFoundError) as exc:
             raise CheckpointError(f"{self.directory / str(step)}: cannot restore ({exc})") from None
-        model, train = out["model"], out["train"]
-        state = TrainState(train["step"], model["params"], model["extra"], train["opt_state"], train["rng"])
-        return state, dict(out["loader"]), step
+        return out["model"], out["train"], dict(out["loader"]), step
 
     def restore_model(self, params_target, extra_target, step: int | None = None) -> tuple[Any, Any, int]:
         """(params, extra, step) only: for inference, without reading the optimizer state."""

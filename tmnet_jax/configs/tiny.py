@@ -8,7 +8,7 @@ from tmnet_jax.models.part_vae import PartVAEConfig
 from tmnet_jax.models.pixelsnail import PixelSNAILConfig
 from tmnet_jax.models.sp_vae import SPVAEConfig
 from tmnet_jax.models.texture_vae import TextureVAEConfig
-from tmnet_jax.train.config import OptimizerConfig, RunConfig, StageConfig
+from tmnet_jax.runs.config import OptimizerConfig, RunConfig, StageConfig
 
 
 def get_config() -> RunConfig:

@@ -1,0 +1,44 @@
+"""The `tmnet` command: a thin layer over the pipeline functions, one module per command group.
+
+Errors on bad input (tmnet_jax.errors.TmnetError) are printed as one line,
+without a traceback, and exit with status 2. docs/cli.md lists every command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+
+from tmnet_jax import __version__
+from tmnet_jax.cli import data, demo, evaluate, geometry, results, train
+from tmnet_jax.errors import TmnetError
+
+# The command groups in the order `tmnet --help` lists them; each registers its commands.
+GROUPS = (demo, geometry, evaluate, data, train, results)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tmnet", description="TM-NET textured mesh generation in JAX.")
+    parser.add_argument("--version", action="version", version=f"tmnet-jax {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for group in GROUPS:
+        group.register(sub)
+    return parser
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    return f"tmnet: warning: {message}\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    warnings.formatwarning = _one_line_warning
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except TmnetError as exc:
+        print(f"tmnet: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tmnet: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,194 @@
+"""The training stages as data: `tmnet train <stage>` and `tmnet train all` run the same descriptions.
+
+Each `StageSpec` says what a stage is called, how it trains, how it is evaluated on
+the held-out split and what it writes. `run_stages` trains the given stages in
+order and, after each, writes its evaluation to RUN/<stage>/eval.json (single
+process runs with a test split; `evaluate=False` skips it). `ALL` is the paper's
+order:
+
+    part_vae/<group>  ->  sp_vae  ->  texture_vae  ->  encoded/  ->  pixelsnail_top_seed, pixelsnail_bottom_seed
+                                                                 ->  pixelsnail_top_others, pixelsnail_bottom_others
+
+Every stage resumes from its newest checkpoint and a finished one is skipped, so
+running a command again continues a killed run.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.pipeline.geometry_eval import evaluate_reconstruction
+from tmnet_jax.pipeline.stage_eval import evaluate_part_vaes, evaluate_prior, evaluate_sp_vae, evaluate_texture_vae
+from tmnet_jax.runs.config import RunConfig
+from tmnet_jax.runs.layout import PART_VAE, PRIOR_ORDER, SP_VAE, TEXTURE_VAE, RunLayout, prior_stage
+from tmnet_jax.runs.restore import load_part_vaes, load_prior, load_sp_vae, load_texture_vae
+from tmnet_jax.runs.sources import prior_sources
+from tmnet_jax.sampling.geometry import GeometryModel
+
+
+@dataclass(frozen=True)
+class StageContext:
+    """What a stage runs on. options: stage-specific settings ("groups" for the PartVAEs, "encoded" for the
+    priors' maps folder, "vgg16" for encoding)."""
+
+    config: RunConfig
+    dataset: Dataset
+    workdir: Path
+    mesh: Any = None
+    progress: bool = True
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One stage. name: its folder under RUN (or the encoded maps' folder); writes: what it leaves there;
+    train(ctx) -> summary; evaluate(ctx, summary) -> held-out report (or None) (written to RUN/<name>/eval.json), None for
+    stages without one; eval_line(report) -> one line for the terminal."""
+
+    name: str
+    writes: str
+    train: Callable[[StageContext], dict[str, Any]]
+    evaluate: Callable[[StageContext, dict[str, Any]], dict[str, Any] | None] | None = None
+    eval_line: Callable[[dict[str, Any]], str] | None = None
+
+
+def _percent(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1%}"
+
+
+# -- PartVAEs ----------------------------------------------------------------------------------------
+def _train_part_vaes(ctx: StageContext) -> dict[str, Any]:
+    from tmnet_jax.train.part_vae import train_part_vaes
+
+    return train_part_vaes(ctx.config, ctx.dataset, ctx.workdir, groups=ctx.options.get("groups"), mesh=ctx.mesh,
+                           progress=ctx.progress)
+
+
+def _eval_part_vaes(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any] | None:
+    if not summary["latents"]:
+        return None  # only some groups trained so far
+    return evaluate_part_vaes(load_part_vaes(ctx.workdir), ctx.dataset, "test")
+
+
+def _part_vae_line(ev: dict) -> str:
+    groups = ", ".join(f"{g} {v['vertex_error']:.2%}" for g, v in ev["groups"].items())
+    return (f"held-out {ev['parts']} parts: mean vertex error {ev['vertex_error']:.2%} of the part diagonal ({groups}); "
+            f"features -> vertices alone {ev['roundtrip_error']:.2%}")
+
+
+# -- SP-VAE ------------------------------------------------------------------------------------------
+def _train_sp_vae(ctx: StageContext) -> dict[str, Any]:
+    from tmnet_jax.train.sp_vae import train_sp_vae
+
+    return train_sp_vae(ctx.config, ctx.dataset, ctx.workdir, mesh=ctx.mesh, progress=ctx.progress)
+
+
+def _eval_sp_vae(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any]:
+    from tmnet_jax.data.loaders import StructureSource
+
+    codes = evaluate_sp_vae(load_sp_vae(ctx.workdir)[0],
+                            StructureSource(ctx.dataset, "test", latents=RunLayout(ctx.workdir).latents_path))
+    shapes = evaluate_reconstruction(GeometryModel.load(ctx.workdir), ctx.dataset, ctx.workdir, "test", progress=ctx.progress)
+    return {"codes": codes, "shapes": shapes}
+
+
+def _sp_vae_line(ev: dict) -> str:
+    codes, shapes = ev["codes"], ev["shapes"]
+    return (f"held-out {shapes['shapes']} shapes: Chamfer {shapes['chamfer']:.2%} of the diagonal, part existence "
+            f"accuracy {codes['exists_accuracy']:.1%}, relations {codes['relation_accuracy']:.1%}")
+
+
+# -- TextureVAE and encoding ---------------------------------------------------------------------------
+def _train_texture_vae(ctx: StageContext) -> dict[str, Any]:
+    from tmnet_jax.train.texture_vae import train_texture_vae
+
+    return train_texture_vae(ctx.config, ctx.dataset, ctx.workdir, mesh=ctx.mesh, progress=ctx.progress)
+
+
+def _eval_texture_vae(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any]:
+    model, _, step = load_texture_vae(ctx.workdir)
+    return evaluate_texture_vae(model, ctx.dataset, "test") | {"checkpoint_step": step}
+
+
+def texture_vae_line(result: dict) -> str:
+    """One line of a TextureVAE evaluation (also `tmnet eval texture-vae`)."""
+    return (f"held-out {result['split']} ({result['parts']} parts): PSNR {result['psnr']:.2f} dB, "
+            f"alpha accuracy {result['alpha_accuracy']:.2%}, holes kept {_percent(result['hole_recall'])} "
+            f"(precision {_percent(result['hole_precision'])}), perplexity top {result['perplexity_top']:.1f} "
+            f"({result['perplexity_top_fraction']:.0%} of codes), bottom {result['perplexity_bottom']:.1f} "
+            f"({result['perplexity_bottom_fraction']:.0%}), seam {result['seam']:.4f} (input {result['seam_input']:.4f})")
+
+
+def _encode(ctx: StageContext) -> dict[str, Any]:
+    from tmnet_jax.train.encode import encode_dataset
+
+    return encode_dataset(ctx.workdir, ctx.dataset, ctx.options.get("encoded"), vgg16=ctx.options.get("vgg16"),
+                          progress=ctx.progress)
+
+
+# -- priors ---------------------------------------------------------------------------------------------
+def _prior_spec(level: str, part: str) -> StageSpec:
+    def train(ctx: StageContext) -> dict[str, Any]:
+        from tmnet_jax.train.pixelsnail import train_prior
+
+        return train_prior(ctx.config, ctx.dataset, ctx.workdir, level, part, encoded=ctx.options.get("encoded"),
+                           mesh=ctx.mesh, progress=ctx.progress)
+
+    def evaluate(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any] | None:
+        model, config, step = load_prior(ctx.workdir, level, part)
+        _, train_source, test = prior_sources(ctx.workdir, ctx.dataset, level, part, ctx.options.get("encoded"),
+                                              config.prior_geometry)
+        return None if test is None else evaluate_prior(model, train_source, test) | {"checkpoint_step": step}
+
+    return StageSpec(prior_stage(level, part), "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json",
+                     train, evaluate, prior_line)
+
+
+def prior_line(result: dict) -> str:
+    """One line of a prior's held-out evaluation."""
+    return (f"held-out NLL {result['nll_bits_per_token']:.3f} bits/token over {result['tokens']} tokens; unigram "
+            f"{result['unigram_bits_per_token']:.3f} ({result['reduction_vs_unigram']:.1%} lower)")
+
+
+PART_VAES = StageSpec(PART_VAE, "<group>/ per part group (like every stage), groups.json, normalizer.json, latents.npz, "
+                      "eval.json", _train_part_vaes, _eval_part_vaes, _part_vae_line)
+SP_VAES = StageSpec(SP_VAE, "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json", _train_sp_vae,
+                    _eval_sp_vae, _sp_vae_line)
+TEXTURE_VAES = StageSpec(TEXTURE_VAE, "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json",
+                         _train_texture_vae, _eval_texture_vae, texture_vae_line)
+ENCODE = StageSpec("encoded", "<shape>.npz per shape, index.json", _encode)
+PRIORS = {prior_stage(level, part): _prior_spec(level, part) for level, part in PRIOR_ORDER}
+ALL: tuple[StageSpec, ...] = (PART_VAES, SP_VAES, TEXTURE_VAES, ENCODE, *PRIORS.values())
+
+
+def run_stages(specs: tuple[StageSpec, ...] | list[StageSpec], ctx: StageContext, *, evaluate: bool = True,
+               report: Callable[[StageSpec, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Train `specs` in order (see the module docstring). After each: its evaluation (when `evaluate`, the data
+    set has a test split and this is a single-process run: summary["eval"] and RUN/<stage>/eval.json), then
+    report(spec, summary). Returns {stage: summary} with each stage's `wall_seconds`, and `seconds` in all."""
+    import jax
+
+    results: dict[str, Any] = {}
+    start = time.perf_counter()
+    held_out = bool(ctx.dataset.split("test"))
+    for spec in specs:
+        t0 = time.perf_counter()
+        summary = dict(spec.train(ctx))
+        if evaluate and spec.evaluate is not None and held_out:
+            if jax.process_count() > 1:
+                summary["eval_skipped"] = "multi-process run"
+            else:
+                ev = spec.evaluate(ctx, summary)
+                if ev is not None:
+                    RunLayout(ctx.workdir).write_eval(spec.name, ev)
+                    summary["eval"] = ev
+        summary["wall_seconds"] = time.perf_counter() - t0
+        results[spec.name] = summary
+        if report is not None:
+            report(spec, summary)
+    results["seconds"] = time.perf_counter() - start
+    return results

@@ -1,0 +1,88 @@
+"""The encoded index maps of a run (RUN/encoded/): their one reader and writer.
+
+RUN/encoded/<shape>.npz, one per shape:
+    parts (P,) int32              part indices of the shape's present parts
+    top (P, 6 Ht, Wt) int16       top index maps of the six patches, stacked vertically (patch 0 on top)
+    bottom (P, 6 Hb, Wb) int16    bottom index maps, stacked the same way
+    texture_features (P, F) f32   seed-texture features (`tmnet_jax.models.texture_features.seed_features`)
+    checkpoint_step () int64      the TextureVAE checkpoint that encoded them
+
+RUN/encoded/index.json: {"format", "checkpoint_step", "top_shape", "bottom_shape", "n_codes",
+"feature_dim", "texture_features" ("texture_vae" or "vgg16"), "parts", "splits", "encoded",
+"skipped", "failed"}. Files are written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tmnet_jax.data.dataset import DatasetError
+from tmnet_jax.errors import TmnetError
+from tmnet_jax.fileio import atomic_write_json, atomic_write_npz, read_json, read_npz
+
+FORMAT = 1
+INDEX = "index.json"
+
+
+def stack_patch_maps(maps: np.ndarray) -> np.ndarray:
+    """(6P, H, W) per-patch maps -> (P, 6H, W), the six patches of a part stacked vertically."""
+    six = maps.reshape(-1, 6, *maps.shape[1:])
+    return six.reshape(six.shape[0], 6 * maps.shape[1], maps.shape[2])
+
+
+def unstack_patch_maps(maps):
+    """(P, 6H, W) stacked maps -> (6P, H, W) per patch (NumPy or JAX arrays)."""
+    p, h6, w = maps.shape
+    return maps.reshape(p * 6, h6 // 6, w)
+
+
+def shape_path(encoded: str | Path, shape: str) -> Path:
+    """ENCODED/<shape>.npz."""
+    return Path(encoded) / f"{shape}.npz"
+
+
+def write_encoded_shape(encoded: str | Path, shape: str, parts: np.ndarray, top: np.ndarray, bottom: np.ndarray,
+                        texture_features: np.ndarray, checkpoint_step: int) -> Path:
+    """Write one shape's maps: parts (P,), top (6P, Ht, Wt) and bottom (6P, Hb, Wb) per-patch maps, texture_features
+    (P, F)."""
+    path = shape_path(encoded, shape)
+    atomic_write_npz(path, parts=np.asarray(parts).astype(np.int32), top=stack_patch_maps(np.asarray(top)).astype(np.int16),
+                     bottom=stack_patch_maps(np.asarray(bottom)).astype(np.int16),
+                     texture_features=np.asarray(texture_features).astype(np.float32),
+                     checkpoint_step=np.int64(checkpoint_step))
+    return path
+
+
+def read_encoded_shape(encoded: str | Path, shape: str, keys: list[str] | None = None) -> dict[str, np.ndarray]:
+    """The arrays of ENCODED/<shape>.npz (all, or `keys`); DatasetError naming the file when it is missing."""
+    path = shape_path(encoded, shape)
+    if not path.exists():
+        raise DatasetError(f"{path}: missing; run `tmnet encode` again for this data set")
+    return read_npz(path, keys)
+
+
+def encoded_step(encoded: str | Path, shape: str) -> int | None:
+    """The TextureVAE checkpoint step a shape was encoded with; None when it is missing or unreadable."""
+    path = shape_path(encoded, shape)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return int(data["checkpoint_step"])
+    except (OSError, ValueError, KeyError):
+        return None  # unreadable or from another format: encode it again
+
+
+def read_index(encoded: str | Path) -> dict[str, Any]:
+    """ENCODED/index.json (written by `tmnet encode`)."""
+    return read_json(Path(encoded) / INDEX, "missing; run `tmnet encode --workdir RUN --data DATASET` first")
+
+
+def write_index(encoded: str | Path, index: dict[str, Any]) -> Path:
+    path = Path(encoded) / INDEX
+    atomic_write_json(path, index)
+    return path

@@ -1,0 +1,165 @@
+"""The on-disk layout of a run folder (RUN): the one place that knows its names.
+
+    RUN/<stage>/config.json        the resolved RunConfig the stage was trained with
+    RUN/<stage>/checkpoints/<step>/ orbax checkpoints (model, train, loader items)
+    RUN/<stage>/metrics.jsonl      logged metrics; RUN/<stage>/tensorboard/ the same as event files
+    RUN/<stage>/eval.json          the stage's held-out evaluation
+    RUN/part_vae/<group>/          one PartVAE stage per part group
+    RUN/part_vae/groups.json       group -> parts, the trained and the skipped groups
+    RUN/part_vae/normalizer.json   the data set's ACAP feature ranges
+    RUN/part_vae/latents.npz       shape name -> (n, d) part latents (the SP-VAE's input)
+    RUN/encoded/index.json, <shape>.npz   TextureVAE index maps (`tmnet_jax.runs.encoded`)
+
+Stages: part_vae/<group>, sp_vae, texture_vae, pixelsnail_{top,bottom}_{seed,others}.
+docs/runs.md describes every file.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tmnet_jax.errors import TmnetError
+from tmnet_jax.fileio import atomic_write_json, atomic_write_npz, read_json, read_npz
+from tmnet_jax.geometry.acap import FeatureNormalizer
+from tmnet_jax.runs.config import ConfigError, RunConfig, from_dict, to_dict
+
+PART_VAE = "part_vae"
+SP_VAE = "sp_vae"
+TEXTURE_VAE = "texture_vae"
+ENCODED = "encoded"
+PRIOR_LEVELS = ("top", "bottom")
+PRIOR_PARTS = ("seed", "others")
+# the order `tmnet train all` trains the priors in: the seed part's before the others' (conditioned on it)
+PRIOR_ORDER = (("top", "seed"), ("bottom", "seed"), ("top", "others"), ("bottom", "others"))
+
+# Fields that may change between a stage and its resumption (train longer, log differently).
+_RESUMABLE_FIELDS = {"steps", "log_every", "checkpoint_every", "keep_checkpoints"}
+
+
+def group_stage(group: str) -> str:
+    """part_vae/<group>: the stage folder of one part group's PartVAE."""
+    return f"{PART_VAE}/{group}"
+
+
+def prior_stage(level: str, part: str) -> str:
+    """pixelsnail_<level>_<part>, e.g. pixelsnail_top_seed."""
+    if level not in PRIOR_LEVELS or part not in PRIOR_PARTS:
+        raise TmnetError(f"prior level must be one of {', '.join(PRIOR_LEVELS)} and part one of {', '.join(PRIOR_PARTS)}")
+    return f"pixelsnail_{level}_{part}"
+
+
+def _differences(old: Any, new: Any, path: str = "") -> list[str]:
+    if isinstance(old, dict) and isinstance(new, dict):
+        keys = sorted(set(old) | set(new))
+        return [d for k in keys for d in _differences(old.get(k), new.get(k), f"{path}{k}.")]
+    key = path.rstrip(".")
+    if old != new and key.rsplit(".", 1)[-1] not in _RESUMABLE_FIELDS:
+        return [f"{key}: {old!r} -> {new!r}"]
+    return []
+
+
+def _with_defaults(old: Any, defaults: Any) -> Any:
+    """`old` with the keys it lacks taken from `defaults` (nested dicts)."""
+    if not (isinstance(old, dict) and isinstance(defaults, dict)):
+        return old
+    return {k: _with_defaults(old[k], defaults.get(k)) if k in old else defaults[k] for k in set(old) | set(defaults)}
+
+
+@dataclass(frozen=True)
+class RunLayout:
+    """Paths and small files of one run folder."""
+
+    root: Path
+
+    def __init__(self, root: str | Path):
+        object.__setattr__(self, "root", Path(root))
+
+    # -- per stage --------------------------------------------------------------------------------
+    def stage_dir(self, stage: str) -> Path:
+        return self.root / stage
+
+    def config_path(self, stage: str) -> Path:
+        return self.root / stage / "config.json"
+
+    def checkpoints_dir(self, stage: str) -> Path:
+        return self.root / stage / "checkpoints"
+
+    def metrics_path(self, stage: str) -> Path:
+        return self.root / stage / "metrics.jsonl"
+
+    def eval_path(self, stage: str) -> Path:
+        return self.root / stage / "eval.json"
+
+    def has_stage(self, stage: str) -> bool:
+        """True once a stage has been started (its config.json exists)."""
+        return self.config_path(stage).exists()
+
+    def read_stage_config(self, stage: str, hint: str = "train this stage first") -> RunConfig:
+        """The resolved RunConfig of RUN/<stage>/config.json; ConfigError naming the file when missing."""
+        return from_dict(read_json(self.config_path(stage), f"missing; {hint}", ConfigError))
+
+    def write_stage_config(self, stage: str, config: RunConfig) -> None:
+        """Write RUN/<stage>/config.json; ConfigError when an existing one differs in more than run length / logging."""
+        path = self.config_path(stage)
+        new = to_dict(config)
+        if path.exists():
+            # a field added to RunConfig after the stage was written reads back as its default
+            old = _with_defaults(json.loads(path.read_text()), to_dict(RunConfig()))
+            changed = _differences(old, new)
+            if changed:
+                raise ConfigError(f"{path}: this stage was started with a different config ({'; '.join(changed[:4])}); "
+                                  "use the same config to resume, or a new --workdir")
+        atomic_write_json(path, new)
+
+    def write_eval(self, stage: str, report: dict) -> Path:
+        """RUN/<stage>/eval.json."""
+        path = self.eval_path(stage)
+        atomic_write_json(path, report)
+        return path
+
+    # -- the PartVAE stage's shared files ---------------------------------------------------------
+    @property
+    def groups_path(self) -> Path:
+        return self.root / PART_VAE / "groups.json"
+
+    @property
+    def normalizer_path(self) -> Path:
+        return self.root / PART_VAE / "normalizer.json"
+
+    @property
+    def latents_path(self) -> Path:
+        return self.root / PART_VAE / "latents.npz"
+
+    def read_groups(self) -> dict[str, Any]:
+        """RUN/part_vae/groups.json: {"share", "groups": {group: [parts]}, "trained", "skipped"}."""
+        return read_json(self.groups_path, "missing; train the PartVAEs first (tmnet train part-vae)")
+
+    def write_groups(self, share: bool, groups: dict[str, list[str]], trained: list[str]) -> None:
+        atomic_write_json(self.groups_path, {"share": share, "groups": groups, "trained": trained,
+                                             "skipped": [g for g in groups if g not in trained]})
+
+    def read_normalizer(self) -> FeatureNormalizer:
+        return FeatureNormalizer.from_dict(read_json(self.normalizer_path, "missing; train the PartVAEs first"))
+
+    def write_normalizer(self, normalizer: FeatureNormalizer) -> None:
+        atomic_write_json(self.normalizer_path, normalizer.to_dict())
+
+    def read_part_latents(self) -> dict[str, np.ndarray]:
+        """shape name -> (n, d) part latents of RUN/part_vae/latents.npz."""
+        if not self.latents_path.exists():
+            raise TmnetError(f"{self.latents_path}: missing; train the PartVAEs first (tmnet train part-vae)")
+        return read_npz(self.latents_path)
+
+    def write_part_latents(self, latents: dict[str, np.ndarray]) -> Path:
+        atomic_write_npz(self.latents_path, **latents)
+        return self.latents_path
+
+    # -- encoded index maps ------------------------------------------------------------------------
+    @property
+    def encoded_dir(self) -> Path:
+        return self.root / ENCODED

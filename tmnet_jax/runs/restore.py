@@ -1,0 +1,119 @@
+"""Each stage's model: how it is built from the run config, and restored from RUN for inference.
+
+The builders are shared by training (a fresh model) and restoring (an abstract
+model, `nnx.eval_shape`, filled from the checkpoint's `model` item: parameters
+and extra variables only, no optimizer state). Restoring works in a fresh
+process, without the data set and without the training code (no optax).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Callable
+
+import jax
+import numpy as np
+from flax import nnx
+
+from tmnet_jax.errors import TmnetError
+from tmnet_jax.geometry.categories import get_category
+from tmnet_jax.models.part_vae import PartVAE
+from tmnet_jax.models.part_vaes import PartVAEs
+from tmnet_jax.models.pixelsnail import PixelSNAIL, PixelSNAILConfig
+from tmnet_jax.models.pure import abstract_like, model_of, split_model
+from tmnet_jax.models.sp_vae import SPVAE
+from tmnet_jax.models.texture_vae import TextureVAE
+from tmnet_jax.runs.checkpoints import Checkpoints
+from tmnet_jax.runs.config import RunConfig
+from tmnet_jax.runs.layout import SP_VAE, TEXTURE_VAE, RunLayout, group_stage, prior_stage
+
+
+def build_part_vae(config: RunConfig, rngs: nnx.Rngs, mean_features: np.ndarray | None = None) -> PartVAE:
+    """A PartVAE of the run's sizes (decoder starting at `mean_features` (N, 9) when given)."""
+    return PartVAE(config.part_vae, config.category, rngs, mean_features)
+
+
+def build_sp_vae(config: RunConfig, rngs: nnx.Rngs, stats: dict[str, np.ndarray] | None = None) -> SPVAE:
+    """An SP-VAE for the run's category and PartVAE latent size (statistics installed when given)."""
+    model = SPVAE(config.sp_vae, get_category(config.category).num_parts, config.part_vae.latent, rngs)
+    if stats is not None:
+        model.set_statistics(stats)
+    return model
+
+
+def build_texture_vae(config: RunConfig, rngs: nnx.Rngs) -> TextureVAE:
+    return TextureVAE(config.texture_vae, rngs)
+
+
+def prior_config(config: RunConfig, level: str) -> PixelSNAILConfig:
+    """The PixelSNAILConfig of a level ("top" or "bottom")."""
+    return config.prior_top if level == "top" else config.prior_bottom
+
+
+def resolve_prior(config: RunConfig, index: dict, level: str, cond_dim: int) -> RunConfig:
+    """The run config with the level's PixelSNAILConfig fitted to the encoded maps (RUN/encoded/index.json)."""
+    (th, tw), (bh, bw) = index["top_shape"], index["bottom_shape"]
+    if level == "top":
+        prior = dataclasses.replace(config.prior_top, height=th, width=tw, n_codes=index["n_codes"],
+                                    cond_kind="vector", cond_dim=cond_dim)
+        return dataclasses.replace(config, prior_top=prior)
+    prior = dataclasses.replace(config.prior_bottom, height=bh, width=bw, n_codes=index["n_codes"],
+                                cond_kind="top_map", top_height=th, top_width=tw)
+    return dataclasses.replace(config, prior_bottom=prior)
+
+
+def build_prior(config: RunConfig, level: str, rngs: nnx.Rngs) -> PixelSNAIL:
+    """The prior of a level, from a resolved run config."""
+    return PixelSNAIL(prior_config(config, level), rngs)
+
+
+def load_stage_model(workdir: str | Path, stage: str, build: Callable[[RunConfig], nnx.Module], step: int | None = None,
+                     hint: str = "train this stage first") -> tuple[nnx.Module, RunConfig, int]:
+    """(model, run config, checkpoint step) of RUN/<stage>: the resolved config.json, a model built
+    abstractly by `build(config)` and the checkpoint's `model` item (newest, or `step`), on the first
+    local device."""
+    layout = RunLayout(workdir)
+    config = layout.read_stage_config(stage, hint)
+    graphdef, params, extra = split_model(nnx.eval_shape(lambda: build(config)))
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    checkpoints = Checkpoints(layout.checkpoints_dir(stage), read_only=True)
+    try:
+        params, extra, step = checkpoints.restore_model(abstract_like(params, device), abstract_like(extra, device), step)
+    finally:
+        checkpoints.close()
+    return model_of(graphdef, params, extra), config, step
+
+
+def load_part_vaes(workdir: str | Path) -> PartVAEs:
+    """Every trained group of RUN/part_vae/ (with groups.json and normalizer.json)."""
+    layout = RunLayout(workdir)
+    info = layout.read_groups()
+    models, config = {}, None
+    for group in info["trained"]:
+        models[group], config, _ = load_stage_model(
+            workdir, group_stage(group), lambda c: build_part_vae(c, nnx.Rngs(0)),
+            hint="train the PartVAEs first (tmnet train part-vae)")
+    if not models:
+        raise TmnetError(f"{layout.groups_path.parent}: no trained PartVAE")
+    parts = get_category(config.category).parts
+    part_group = {parts.index(p): g for g, members in info["groups"].items() if g in models for p in members}
+    return PartVAEs(config.category, models, part_group, layout.read_normalizer())
+
+
+def load_sp_vae(workdir: str | Path, step: int | None = None) -> tuple[SPVAE, RunConfig, int]:
+    """(model with its statistics, run config, checkpoint step) of RUN/sp_vae."""
+    return load_stage_model(workdir, SP_VAE, lambda c: build_sp_vae(c, nnx.Rngs(0)), step,
+                            hint="train the SP-VAE first (tmnet train sp-vae)")
+
+
+def load_texture_vae(workdir: str | Path, step: int | None = None) -> tuple[TextureVAE, RunConfig, int]:
+    """(model, run config, checkpoint step) of RUN/texture_vae."""
+    return load_stage_model(workdir, TEXTURE_VAE, lambda c: build_texture_vae(c, nnx.Rngs(0)), step,
+                            hint="train the TextureVAE first (tmnet train texture-vae)")
+
+
+def load_prior(workdir: str | Path, level: str, part: str, step: int | None = None) -> tuple[PixelSNAIL, RunConfig, int]:
+    """(model, resolved run config, checkpoint step) of RUN/pixelsnail_<level>_<part>."""
+    return load_stage_model(workdir, prior_stage(level, part), lambda c: build_prior(c, level, nnx.Rngs(0)), step,
+                            hint=f"train it first (tmnet train pixelsnail --level {level} --part {part})")

@@ -1,0 +1,131 @@
+"""Map-style sources over a run's encoded index maps (RUN/encoded, `tmnet_jax.runs.encoded`):
+what the PixelSNAIL priors train on and are evaluated on.
+
+- `IndexMapSource`: the top and bottom maps of single parts;
+- `PriorSource`: the examples of one prior, maps plus their conditions
+  (`tmnet_jax.data.conditions`), with the geometry from RUN/part_vae/latents.npz
+  or the data set;
+- `prior_sources`: the train and held-out sources of one prior of a run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tmnet_jax.data.conditions import GEOMETRY_CONDITIONS, part_geometry, prior_condition
+from tmnet_jax.data.dataset import Dataset, DatasetError
+from tmnet_jax.errors import TmnetError
+from tmnet_jax.fileio import NPZ_LOCK
+from tmnet_jax.runs.encoded import read_encoded_shape, read_index
+from tmnet_jax.runs.layout import PRIOR_LEVELS, PRIOR_PARTS, RunLayout
+
+
+class IndexMapSource:
+    """TextureVAE index maps of single parts: {"top" (6 Ht, Wt), "bottom" (6 Hb, Wb) int32, "part" () int32}.
+
+    encoded: an ENCODED folder; shapes: the names to read (default: every .npz there);
+    parts: restrict to these part indices (e.g. [0], the seed part).
+    """
+
+    def __init__(self, encoded: str | Path, shapes: list[str] | None = None, parts: list[int] | None = None):
+        self.root = Path(encoded)
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: no encoded index maps (run `tmnet encode`)")
+        names = shapes if shapes is not None else sorted(p.stem for p in self.root.glob("*.npz"))
+        self.items = []
+        for name in names:
+            part_ids = read_encoded_shape(self.root, name, ["parts"])["parts"].astype(np.int64)
+            self.items += [(name, k) for k, p in enumerate(part_ids) if parts is None or p in parts]
+        if not self.items:
+            raise DatasetError(f"{self.root}: no index maps of the requested parts")
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        name, k = self.items[index]
+        data = read_encoded_shape(self.root, name)
+        return {"top": data["top"][k].astype(np.int32), "bottom": data["bottom"][k].astype(np.int32),
+                "part": np.int32(data["parts"][k])}
+
+
+class PriorSource:
+    """Examples of one PixelSNAIL prior: `tmnet encode` index maps plus their conditions.
+
+    level "top": {"codes": (6 Ht, Wt) int32, "cond": (C,) float32}, the condition of
+    `tmnet_jax.data.conditions.prior_condition` (seed: geometry; others: geometry and
+    the seed part's texture features). level "bottom": {"codes": (6 Hb, Wb) int32,
+    "cond": (6 Ht, Wt) int32}, conditioned on the part's top map.
+    part "seed" takes the category's first part, "others" every other present part
+    of shapes whose seed part is present. shapes: the split to read (encoded names).
+    geometry: the kind of `part_geometry` ("part_latent" needs `latents`, the
+    PartVAE stage's latents.npz; "descriptor" needs nothing more).
+    """
+
+    def __init__(self, encoded: str | Path, dataset: Dataset, shapes: list[str], level: str, part: str,
+                 geometry: str = "descriptor", latents: str | Path | None = None):
+        if level not in PRIOR_LEVELS or part not in PRIOR_PARTS:
+            raise DatasetError(f"prior level must be one of {PRIOR_LEVELS} and part one of {PRIOR_PARTS}, got {level!r}, {part!r}")
+        if geometry not in GEOMETRY_CONDITIONS:
+            raise DatasetError(f"geometry condition must be one of {GEOMETRY_CONDITIONS}, got {geometry!r}")
+        self.root, self.dataset, self.level, self.part, self.geometry = Path(encoded), dataset, level, part, geometry
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: no encoded index maps (run `tmnet encode`)")
+        self._latents = None
+        if level == "top" and geometry == "part_latent":
+            if latents is None or not Path(latents).exists():
+                raise DatasetError(f"{latents}: no PartVAE latents; train the PartVAEs first (tmnet train part-vae) "
+                                   "or condition on the descriptor (prior_geometry=descriptor)")
+            self._latents = np.load(Path(latents), allow_pickle=False)
+        self.items: list[tuple[str, int]] = []
+        for name in shapes:
+            if self._latents is not None and name not in self._latents.files:
+                raise DatasetError(f"{latents}: no part latents for {name!r}; train the PartVAEs on this data set")
+            part_ids = [int(p) for p in read_encoded_shape(self.root, name, ["parts"])["parts"]]
+            if 0 not in part_ids:
+                continue  # no seed part: nothing to condition the others on
+            self.items += [(name, k) for k, p in enumerate(part_ids) if (p == 0) == (part == "seed")]
+        if not self.items:
+            raise DatasetError(f"{self.root}: no {part} parts among {len(shapes)} shapes")
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def _part_geometry(self, name: str, part: int) -> np.ndarray:
+        n = len(self.dataset.parts)
+        if self._latents is not None:
+            with NPZ_LOCK:
+                latent = self._latents[name][part]
+            return part_geometry("part_latent", part, n, latent=latent)
+        g = self.dataset.geometry(name)
+        features = self.dataset.normalizer.normalize(g["features"][part])
+        return part_geometry("descriptor", part, n, features=features, structure_row=g["structure"][part])
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        name, k = self.items[index]
+        data = read_encoded_shape(self.root, name)
+        part_ids = data["parts"].astype(np.int64)
+        if self.level == "bottom":
+            return {"codes": data["bottom"][k].astype(np.int32), "cond": data["top"][k].astype(np.int32)}
+        codes = data["top"][k].astype(np.int32)
+        seed_texture = data["texture_features"][int(np.flatnonzero(part_ids == 0)[0])] if self.part == "others" else None
+        cond = prior_condition(self._part_geometry(name, int(part_ids[k])), seed_texture)
+        return {"codes": codes, "cond": cond.astype(np.float32)}
+
+
+def prior_sources(workdir: str | Path, dataset: Dataset, level: str, part: str, encoded: str | Path | None = None,
+                  geometry: str = "part_latent") -> tuple[dict, PriorSource, PriorSource | None]:
+    """(index, train source, test source or None) of one prior from RUN/encoded (or `encoded`) and, for
+    "part_latent" conditions, RUN/part_vae/latents.npz."""
+    layout = RunLayout(workdir)
+    encoded = Path(encoded) if encoded is not None else layout.encoded_dir
+    index = read_index(encoded)
+    train = PriorSource(encoded, dataset, index["splits"]["train"], level, part, geometry, layout.latents_path)
+    test_shapes = index["splits"].get("test", [])
+    try:
+        test = PriorSource(encoded, dataset, test_shapes, level, part, geometry, layout.latents_path) if test_shapes else None
+    except TmnetError:
+        test = None  # no such parts among the held-out shapes
+    return index, train, test
