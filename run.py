@@ -3,6 +3,7 @@
 
     python3 run.py demo [ARGS...]   create .venv if needed, install, run `tmnet demo ARGS`
     python3 run.py test [ARGS...]   create .venv if needed, install, run `pytest ARGS`
+    python3 run.py lint             create .venv if needed, install, run `ruff check` and `ruff format --check`
 
 The virtual environment lives in `.venv/` next to this file (override with the
 TMNET_VENV environment variable). It is re-installed whenever pyproject.toml changes.
@@ -49,13 +50,17 @@ def ensure_environment() -> None:
 
 
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] not in {"demo", "test"}:
+    if not argv or argv[0] not in {"demo", "test", "lint"}:
         print(__doc__)
         return 2
     ensure_environment()
     command, rest = argv[0], argv[1:]
     if command == "demo":
         cmd = [str(_venv_bin("tmnet")), "demo", *rest]
+    elif command == "lint":
+        ruff = str(_venv_bin("ruff"))
+        checked = subprocess.run([ruff, "check", ".", *rest], cwd=ROOT).returncode
+        return checked or subprocess.run([ruff, "format", "--check", "."], cwd=ROOT).returncode
     else:
         cmd = [str(_venv_bin("python")), "-m", "pytest", *rest]
     return subprocess.run(cmd, cwd=ROOT).returncode

@@ -51,7 +51,7 @@ def main() -> None:
     per_target = {}
     for name, mesh in targets.items():
         for label, cfg in (("default", RegistrationConfig()), ("authors_energy", RegistrationConfig(w_coverage=0.0))):
-            seconds, result = _median_time(lambda: register_to_mesh(mesh, box, cfg), args.repeats)
+            seconds, result = _median_time(lambda mesh=mesh, cfg=cfg: register_to_mesh(mesh, box, cfg), args.repeats)
             v = result.vertices
             c = chamfer_distance(v, box.faces, mesh.vertices, mesh.faces).relative(mesh.diagonal)
             diag = np.linalg.norm(v.max(0) - v.min(0))

@@ -37,22 +37,30 @@ def main() -> None:
     wall = time.perf_counter() - t0
     summaries = [json.loads(p.read_text()) for p in (dataset / "shapes").glob("*/summary.json")]
     parts = sum(len(s["parts"]) for s in summaries)
-    stage = {k: round(sum(s["seconds"][k] for s in summaries) / max(parts, 1), 3) for k in ("registration", "features", "bake")}
+    stage = {
+        k: round(sum(s["seconds"][k] for s in summaries) / max(parts, 1), 3)
+        for k in ("registration", "features", "bake")
+    }
     per_core = wall * args.workers / max(result["done"], 1)
-    print(json.dumps({
-        "benchmark": "prepare",
-        "shapes": result["done"],
-        "failed": len(result["failed"]),
-        "workers": args.workers,
-        "cpus": os.cpu_count(),
-        "synth_seconds": round(synth_s, 2),
-        "wall_seconds": round(wall, 2),
-        "seconds_per_shape_per_core": round(per_core, 2),
-        "target_seconds_per_shape_per_core": 10.0,
-        "within_target": per_core <= 10.0,
-        "parts_per_shape": round(parts / max(len(summaries), 1), 2),
-        "seconds_per_part_in_worker": stage,
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "benchmark": "prepare",
+                "shapes": result["done"],
+                "failed": len(result["failed"]),
+                "workers": args.workers,
+                "cpus": os.cpu_count(),
+                "synth_seconds": round(synth_s, 2),
+                "wall_seconds": round(wall, 2),
+                "seconds_per_shape_per_core": round(per_core, 2),
+                "target_seconds_per_shape_per_core": 10.0,
+                "within_target": per_core <= 10.0,
+                "parts_per_shape": round(parts / max(len(summaries), 1), 2),
+                "seconds_per_part_in_worker": stage,
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -69,7 +69,9 @@ def chair_parts() -> list[TexturedMesh]:
     for k, (size, lower) in enumerate(PARTS):
         material = Material(f"part{k}", np.ones(4), _atlas(box.atlas_shape, k, slots=k == 1))
         vertices = corners * np.asarray(size) + np.asarray(lower)
-        parts.append(TexturedMesh(vertices, faces, (material,), np.zeros(len(faces), np.int64), uv=uv, source=f"part{k}"))
+        parts.append(
+            TexturedMesh(vertices, faces, (material,), np.zeros(len(faces), np.int64), uv=uv, source=f"part{k}")
+        )
     return parts
 
 

@@ -18,9 +18,14 @@ from pathlib import Path
 from tmnet_jax.data.sh3f import extract_models
 from tmnet_jax.pipeline.fidelity import RepresentationConfig, evaluate_representation
 
-DEFAULT_DIRS = [Path("third_party/sweethome3d/usr/share/sweethome3d/furniture"), Path("/usr/share/sweethome3d/furniture")]
+DEFAULT_DIRS = [
+    Path("third_party/sweethome3d/usr/share/sweethome3d/furniture"),
+    Path("/usr/share/sweethome3d/furniture"),
+]
 SEATS_AND_TABLES = re.compile(r"\b(chair|armchair|stool|bench|table)\b", re.IGNORECASE)
-NOT_FURNITURE = re.compile(r"fan|tennis|tablet|football|pool|changing|dressing|wheel|workbench|abdominal|piano|trestle", re.IGNORECASE)
+NOT_FURNITURE = re.compile(
+    r"fan|tennis|tablet|football|pool|changing|dressing|wheel|workbench|abdominal|piano|trestle", re.IGNORECASE
+)
 
 
 def is_seat_or_table(entry) -> bool:
@@ -49,7 +54,9 @@ def main() -> None:
         link = shapes_dir / path.name
         if not link.exists():
             link.symlink_to(path.resolve(), target_is_directory=True)
-    report = evaluate_representation(shapes_dir, RepresentationConfig(), json_out=args.out / "report.json", out_dir=args.out / "boxes")
+    report = evaluate_representation(
+        shapes_dir, RepresentationConfig(), json_out=args.out / "report.json", out_dir=args.out / "boxes"
+    )
     summary = {
         "benchmark": "representation_sh3d",
         "num_shapes": report["num_shapes"],

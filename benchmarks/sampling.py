@@ -81,12 +81,19 @@ def measure(preset: str, batch: int, full: bool, repeats: int) -> dict:
     jax.block_until_ready(_forward(graphdef, state, codes, cond))
     forward = statistics.median(_timed(lambda: _forward(graphdef, state, codes, cond), max(repeats, 3)))
     result = {
-        "preset": preset, "overrides": overrides, "grid": [c.height, c.width], "positions": n, "batch": batch,
-        "parameters": param_count(model), "parameter_bytes_f32": 4 * param_count(model),
-        "cached_sample_seconds": cached, "cached_first_call_seconds_incl_compile": cached_first,
+        "preset": preset,
+        "overrides": overrides,
+        "grid": [c.height, c.width],
+        "positions": n,
+        "batch": batch,
+        "parameters": param_count(model),
+        "parameter_bytes_f32": 4 * param_count(model),
+        "cached_sample_seconds": cached,
+        "cached_first_call_seconds_incl_compile": cached_first,
         "cached_seconds_per_position": cached / n,
         "cached_tokens_per_second": batch * n / cached,
-        "forward_pass_seconds": forward, "naive_sample_seconds_estimated": forward * n,
+        "forward_pass_seconds": forward,
+        "naive_sample_seconds_estimated": forward * n,
         "speedup_estimated": forward * n / cached,
         "naive_tokens_per_second_estimated": batch * n / (forward * n),
     }
@@ -101,14 +108,25 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", nargs="+", default=["tiny", "tmnet-top", "tmnet-bottom"])
     parser.add_argument("--batches", nargs="+", type=int, default=[1, 8])
-    parser.add_argument("--full", action="store_true", help="the presets' full widths (default on CPU: narrower, same grids)")
+    parser.add_argument(
+        "--full", action="store_true", help="the presets' full widths (default on CPU: narrower, same grids)"
+    )
     parser.add_argument("--repeats", type=int, default=2)
     args = parser.parse_args()
     full = args.full or jax.default_backend() != "cpu"
     results = [measure(p, b, full, args.repeats) for p in args.presets for b in args.batches]
-    json.dump({"benchmark": "sampling", "machine": platform.node(), "jax": jax.__version__,
-               "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind, "results": results},
-              sys.stdout, indent=2)
+    json.dump(
+        {
+            "benchmark": "sampling",
+            "machine": platform.node(),
+            "jax": jax.__version__,
+            "backend": jax.default_backend(),
+            "device_kind": jax.devices()[0].device_kind,
+            "results": results,
+        },
+        sys.stdout,
+        indent=2,
+    )
     print()
 
 

@@ -18,20 +18,19 @@ import platform
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
 
 
-
 def measure(config_name: str, steps: int, batch_per_device: int | None) -> dict:
+    from flax import nnx
+
     from tmnet_jax.runs.config import load_config
     from tmnet_jax.train.mesh import batch_sharding, data_mesh, replicated
     from tmnet_jax.train.optim import make_optimizer
     from tmnet_jax.train.state import create_train_state
     from tmnet_jax.train.texture_vae import texture_stage
-    from flax import nnx
 
     config = load_config(config_name)
     stage = texture_stage(config)
@@ -62,9 +61,16 @@ def measure(config_name: str, steps: int, batch_per_device: int | None) -> dict:
         times.append(time.perf_counter() - t0)
     step_s = statistics.median(times)
     return {
-        "config": config_name, "l": config.l, "devices": devices, "device_kind": jax.devices()[0].device_kind,
-        "batch_parts": batch, "batch_patches": batch * 6, "config_batch_parts": config.texture_train.batch_size,
-        "step_seconds_median": step_s, "step_seconds_min": min(times), "first_step_seconds_incl_compile": compile_s,
+        "config": config_name,
+        "l": config.l,
+        "devices": devices,
+        "device_kind": jax.devices()[0].device_kind,
+        "batch_parts": batch,
+        "batch_patches": batch * 6,
+        "config_batch_parts": config.texture_train.batch_size,
+        "step_seconds_median": step_s,
+        "step_seconds_min": min(times),
+        "first_step_seconds_incl_compile": compile_s,
         "patches_per_second_per_device": batch * 6 / step_s / devices,
         "loss_after": float(metrics["loss"]),
     }
@@ -72,13 +78,32 @@ def measure(config_name: str, steps: int, batch_per_device: int | None) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--configs", nargs="+", default=["tiny", "chair"], help="packaged config names or config files (default: tiny chair)")
+    parser.add_argument(
+        "--configs",
+        nargs="+",
+        default=["tiny", "chair"],
+        help="packaged config names or config files (default: tiny chair)",
+    )
     parser.add_argument("--steps", type=int, default=10, help="timed steps per config (default 10)")
-    parser.add_argument("--batch-per-device", type=int, help="parts per device (default: the config's batch; 2 for 256-px configs on a CPU)")
+    parser.add_argument(
+        "--batch-per-device",
+        type=int,
+        help="parts per device (default: the config's batch; 2 for 256-px configs on a CPU)",
+    )
     args = parser.parse_args()
     results = [measure(name, args.steps, args.batch_per_device) for name in args.configs]
-    json.dump({"benchmark": "train_throughput", "machine": platform.node(), "python": sys.version.split()[0],
-               "jax": jax.__version__, "backend": jax.default_backend(), "results": results}, sys.stdout, indent=2)
+    json.dump(
+        {
+            "benchmark": "train_throughput",
+            "machine": platform.node(),
+            "python": sys.version.split()[0],
+            "jax": jax.__version__,
+            "backend": jax.default_backend(),
+            "results": results,
+        },
+        sys.stdout,
+        indent=2,
+    )
     print()
 
 

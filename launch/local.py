@@ -39,9 +39,13 @@ def _relay(stream, prefix: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--processes", type=int, default=2, help="number of processes (default 2)")
-    parser.add_argument("--cpu-devices", type=int, default=0, help="simulated CPU devices per process (0: real devices)")
+    parser.add_argument(
+        "--cpu-devices", type=int, default=0, help="simulated CPU devices per process (0: real devices)"
+    )
     parser.add_argument("--port", type=int, default=0, help="coordinator port (default: a free one)")
-    parser.add_argument("command", nargs=argparse.REMAINDER, help="-- then the command, e.g. tmnet train texture-vae ...")
+    parser.add_argument(
+        "command", nargs=argparse.REMAINDER, help="-- then the command, e.g. tmnet train texture-vae ..."
+    )
     args = parser.parse_args(argv)
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
     if not command:
@@ -51,8 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     port = args.port or _free_port()
     procs, relays = [], []
     for index in range(args.processes):
-        env = dict(os.environ, TMNET_COORDINATOR=f"127.0.0.1:{port}", TMNET_NUM_PROCESSES=str(args.processes),
-                   TMNET_PROCESS_ID=str(index))
+        env = dict(
+            os.environ,
+            TMNET_COORDINATOR=f"127.0.0.1:{port}",
+            TMNET_NUM_PROCESSES=str(args.processes),
+            TMNET_PROCESS_ID=str(index),
+        )
         if args.cpu_devices:
             env.update(TMNET_CPU_DEVICES=str(args.cpu_devices), JAX_PLATFORMS="cpu")
         proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)

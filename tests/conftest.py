@@ -28,7 +28,11 @@ def _place(mesh, scale, offset, rotation_deg=0.0):
 # (name, mesh, [(scale, offset, rotation about y in degrees)]): each analytic target
 # at several sizes, off-origin positions and orientations.
 TARGETS = [
-    ("tapered_bent_box", P.tapered_bent_box(), [(1.0, (0, 0, 0), 0), (0.05, (2.0, -1.0, 0.5), 0), (30.0, (-40.0, 10.0, 25.0), 30)]),
+    (
+        "tapered_bent_box",
+        P.tapered_bent_box(),
+        [(1.0, (0, 0, 0), 0), (0.05, (2.0, -1.0, 0.5), 0), (30.0, (-40.0, 10.0, 25.0), 30)],
+    ),
     ("cylinder", P.cylinder(), [(1.0, (0, 0, 0), 0), (0.2, (0.7, 0.3, -1.2), 0), (12.0, (5.0, 5.0, 5.0), 45)]),
     ("curved_slab", P.curved_slab(), [(1.0, (0, 0, 0), 0), (0.3, (-1.0, 2.0, 0.0), 0), (8.0, (3.0, -6.0, 9.0), 25)]),
     ("thick_ring", P.thick_ring(), [(1.0, (0, 0, 0), 0), (0.1, (1.5, 0.2, -0.3), 0), (20.0, (-7.0, 3.0, 11.0), 40)]),
@@ -62,10 +66,11 @@ def prepared_tables(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("prepared")
     synthesize("table", 6, 21, root / "raw")
-    config = PrepareConfig("table", test_fraction=0.2, registration=RegistrationConfig(iterations=8), bake=BakeConfig(l=32))
+    config = PrepareConfig(
+        "table", test_fraction=0.2, registration=RegistrationConfig(iterations=8), bake=BakeConfig(l=32)
+    )
     prepare(root / "raw", root / "dataset", config)
     return Dataset.open(root / "dataset")
-
 
 
 @pytest.fixture(scope="session")

@@ -129,6 +129,8 @@ def test_normalizer_maps_training_range_and_inverts(registered_targets):
     np.testing.assert_allclose(norm.denormalize(y), x, atol=1e-12)
     assert FeatureNormalizer.from_dict(norm.to_dict()) == norm
     authors = FeatureNormalizer.authors_chair()
-    assert authors.normalize(np.array([[-3.14214, 0, 0, -6.70715, 0, 0, 0, 0, 14.3377]]))[0, [0, 4, 8]] == pytest.approx([-0.95, -0.95 + 1.9 * 6.70715 / (14.3377 + 6.70715), 0.95])
+    assert authors.normalize(np.array([[-3.14214, 0, 0, -6.70715, 0, 0, 0, 0, 14.3377]]))[
+        0, [0, 4, 8]
+    ] == pytest.approx([-0.95, -0.95 + 1.9 * 6.70715 / (14.3377 + 6.70715), 0.95])
     with pytest.raises(ShapeError):
         FeatureNormalizer.fit(np.zeros((0, 9)))

@@ -75,7 +75,14 @@ def test_uv_of_every_corner_images_its_vertex(category):
 def test_each_patch_is_one_box_face_seen_from_outside():
     box = template_box("chair")
     mesh = trimesh.Trimesh(box.vertices, box.faces, process=False)
-    expected_normals = {"top": (0, 1, 0), "left": (-1, 0, 0), "front": (0, 0, 1), "right": (1, 0, 0), "back": (0, 0, -1), "bottom": (0, -1, 0)}
+    expected_normals = {
+        "top": (0, 1, 0),
+        "left": (-1, 0, 0),
+        "front": (0, 0, 1),
+        "right": (1, 0, 0),
+        "back": (0, 0, -1),
+        "bottom": (0, -1, 0),
+    }
     for p, name in enumerate(PATCH_NAMES):
         normals = mesh.face_normals[box.face_patch == p]
         np.testing.assert_allclose(normals, np.broadcast_to(expected_normals[name], normals.shape), atol=1e-12)

@@ -1,7 +1,6 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,9 +11,10 @@ from tmnet_jax.geometry.mesh_io import save_mesh
 from tmnet_jax.pipeline.represent import load_geometry
 
 
-
 def tmnet(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "tmnet_jax.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "tmnet_jax.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd
+    )
 
 
 def _command_paths(parser, prefix=()):
@@ -30,9 +30,22 @@ def _command_paths(parser, prefix=()):
 
 def test_every_subcommand_has_help():
     paths = _command_paths(build_parser())
-    assert {("demo",), ("represent",), ("register",), ("render",), ("categories",), ("eval", "representation"),
-            ("data", "synth"), ("data", "prepare"), ("data", "info"), ("data", "import-sh3f"), ("data", "import-tmnet"),
-            ("train", "texture-vae"), ("encode",), ("eval", "texture-vae")} <= set(paths)
+    assert {
+        ("demo",),
+        ("represent",),
+        ("register",),
+        ("render",),
+        ("categories",),
+        ("eval", "representation"),
+        ("data", "synth"),
+        ("data", "prepare"),
+        ("data", "info"),
+        ("data", "import-sh3f"),
+        ("data", "import-tmnet"),
+        ("train", "texture-vae"),
+        ("encode",),
+        ("eval", "texture-vae"),
+    } <= set(paths)
     for path in paths:
         result = tmnet(*path, "--help")
         assert result.returncode == 0 and "usage: tmnet" in result.stdout, path
@@ -109,10 +122,27 @@ def test_demo_end_to_end_at_micro_size(tmp_path, micro_config_file):
     """The demo's whole chain (synth, prepare, train all, generate, texture, interpolate, eval, gallery) with micro
     networks; the real demo runs the same code with the tiny config (README)."""
     out = tmp_path / "demo"
-    short = [f"{stage}.steps=4" for stage in ("part_vae_train", "sp_vae_train", "texture_train", "prior_top_train",
-                                             "prior_bottom_train")]
-    result = tmnet("demo", "--out", out, "--config", micro_config_file, "--shapes", "10", "--generate", "2",
-                   "--views", "2", "--size", "48", "--quiet", *[a for kv in short for a in ("--set", kv)])
+    short = [
+        f"{stage}.steps=4"
+        for stage in ("part_vae_train", "sp_vae_train", "texture_train", "prior_top_train", "prior_bottom_train")
+    ]
+    result = tmnet(
+        "demo",
+        "--out",
+        out,
+        "--config",
+        micro_config_file,
+        "--shapes",
+        "10",
+        "--generate",
+        "2",
+        "--views",
+        "2",
+        "--size",
+        "48",
+        "--quiet",
+        *[a for kv in short for a in ("--set", kv)],
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     assert "gallery:" in result.stdout
     summary = json.loads((out / "summary.json").read_text())
@@ -150,7 +180,9 @@ def test_demo_textures_the_held_out_shape_with_most_holes(tmp_path):
 
 
 def test_missing_texture_warning_on_the_cli(tmp_path):
-    (tmp_path / "q.obj").write_text("mtllib q.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\nf 1/1 2/2 3/3\n")
+    (tmp_path / "q.obj").write_text(
+        "mtllib q.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\nf 1/1 2/2 3/3\n"
+    )
     (tmp_path / "q.mtl").write_text("newmtl m\nKd 1 0 0\nmap_Kd lost.png\n")
     result = tmnet("render", tmp_path / "q.obj", "--views", "1", "--size", "16", "--out", tmp_path / "r")
     assert result.returncode == 0, result.stderr
@@ -158,8 +190,18 @@ def test_missing_texture_warning_on_the_cli(tmp_path):
 
 
 def test_train_texture_vae_cli_errors_are_one_line(tmp_path, prepared_tables):
-    result = tmnet("train", "texture-vae", "--config", "tiny", "--data", prepared_tables.root,
-                   "--workdir", tmp_path, "--set", "texture_vae.n_codez=3")
+    result = tmnet(
+        "train",
+        "texture-vae",
+        "--config",
+        "tiny",
+        "--data",
+        prepared_tables.root,
+        "--workdir",
+        tmp_path,
+        "--set",
+        "texture_vae.n_codez=3",
+    )
     assert result.returncode == 2 and "unknown config key 'texture_vae.n_codez'" in result.stderr
     assert "Traceback" not in result.stderr
     result = tmnet("train", "texture-vae", "--config", "tiny", "--data", prepared_tables.root, "--workdir", tmp_path)

@@ -2,7 +2,16 @@
 
 import pytest
 
-from tmnet_jax.runs.config import ConfigError, RunConfig, config_source, from_dict, load_config, override, packaged_configs, to_dict
+from tmnet_jax.runs.config import (
+    ConfigError,
+    RunConfig,
+    config_source,
+    from_dict,
+    load_config,
+    override,
+    packaged_configs,
+    to_dict,
+)
 
 
 @pytest.mark.parametrize("name", ["tiny", "chair", "table", "car", "plane"])
@@ -15,14 +24,26 @@ def test_shipped_configs_load_and_round_trip(name):
 
 def test_paper_sizes_and_car_rgb():
     chair = load_config("chair")
-    assert chair.texture_vae.grid(256) == (32, 16) and chair.texture_vae.n_codes == 256 and chair.texture_vae.code_dim == 64
+    assert (
+        chair.texture_vae.grid(256) == (32, 16)
+        and chair.texture_vae.n_codes == 256
+        and chair.texture_vae.code_dim == 64
+    )
     assert load_config("car").texture_vae.channels == 3
 
 
 def test_typed_overrides():
     config = load_config("tiny")
-    new = override(config, ["texture_vae.n_codes=128", "texture_optimizer.learning_rate=2e-4", "texture_vae.hidden=8,16,32",
-                            "name=mine", "texture_train.steps=7"])
+    new = override(
+        config,
+        [
+            "texture_vae.n_codes=128",
+            "texture_optimizer.learning_rate=2e-4",
+            "texture_vae.hidden=8,16,32",
+            "name=mine",
+            "texture_train.steps=7",
+        ],
+    )
     assert new.texture_vae.n_codes == 128 and new.texture_optimizer.learning_rate == 2e-4
     assert new.texture_vae.hidden == (8, 16, 32) and new.name == "mine" and new.texture_train.steps == 7
     assert config.texture_vae.n_codes == 64  # the original is unchanged (frozen)
@@ -59,7 +80,9 @@ def test_bad_config_files(tmp_path):
 def test_packaged_names_and_paths(tmp_path, monkeypatch):
     assert packaged_configs() == ["car", "chair", "plane", "table", "tiny"]
     packaged = config_source("tiny")
-    assert packaged.name == "tiny.py" and packaged.parent.name == "configs" and packaged.parent.parent.name == "tmnet_jax"
+    assert (
+        packaged.name == "tiny.py" and packaged.parent.name == "configs" and packaged.parent.parent.name == "tmnet_jax"
+    )
     assert load_config(packaged) == load_config("tiny")  # a path works as well as the name
     mine = tmp_path / "mine.py"
     mine.write_text(packaged.read_text().replace('name="tiny"', 'name="mine"'))
@@ -74,6 +97,8 @@ def test_packaged_names_and_paths(tmp_path, monkeypatch):
 
 def test_config_files_written_for_the_old_module_still_load(tmp_path):
     old = tmp_path / "old.py"
-    old.write_text("from tmnet_jax.train.config import RunConfig, StageConfig\n\n"
-                   "def get_config():\n    return RunConfig(name='old', texture_train=StageConfig(steps=3))\n")
+    old.write_text(
+        "from tmnet_jax.train.config import RunConfig, StageConfig\n\n"
+        "def get_config():\n    return RunConfig(name='old', texture_train=StageConfig(steps=3))\n"
+    )
     assert load_config(old).texture_train.steps == 3

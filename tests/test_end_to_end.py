@@ -17,19 +17,36 @@ from tmnet_jax.data.dataset import read_png_rgba
 from tmnet_jax.geometry.box import atlas_to_patches
 
 
-
 @pytest.fixture(scope="module")
 def full_run(prepared_tables, micro_config_file, tmp_path_factory):
     run = tmp_path_factory.mktemp("full_run") / "run"
-    args = ["train", "all", "--config", str(micro_config_file), "--data", str(prepared_tables.root), "--workdir", str(run), "--quiet"]
+    args = [
+        "train",
+        "all",
+        "--config",
+        str(micro_config_file),
+        "--data",
+        str(prepared_tables.root),
+        "--workdir",
+        str(run),
+        "--quiet",
+    ]
     assert main(args) == 0
     return run, args
 
 
 def test_train_all_runs_every_stage_and_resumes(full_run, capsys):
     run, args = full_run
-    for stage in ("part_vae/surface", "part_vae/leg", "sp_vae", "texture_vae", "pixelsnail_top_seed", "pixelsnail_bottom_seed",
-                  "pixelsnail_top_others", "pixelsnail_bottom_others"):
+    for stage in (
+        "part_vae/surface",
+        "part_vae/leg",
+        "sp_vae",
+        "texture_vae",
+        "pixelsnail_top_seed",
+        "pixelsnail_bottom_seed",
+        "pixelsnail_top_others",
+        "pixelsnail_bottom_others",
+    ):
         assert (run / stage / "config.json").exists(), stage
     top_others = json.loads((run / "pixelsnail_top_others" / "config.json").read_text())
     index = json.loads((run / "encoded" / "index.json").read_text())
@@ -43,8 +60,28 @@ def test_train_all_runs_every_stage_and_resumes(full_run, capsys):
 
 def _generate(run: Path, out: Path, *extra: str) -> None:
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    subprocess.run([sys.executable, "-m", "tmnet_jax.cli", "generate", "--workdir", str(run), "--out", str(out), "--quiet",
-                    "--views", "2", "--size", "64", *extra], env=env, check=True, capture_output=True, text=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tmnet_jax.cli",
+            "generate",
+            "--workdir",
+            str(run),
+            "--out",
+            str(out),
+            "--quiet",
+            "--views",
+            "2",
+            "--size",
+            "64",
+            *extra,
+        ],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
 
 
 def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tmp_path):
@@ -52,7 +89,15 @@ def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tm
     _generate(run, tmp_path / "a", "--num", "2", "--seed", "3")
     _generate(run, tmp_path / "b", "--num", "1", "--seed", "3")
     shape = tmp_path / "a" / "shape_3_0000"
-    for name in ("shape.glb", "shape.obj", "shape.mtl", "structure.json", "views.png", "preview.png", "renders/view_01.png"):
+    for name in (
+        "shape.glb",
+        "shape.obj",
+        "shape.mtl",
+        "structure.json",
+        "views.png",
+        "preview.png",
+        "renders/view_01.png",
+    ):
         assert (shape / name).exists(), name
     atlas = sorted(shape.glob("*surface*.png"))
     assert atlas, sorted(p.name for p in shape.iterdir())
@@ -70,7 +115,9 @@ def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tm
     assert transparent["surface"] == pytest.approx(float((atlas_to_patches(rgba)[..., 3] == 0).mean()), abs=1e-5)
     assert summary["holes"]["surface"]["of"] == 2
     for target, source in json.loads((shape / "structure.json").read_text())["texture_from"].items():
-        np.testing.assert_array_equal(read_png_rgba(shape / f"shape_{target}.png"), read_png_rgba(shape / f"shape_{source}.png"))
+        np.testing.assert_array_equal(
+            read_png_rgba(shape / f"shape_{target}.png"), read_png_rgba(shape / f"shape_{source}.png")
+        )
 
 
 def test_mirror_partners_take_their_pairs_texture(full_run):
@@ -99,16 +146,36 @@ def test_texture_a_given_shape(prepared_tables, full_run, tmp_path, capsys):
     run, _ = full_run
     raw = sorted((prepared_tables.root.parent / "raw").iterdir())[0]
     out = tmp_path / "textured"
-    assert main(["texture", "--workdir", str(run), "--shape", str(raw), "--num", "2", "--out", str(out), "--quiet",
-                 "--views", "2", "--size", "64"]) == 0
+    assert (
+        main(
+            [
+                "texture",
+                "--workdir",
+                str(run),
+                "--shape",
+                str(raw),
+                "--num",
+                "2",
+                "--out",
+                str(out),
+                "--quiet",
+                "--views",
+                "2",
+                "--size",
+                "64",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["results"] == [f"{raw.name}_0", f"{raw.name}_1"] and "surface" in summary["parts"]
     assert 0.0 <= summary["diversity_1_minus_ssim"] <= 2.0
     for name in summary["results"]:
         assert (out / name / "shape.glb").exists() and (out / name / "views.png").exists()
         for target, source in json.loads((out / name / "structure.json").read_text())["texture_from"].items():
-            np.testing.assert_array_equal(read_png_rgba(out / name / f"shape_{target}.png"),
-                                          read_png_rgba(out / name / f"shape_{source}.png"))
+            np.testing.assert_array_equal(
+                read_png_rgba(out / name / f"shape_{target}.png"), read_png_rgba(out / name / f"shape_{source}.png")
+            )
     assert "diversity" in capsys.readouterr().out
     assert main(["texture", "--workdir", str(run), "--shape", str(tmp_path), "--num", "1", "--out", str(out)]) == 2
 
@@ -117,8 +184,29 @@ def test_interpolate_two_shapes(prepared_tables, full_run, tmp_path):
     run, _ = full_run
     a, b = (prepared_tables.root / "shapes" / name for name in prepared_tables.split("train")[:2])
     out = tmp_path / "interp"
-    assert main(["interpolate", "--workdir", str(run), "--a", str(a), "--b", str(b), "--steps", "3", "--out", str(out),
-                 "--quiet", "--views", "2", "--size", "64"]) == 0
+    assert (
+        main(
+            [
+                "interpolate",
+                "--workdir",
+                str(run),
+                "--a",
+                str(a),
+                "--b",
+                str(b),
+                "--steps",
+                "3",
+                "--out",
+                str(out),
+                "--quiet",
+                "--views",
+                "2",
+                "--size",
+                "64",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["results"] == ["step_00", "step_01", "step_02"] and summary["latent_distance"] > 0
     assert (out / "strip.png").exists() and (out / "step_01" / "shape.glb").exists()
@@ -128,10 +216,35 @@ def test_interpolate_two_shapes(prepared_tables, full_run, tmp_path):
 def test_eval_reports_every_metric(prepared_tables, full_run, tmp_path):
     run, _ = full_run
     out = tmp_path / "eval.json"
-    assert main(["eval", "--workdir", str(run), "--data", str(prepared_tables.root), "--json", str(out), "--quiet",
-                 "--views", "2", "--size", "64", "--generated", "2", "--diversity-shapes", "1", "--diversity-k", "2"]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--workdir",
+                str(run),
+                "--data",
+                str(prepared_tables.root),
+                "--json",
+                str(out),
+                "--quiet",
+                "--views",
+                "2",
+                "--size",
+                "64",
+                "--generated",
+                "2",
+                "--diversity-shapes",
+                "1",
+                "--diversity-k",
+                "2",
+            ]
+        )
+        == 0
+    )
     report = json.loads(out.read_text())
-    assert 0 < report["autoencoding"]["ssim"] <= 1 and report["autoencoding"]["shapes"] == len(prepared_tables.split("test"))
+    assert 0 < report["autoencoding"]["ssim"] <= 1 and report["autoencoding"]["shapes"] == len(
+        prepared_tables.split("test")
+    )
     assert {"psnr", "alpha_accuracy", "perplexity_top"} <= set(report["texture"])
     assert set(report["priors"]) == {"top_seed", "top_others", "bottom_seed", "bottom_others"}
     assert report["diversity"]["textures_per_shape"] == 2 and report["novelty"]["nearest_training"]["count"] == 2
@@ -144,8 +257,9 @@ baseline = sorted(m for m in sys.modules if m == "optax" or m.startswith("optax.
 from tmnet_jax.inference import load_run
 run = load_run(sys.argv[1])
 shape = run.generate_one(0, seed=1)
+optax = set(m for m in sys.modules if m == "optax" or m.startswith("optax."))
 print(json.dumps({"train": sorted(m for m in sys.modules if m.startswith("tmnet_jax.train")),
-                  "optax_added": sorted(set(m for m in sys.modules if m == "optax" or m.startswith("optax.")) - set(baseline)),
+                  "optax_added": sorted(optax - set(baseline)),
                   "name": shape.name, "parts": sorted(shape.parts)}))
 """
 
@@ -155,7 +269,9 @@ def test_loading_a_run_for_inference_imports_no_training_code(full_run):
     module beyond what flax.nnx itself imports."""
     run, _ = full_run
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", INFERENCE_ONLY, str(run)], env=env, capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", INFERENCE_ONLY, str(run)], env=env, capture_output=True, text=True, check=True
+    )
     report = json.loads(out.stdout.strip().splitlines()[-1])
     assert report["train"] == [] and report["optax_added"] == []
     assert report["name"] == "shape_1_0000" and "surface" in report["parts"]
@@ -172,8 +288,12 @@ def test_inference_api_matches_the_cli_results(full_run, tmp_path):
     assert [s.name for s in shapes] == ["shape_4_0000", "shape_4_0001"]
     write_textured(tmp_path / "api" / shapes[1].name, shapes[1], views=2, size=64)
     for name in ("shape.obj", "structure.json"):
-        assert (tmp_path / "api" / "shape_4_0001" / name).read_bytes() == (tmp_path / "cli" / "shape_4_0001" / name).read_bytes()
+        assert (tmp_path / "api" / "shape_4_0001" / name).read_bytes() == (
+            tmp_path / "cli" / "shape_4_0001" / name
+        ).read_bytes()
     for atlas in (tmp_path / "cli" / "shape_4_0001").glob("shape_*.png"):
-        np.testing.assert_array_equal(read_png_rgba(atlas), read_png_rgba(tmp_path / "api" / "shape_4_0001" / atlas.name))
+        np.testing.assert_array_equal(
+            read_png_rgba(atlas), read_png_rgba(tmp_path / "api" / "shape_4_0001" / atlas.name)
+        )
     geometry = loaded.generate_geometry(2, seed=4)
     np.testing.assert_array_equal(geometry[1].shape.vertices, shapes[1].geometry.shape.vertices)

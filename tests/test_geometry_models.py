@@ -25,7 +25,11 @@ from tmnet_jax.models.part_vae import MeshConv, PartVAE, PartVAEConfig, gaussian
 from tmnet_jax.models.sp_vae import SPVAE, SPVAEConfig, shape_statistics, sp_vae_losses
 
 # the micro config's PartVAEs and SP-VAE, 6 steps each, checkpointed every 3
-GEOMETRY = [f"{stage}.{k}={v}" for stage in ("part_vae_train", "sp_vae_train") for k, v in (("steps", 6), ("checkpoint_every", 3))]
+GEOMETRY = [
+    f"{stage}.{k}={v}"
+    for stage in ("part_vae_train", "sp_vae_train")
+    for k, v in (("steps", 6), ("checkpoint_every", 3))
+]
 GEOMETRY += ["part_vae_optimizer.learning_rate=1e-3", "sp_vae_optimizer.learning_rate=1e-3"]
 
 
@@ -55,7 +59,9 @@ def test_mesh_convolutions_match_their_dense_formulas(kind):
     x = np.random.default_rng(0).normal(size=(2, len(a), 9)).astype(np.float32)
     degree = a.sum(1)
     if kind == "sdm":
-        expected = x @ np.asarray(conv.w_self[...]) + (a / degree[:, None]) @ x @ np.asarray(conv.w_nb[...]) + np.arange(5.0)
+        expected = (
+            x @ np.asarray(conv.w_self[...]) + (a / degree[:, None]) @ x @ np.asarray(conv.w_nb[...]) + np.arange(5.0)
+        )
     else:
         d = degree + 1.0
         norm = (a + np.eye(len(a))) / np.sqrt(d[:, None] * d[None, :])
@@ -106,29 +112,61 @@ def test_sp_vae_statistics_standardisation_and_losses():
     perfect = x.copy()
     binary = np.flatnonzero(model.binary) + 6
     perfect[..., binary] = np.where(x[..., binary] > 0.5, 30.0, -30.0)
-    losses = sp_vae_losses(model, jnp.asarray(perfect), jnp.asarray(latents), jnp.asarray(structure),
-                           jnp.zeros((5, 4)), jnp.zeros((5, 4)), jnp.int32(0))
+    losses = sp_vae_losses(
+        model,
+        jnp.asarray(perfect),
+        jnp.asarray(latents),
+        jnp.asarray(structure),
+        jnp.zeros((5, 4)),
+        jnp.zeros((5, 4)),
+        jnp.int32(0),
+    )
     assert float(losses["continuous"]) < 1e-8 and float(losses["latent"]) < 1e-8 and float(losses["binary_ce"]) < 1e-8
     assert float(losses["exists_accuracy"]) == 1.0
     wrong = perfect.copy()
     wrong[..., 6] *= -1  # every existence flipped
-    assert float(sp_vae_losses(model, jnp.asarray(wrong), jnp.asarray(latents), jnp.asarray(structure),
-                               jnp.zeros((5, 4)), jnp.zeros((5, 4)), jnp.int32(0))["exists_accuracy"]) == 0.0
+    assert (
+        float(
+            sp_vae_losses(
+                model,
+                jnp.asarray(wrong),
+                jnp.asarray(latents),
+                jnp.asarray(structure),
+                jnp.zeros((5, 4)),
+                jnp.zeros((5, 4)),
+                jnp.int32(0),
+            )["exists_accuracy"]
+        )
+        == 0.0
+    )
 
 
 def test_part_groups_share_left_right_and_numbered_copies():
-    assert part_groups("chair") == {"back": ("back",), "seat": ("seat",),
-                                    "leg_ver": ("leg_ver_1", "leg_ver_2", "leg_ver_3", "leg_ver_4"),
-                                    "hand": ("hand_1", "hand_2")}
+    assert part_groups("chair") == {
+        "back": ("back",),
+        "seat": ("seat",),
+        "leg_ver": ("leg_ver_1", "leg_ver_2", "leg_ver_3", "leg_ver_4"),
+        "hand": ("hand_1", "hand_2"),
+    }
     assert len(part_groups("chair", share=False)) == 8
-    assert part_groups("table")["leg"] == tuple(f"left_leg{i}" for i in range(1, 5)) + tuple(f"right_leg{i}" for i in range(1, 5))
+    assert part_groups("table")["leg"] == tuple(f"left_leg{i}" for i in range(1, 5)) + tuple(
+        f"right_leg{i}" for i in range(1, 5)
+    )
 
 
 @pytest.fixture(scope="module")
 def geometry_run(prepared_tables, micro_config_file, tmp_path_factory):
     run = tmp_path_factory.mktemp("geometry_run") / "run"
-    common = ["--config", str(micro_config_file), *set_flags(*GEOMETRY), "--data", str(prepared_tables.root),
-              "--workdir", str(run), "--quiet"]
+    common = [
+        "--config",
+        str(micro_config_file),
+        *set_flags(*GEOMETRY),
+        "--data",
+        str(prepared_tables.root),
+        "--workdir",
+        str(run),
+        "--quiet",
+    ]
     assert main(["train", "part-vae", *common]) == 0
     assert main(["train", "sp-vae", *common]) == 0
     return run, common
@@ -168,8 +206,25 @@ def test_unknown_group_and_missing_latents_are_clear_errors(prepared_tables, geo
 
 def _generate(run: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run([sys.executable, "-m", "tmnet_jax.cli", "generate", "--geometry-only", "--workdir", str(run),
-                           "--out", str(out), "--quiet", *extra], env=env, capture_output=True, text=True, check=True)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tmnet_jax.cli",
+            "generate",
+            "--geometry-only",
+            "--workdir",
+            str(run),
+            "--out",
+            str(out),
+            "--quiet",
+            *extra,
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
 
 
 def test_generate_geometry_in_fresh_processes_is_reproducible(prepared_tables, geometry_run, tmp_path):
@@ -190,5 +245,7 @@ def test_generate_geometry_in_fresh_processes_is_reproducible(prepared_tables, g
         assert (tmp_path / "a" / name / "parts" / "surface.obj").exists()
     assert (tmp_path / "a" / "contact_sheet.png").stat().st_size > 0
     other = _generate(run, tmp_path / "c", "--num", "1", "--seed", "8")
-    assert (tmp_path / "c" / "shape_8_0000" / "shape.obj").read_text() != (tmp_path / "a" / "shape_7_0000" / "shape.obj").read_text()
+    assert (tmp_path / "c" / "shape_8_0000" / "shape.obj").read_text() != (
+        tmp_path / "a" / "shape_7_0000" / "shape.obj"
+    ).read_text()
     assert "1 shapes in" in other.stdout

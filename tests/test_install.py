@@ -16,27 +16,49 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 # the tiny config (the demo's default) at micro size, so that the whole demo takes a minute or two
-MICRO = ["texture_vae.hidden=8,16", "texture_vae.res_channels=8", "texture_vae.res_blocks=1", "texture_vae.n_codes=16",
-         "texture_vae.code_dim=8", "part_vae.channels=9", "part_vae.latent=8", "sp_vae.hidden=32", "sp_vae.latent=4",
-         *[f"{prior}.{k}={v}" for prior in ("prior_top", "prior_bottom")
-           for k, v in (("channel", 8), ("res_channel", 8), ("n_block", 1), ("n_res_block", 1), ("kernel_size", 3))],
-         "prior_top.n_head=2", "prior_top.cond_hidden=16,8", "prior_bottom.n_cond_res_block=1",
-         "prior_bottom.cond_res_channel=8",
-         *[f"{stage}.{k}={v}" for stage in ("part_vae_train", "sp_vae_train", "texture_train", "prior_top_train",
-                                            "prior_bottom_train") for k, v in (("steps", 4), ("batch_size", 4))]]
+MICRO = [
+    "texture_vae.hidden=8,16",
+    "texture_vae.res_channels=8",
+    "texture_vae.res_blocks=1",
+    "texture_vae.n_codes=16",
+    "texture_vae.code_dim=8",
+    "part_vae.channels=9",
+    "part_vae.latent=8",
+    "sp_vae.hidden=32",
+    "sp_vae.latent=4",
+    *[
+        f"{prior}.{k}={v}"
+        for prior in ("prior_top", "prior_bottom")
+        for k, v in (("channel", 8), ("res_channel", 8), ("n_block", 1), ("n_res_block", 1), ("kernel_size", 3))
+    ],
+    "prior_top.n_head=2",
+    "prior_top.cond_hidden=16,8",
+    "prior_bottom.n_cond_res_block=1",
+    "prior_bottom.cond_res_channel=8",
+    *[
+        f"{stage}.{k}={v}"
+        for stage in ("part_vae_train", "sp_vae_train", "texture_train", "prior_top_train", "prior_bottom_train")
+        for k, v in (("steps", 4), ("batch_size", 4))
+    ],
+]
 
 
 def _wheel(tmp: Path) -> Path:
     """The package built as a wheel from a copy of the tracked files (the checkout is not touched)."""
     source = tmp / "source"
-    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True,
-                           check=True).stdout.split()
+    files = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
     for name in files:
         if (ROOT / name).is_file():
             (source / name).parent.mkdir(parents=True, exist_ok=True)
             (source / name).write_bytes((ROOT / name).read_bytes())
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(tmp / "dist"), str(source)],
-                   check=True, capture_output=True, text=True)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(tmp / "dist"), str(source)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     (wheel,) = (tmp / "dist").glob("tmnet_jax-*.whl")
     return wheel
 
@@ -50,25 +72,71 @@ def test_non_editable_install_runs_the_demo_outside_the_checkout(tmp_path):
     subprocess.run([str(python), "-m", "pip", "install", "--quiet", "--no-deps", "--no-index", str(wheel)], check=True)
     # the dependencies come from this test's environment, as a plain path: its .pth files (the editable
     # install of the checkout among them) are not processed, so only the wheel's tmnet_jax can be imported
-    site = Path(subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                               capture_output=True, text=True, check=True).stdout.strip())
+    site = Path(
+        subprocess.run(
+            [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    )
     (site / "dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     work = tmp_path / "elsewhere"
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")} | {"JAX_PLATFORMS": "cpu"}
-    where = subprocess.run([str(python), "-c", "import tmnet_jax; print(tmnet_jax.__file__)"], cwd=work, env=env,
-                           capture_output=True, text=True, check=True).stdout.strip()
+    where = subprocess.run(
+        [str(python), "-c", "import tmnet_jax; print(tmnet_jax.__file__)"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     assert Path(where).is_relative_to(site) and not Path(where).is_relative_to(ROOT)
     flags = [a for kv in MICRO for a in ("--set", kv)]
-    demo = subprocess.run([str(env_dir / "bin" / "tmnet"), "demo", "--out", "demo", "--shapes", "10", "--generate", "2",
-                           "--views", "2", "--size", "48", "--quiet", *flags], cwd=work, env=env, capture_output=True,
-                          text=True, timeout=1500)
+    demo = subprocess.run(
+        [
+            str(env_dir / "bin" / "tmnet"),
+            "demo",
+            "--out",
+            "demo",
+            "--shapes",
+            "10",
+            "--generate",
+            "2",
+            "--views",
+            "2",
+            "--size",
+            "48",
+            "--quiet",
+            *flags,
+        ],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=1500,
+    )
     assert demo.returncode == 0, demo.stderr[-3000:]
     summary = json.loads((work / "demo" / "summary.json").read_text())
     assert summary["config"] == "tiny" and (work / "demo" / "index.html").exists()
     assert json.loads((work / "demo" / "run" / "texture_vae" / "config.json").read_text())["name"] == "tiny"
-    info = subprocess.run([str(env_dir / "bin" / "tmnet"), "train", "texture-vae", "--config", "chair", "--data",
-                           str(work / "demo" / "dataset"), "--workdir", str(work / "other")], cwd=work, env=env,
-                          capture_output=True, text=True)
+    info = subprocess.run(
+        [
+            str(env_dir / "bin" / "tmnet"),
+            "train",
+            "texture-vae",
+            "--config",
+            "chair",
+            "--data",
+            str(work / "demo" / "dataset"),
+            "--workdir",
+            str(work / "other"),
+        ],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     # the packaged chair config is found (and refused for this 64-px data set with one line)
     assert info.returncode == 2 and "patches are 64 px but the config says l = 256" in info.stderr

@@ -9,8 +9,21 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "tmnet_jax"
 
 # geometry -> data -> models -> runs (and the packaged configs) -> train | sampling -> inference | pipeline -> cli
-LAYERS = {"errors": 0, "fileio": 0, "progress": 0, "geometry": 1, "data": 2, "models": 3, "runs": 4, "configs": 4,
-          "train": 5, "sampling": 5, "inference": 6, "pipeline": 6, "cli": 7}
+LAYERS = {
+    "errors": 0,
+    "fileio": 0,
+    "progress": 0,
+    "geometry": 1,
+    "data": 2,
+    "models": 3,
+    "runs": 4,
+    "configs": 4,
+    "train": 5,
+    "sampling": 5,
+    "inference": 6,
+    "pipeline": 6,
+    "cli": 7,
+}
 # the only modules outside train/ that may import it: the stage table and the training commands
 TRAIN_USERS = {"pipeline/stages.py", "cli/train.py"}
 
@@ -49,7 +62,11 @@ def test_lower_layers_never_import_higher_ones():
 
 
 def test_every_module_is_in_a_layer():
-    tops = {p.relative_to(PACKAGE).parts[0].removesuffix(".py") for p in PACKAGE.glob("*") if p.suffix == ".py" or p.is_dir()}
+    tops = {
+        p.relative_to(PACKAGE).parts[0].removesuffix(".py")
+        for p in PACKAGE.glob("*")
+        if p.suffix == ".py" or p.is_dir()
+    }
     assert tops - {"__init__", "__pycache__"} <= set(LAYERS)
 
 

@@ -3,10 +3,18 @@
 import jax
 import numpy as np
 import pytest
-from jax.sharding import NamedSharding, PartitionSpec as P
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from tmnet_jax.data.dataset import DatasetError
-from tmnet_jax.data.loaders import Loader, LoaderConfig, PartFeatureSource, StructureSource, TexturePatchSource, to_global
+from tmnet_jax.data.loaders import (
+    Loader,
+    LoaderConfig,
+    PartFeatureSource,
+    StructureSource,
+    TexturePatchSource,
+    to_global,
+)
 
 
 def _key(features):
@@ -95,7 +103,9 @@ def test_batches_are_sharded_over_the_mesh(prepared_tables):
     assert jax.device_count() == 4
     mesh = jax.make_mesh((4,), ("data",))
     sharding = NamedSharding(mesh, P("data"))
-    loader = Loader(PartFeatureSource(prepared_tables), LoaderConfig(batch_size=8, seed=0))  # one process: local = global
+    loader = Loader(
+        PartFeatureSource(prepared_tables), LoaderConfig(batch_size=8, seed=0)
+    )  # one process: local = global
     batch = to_global(next(loader), sharding)
     features = batch["features"]
     assert features.shape == (8, 2168, 9) and features.sharding == sharding
@@ -121,8 +131,12 @@ def test_index_map_source(tmp_path):
 
     rng = np.random.default_rng(0)
     for k in range(3):
-        np.savez(tmp_path / f"shape_{k}.npz", parts=np.array([0, 1, 5]), top=rng.integers(0, 256, (3, 96, 16)),
-                 bottom=rng.integers(0, 256, (3, 192, 32)))
+        np.savez(
+            tmp_path / f"shape_{k}.npz",
+            parts=np.array([0, 1, 5]),
+            top=rng.integers(0, 256, (3, 96, 16)),
+            bottom=rng.integers(0, 256, (3, 192, 32)),
+        )
     all_parts = IndexMapSource(tmp_path)
     assert len(all_parts) == 9
     ex = all_parts[4]

@@ -9,7 +9,9 @@ from scipy.ndimage import gaussian_filter
 from tmnet_jax.data import materials as M
 
 KINDS = tuple(M.MATERIALS)
-CHAIR_ROLES = {"back": "back", "seat": "seat", "hand_1": "arm", "hand_2": "arm"} | {f"leg_ver_{i}": "leg" for i in range(1, 5)}
+CHAIR_ROLES = {"back": "back", "seat": "seat", "hand_1": "arm", "hand_2": "arm"} | {
+    f"leg_ver_{i}": "leg" for i in range(1, 5)
+}
 TABLE_ROLES = {"surface": "surface"} | {f"{side}_leg{i}": "table_leg" for side in ("left", "right") for i in (1, 2)}
 
 
@@ -41,6 +43,7 @@ SEAM_LIMIT = 2.5
 
 
 # ----------------------------------------------------------------------------- every kind
+
 
 def test_materials_are_the_six_kinds():
     assert set(KINDS) == {"wood_grain", "fabric_weave", "painted_metal", "stripes", "checks", "noise"}
@@ -89,6 +92,7 @@ def test_seam_check_catches_non_periodic_textures():
 
 # ----------------------------------------------------------------------------- structure per kind
 
+
 @pytest.mark.parametrize("seed", range(4))
 def test_wood_grain_runs_along_the_rows(seed):
     lum = luminance(texture("wood_grain", seed, "wooden"))
@@ -115,7 +119,7 @@ def spectral_peak(lum, axis, lowest, highest):
     frequencies 2..8 away from it (a sharp periodicity scores far above a smooth spectrum)."""
     power = (np.abs(np.fft.rfft(lum - lum.mean(), axis=axis)) ** 2).mean(axis=1 - axis)
     f = lowest + int(np.argmax(power[lowest:highest]))
-    near = np.r_[power[max(1, f - 8):max(1, f - 1)], power[f + 2:f + 9]]
+    near = np.r_[power[max(1, f - 8) : max(1, f - 1)], power[f + 2 : f + 9]]
     return lum.shape[axis] / f, power[f] / np.median(near)
 
 
@@ -202,6 +206,7 @@ def test_painted_metal_is_the_palette_metal(style):
 
 # ----------------------------------------------------------------------------- dispatch and palettes
 
+
 def test_make_texture_dispatches_and_rejects_unknown_kinds():
     pal = palette()
     for kind, fn in M.MATERIALS.items():
@@ -233,6 +238,7 @@ def test_palettes_fit_their_style():
 
 # ----------------------------------------------------------------------------- material choice and styles
 
+
 def draws(role, style, n=500, seed=0):
     rng = np.random.default_rng(seed)
     return Counter(M.choose_material(role, style, rng) for _ in range(n))
@@ -240,7 +246,7 @@ def draws(role, style, n=500, seed=0):
 
 def test_material_table_rows_are_distributions():
     assert set(M.MATERIAL_TABLE) == set(M.STYLES)
-    for style, rows in M.MATERIAL_TABLE.items():
+    for rows in M.MATERIAL_TABLE.values():
         assert set(rows) == set(M.ROLES)
         for kinds in rows.values():
             assert all(kind in M.MATERIALS for kind, _ in kinds)
@@ -281,6 +287,7 @@ def test_random_style_per_category():
 
 
 # ----------------------------------------------------------------------------- whole shapes
+
 
 def test_shape_textures_share_per_role():
     tex = M.shape_textures(CHAIR_ROLES, "chair", 7, size=64)

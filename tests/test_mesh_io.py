@@ -63,7 +63,9 @@ def test_missing_file_and_folder(tmp_path):
 
 @pytest.mark.parametrize("suffix", [".obj", ".ply", ".glb", ".stl"])
 def test_save_and_load_round_trip(tmp_path, suffix):
-    mesh = validate_mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]), np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
+    mesh = validate_mesh(
+        np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]), np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    )
     path = tmp_path / f"tet{suffix}"
     save_mesh(path, mesh.vertices, mesh.faces)
     back = load_mesh(path)

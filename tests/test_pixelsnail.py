@@ -19,7 +19,9 @@ TINY = {
     "vector": {},
     "none": dict(cond_kind="none"),
     # A bottom-like model: conditioned on a 4 x 2 top map, no attention.
-    "top_map": dict(cond_kind="top_map", attention=False, top_height=4, top_width=2, cond_res_channel=8, n_cond_res_block=1),
+    "top_map": dict(
+        cond_kind="top_map", attention=False, top_height=4, top_width=2, cond_res_channel=8, n_cond_res_block=1
+    ),
 }
 
 
@@ -77,7 +79,9 @@ def _check_teacher_forcing(model, batch=2):
     full = np.asarray(forward(model, codes, cond))
     cached = np.asarray(teacher_forced_logits(model, codes, cond))
     err = np.abs(full - cached).max()
-    print(f"{c.height}x{c.width} {c.cond_kind}: max |cached - full| = {err:.2e} (logits up to {np.abs(full).max():.2f})")
+    print(
+        f"{c.height}x{c.width} {c.cond_kind}: max |cached - full| = {err:.2e} (logits up to {np.abs(full).max():.2f})"
+    )
     assert err < LOGIT_ATOL
 
 
@@ -88,7 +92,9 @@ def test_cached_logits_equal_full_forward_tiny(tiny, kind):
 
 def test_cached_logits_equal_full_forward_deeper_tiny_with_torch_quirk():
     # Two blocks of two residual blocks, an output residual block, PyTorch's in-place ELU.
-    model = from_preset("tiny", seed=1, n_block=2, n_res_block=2, n_out_res_block=1, torch_inplace_elu=True, dropout=0.0)
+    model = from_preset(
+        "tiny", seed=1, n_block=2, n_res_block=2, n_out_res_block=1, torch_inplace_elu=True, dropout=0.0
+    )
     _check_teacher_forcing(model)
 
 
@@ -97,8 +103,9 @@ def test_cached_logits_equal_full_forward_realistic_grids():
     # bottom grid (conditioned on a 96 x 16 top map), narrow so that the test is fast.
     top = from_preset("tmnet-top", channel=32, res_channel=32, n_block=1, n_res_block=1, n_head=2)
     _check_teacher_forcing(top, batch=1)
-    bottom = from_preset("tmnet-bottom", channel=16, res_channel=16, n_block=1, n_res_block=1,
-                         cond_res_channel=16, n_cond_res_block=1)
+    bottom = from_preset(
+        "tmnet-bottom", channel=16, res_channel=16, n_block=1, n_res_block=1, cond_res_channel=16, n_cond_res_block=1
+    )
     _check_teacher_forcing(bottom, batch=1)
 
 
@@ -107,8 +114,9 @@ def test_row_precompute_path_kernel5_several_blocks():
     # on an 8 x 8 grid with narrow layers: the per-row rows-above matmuls, the skipped rows
     # above the map (rows 0..3), several residual blocks per PixelBlock, and the rows shifted
     # into the rows-above buffers at every row end; teacher forcing and naive == cached.
-    model = from_preset("rosinality-top", height=8, width=8, n_codes=16, channel=16, res_channel=8,
-                        n_block=2, n_res_block=2, n_head=2)
+    model = from_preset(
+        "rosinality-top", height=8, width=8, n_codes=16, channel=16, res_channel=8, n_block=2, n_res_block=2, n_head=2
+    )
     _check_teacher_forcing(model, batch=2)
     key = jax.random.key(11)
     naive = sample(model, None, key, method="naive", temperature=0.5, batch=2)
@@ -135,13 +143,17 @@ def test_naive_and_cached_samples_are_identical(tiny, kind):
 def test_presets_build_and_parameter_counts():
     counts = {}
     for name in PRESETS:
-        model = from_preset(name) if name == "tiny" else nnx.eval_shape(lambda: from_preset(name))
+        model = from_preset(name) if name == "tiny" else nnx.eval_shape(lambda name=name: from_preset(name))
         c = model.config
         counts[name] = param_count(model)
         codes = jax.ShapeDtypeStruct((1, c.height, c.width), jnp.int32)
-        cond = {"none": None, "vector": jax.ShapeDtypeStruct((1, c.cond_dim), jnp.float32),
-                "top_map": jax.ShapeDtypeStruct((1, c.top_height, c.top_width), jnp.int32)}[c.cond_kind]
-        out = jax.eval_shape(lambda s, x, y: nnx.merge(nnx.graphdef(model), s)(x, y), nnx.state(model), codes, cond)
+        cond = {
+            "none": None,
+            "vector": jax.ShapeDtypeStruct((1, c.cond_dim), jnp.float32),
+            "top_map": jax.ShapeDtypeStruct((1, c.top_height, c.top_width), jnp.int32),
+        }[c.cond_kind]
+        graphdef = nnx.graphdef(model)
+        out = jax.eval_shape(lambda s, x, y, g=graphdef: nnx.merge(g, s)(x, y), nnx.state(model), codes, cond)
         assert out.shape == (1, c.height, c.width, c.n_codes)
     print("parameter counts:", {k: f"{v / 1e6:.2f} M" for k, v in counts.items()})
     assert 80e6 < counts["rosinality-top"] < 90e6  # docs/models.md#pixelsnail-priors: about 85 M

@@ -38,7 +38,11 @@ def test_prepare_writes_a_complete_dataset(raw_tables, tmp_path):
     feats = []
     for name in ds.shapes:
         g = ds.geometry(name)
-        assert g["vertices"].shape == (9, 2168, 3) and g["features"].shape == (9, 2168, 9) and g["structure"].shape == (9, 27)
+        assert (
+            g["vertices"].shape == (9, 2168, 3)
+            and g["features"].shape == (9, 2168, 9)
+            and g["structure"].shape == (9, 27)
+        )
         assert g["exists"][0] == 1 and list(g["part_names"])[:2] == ["surface", "left_leg1"]
         for i in np.flatnonzero(g["exists"]):
             part = ds.parts[i]
@@ -49,7 +53,10 @@ def test_prepare_writes_a_complete_dataset(raw_tables, tmp_path):
             feats.append(g["features"][g["exists"] == 1])
     # the normalisation ranges are those of the training split
     assert ds.normalizer == FeatureNormalizer.fit([f.reshape(-1, 9).astype(np.float64) for f in feats]) or np.allclose(
-        list(ds.normalizer.to_dict().values()), list(FeatureNormalizer.fit([f.reshape(-1, 9) for f in feats]).to_dict().values()), atol=1e-5)
+        list(ds.normalizer.to_dict().values()),
+        list(FeatureNormalizer.fit([f.reshape(-1, 9) for f in feats]).to_dict().values()),
+        atol=1e-5,
+    )
     info = ds.info()
     assert info["shapes"] == 4 and info["part_counts"]["surface"] == 4
     # a second run does nothing
@@ -109,8 +116,23 @@ def test_resume_after_kill_9(tmp_path):
     raw = tmp_path / "raw"
     synthesize("table", 5, 8, raw)
     out = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "tmnet_jax.cli", "data", "prepare", str(raw), "--category", "table", "--out", str(out),
-           "--l", "32", "--iterations", "10", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "tmnet_jax.cli",
+        "data",
+        "prepare",
+        str(raw),
+        "--category",
+        "table",
+        "--out",
+        str(out),
+        "--l",
+        "32",
+        "--iterations",
+        "10",
+        "--quiet",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and not any((out / "shapes").glob("table_*/geometry.npz")):
@@ -128,4 +150,6 @@ def test_resume_after_kill_9(tmp_path):
     ds = Dataset.open(out)
     assert len(ds.shapes) == 5
     assert f"{len(done_before)} already done" in finished.stdout
-    assert not [p for p in (out / "shapes").iterdir() if not (p / "geometry.npz").exists() and not p.name.startswith(".")]
+    assert not [
+        p for p in (out / "shapes").iterdir() if not (p / "geometry.npz").exists() and not p.name.startswith(".")
+    ]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from micro_config import micro
 
 from tmnet_jax.data.conditions import geometry_descriptor, prior_condition
@@ -16,18 +15,27 @@ from tmnet_jax.runs.restore import load_prior, load_texture_vae
 from tmnet_jax.runs.sources import PriorSource, prior_sources
 from tmnet_jax.sampling import sample
 from tmnet_jax.train.encode import encode_dataset
-from tmnet_jax.train.metrics import read_metrics
 from tmnet_jax.train.mesh import data_mesh
+from tmnet_jax.train.metrics import read_metrics
 from tmnet_jax.train.pixelsnail import train_prior
 from tmnet_jax.train.texture_vae import train_texture_vae
 
 
 def micro_run(steps: int = 4) -> RunConfig:
     """The micro config: 2 TextureVAE steps, `steps` steps per prior logged every step, descriptor conditions."""
-    priors = [f"{stage}.{k}={v}" for stage in ("prior_top_train", "prior_bottom_train")
-              for k, v in (("steps", steps), ("log_every", 1), ("checkpoint_every", 2))]
-    return micro("texture_train.steps=2", "texture_train.checkpoint_every=2", "texture_train.log_every=10", *priors,
-                 "prior_optimizer.learning_rate=1e-3", "prior_geometry=descriptor")
+    priors = [
+        f"{stage}.{k}={v}"
+        for stage in ("prior_top_train", "prior_bottom_train")
+        for k, v in (("steps", steps), ("log_every", 1), ("checkpoint_every", 2))
+    ]
+    return micro(
+        "texture_train.steps=2",
+        "texture_train.checkpoint_every=2",
+        "texture_train.log_every=10",
+        *priors,
+        "prior_optimizer.learning_rate=1e-3",
+        "prior_geometry=descriptor",
+    )
 
 
 @pytest.fixture(scope="module")
@@ -58,10 +66,17 @@ def test_condition_order_is_geometry_then_seed_texture_as_at_sampling(prepared_t
     expected = prior_condition(geometry, seed_texture)
     np.testing.assert_allclose(example["cond"], expected, rtol=1e-5, atol=1e-5)
     assert example["cond"][: geometry.size].tolist() == pytest.approx(geometry.tolist(), abs=1e-6)  # geometry first
-    seed_example = PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "top", "seed")[0]
+    seed_example = PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "top", "seed")[
+        0
+    ]
     assert seed_example["cond"].shape == geometry.shape  # the seed part: geometry only
-    bottom = PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "bottom", "others")[0]
-    assert bottom["cond"].dtype == np.int32 and bottom["cond"].shape == (bottom["codes"].shape[0] // 2, bottom["codes"].shape[1] // 2)
+    bottom = PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "bottom", "others")[
+        0
+    ]
+    assert bottom["cond"].dtype == np.int32 and bottom["cond"].shape == (
+        bottom["codes"].shape[0] // 2,
+        bottom["codes"].shape[1] // 2,
+    )
 
 
 @pytest.mark.parametrize("level", ["top", "bottom"])
@@ -87,21 +102,37 @@ def test_part_latent_condition_is_latent_then_one_hot_then_seed_texture(prepared
     from tmnet_jax.fileio import atomic_write_npz
 
     n = len(prepared_tables.parts)
-    latents = {name: np.random.default_rng(k).normal(size=(n, 5)).astype(np.float32)
-               for k, name in enumerate(prepared_tables.shapes)}
+    latents = {
+        name: np.random.default_rng(k).normal(size=(n, 5)).astype(np.float32)
+        for k, name in enumerate(prepared_tables.shapes)
+    }
     atomic_write_npz(tmp_path / "latents.npz", **latents)
-    source = PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "top", "others",
-                         "part_latent", tmp_path / "latents.npz")
+    source = PriorSource(
+        encoded_run / "encoded",
+        prepared_tables,
+        prepared_tables.split("train"),
+        "top",
+        "others",
+        "part_latent",
+        tmp_path / "latents.npz",
+    )
     name, k = source.items[0]
     data = np.load(encoded_run / "encoded" / f"{name}.npz")
     part = int(data["parts"][k])
     cond = source[0]["cond"]
     np.testing.assert_array_equal(cond[:5], latents[name][part])
-    np.testing.assert_array_equal(cond[5:5 + n], np.eye(n)[part])
-    np.testing.assert_array_equal(cond[5 + n:], data["texture_features"][list(data["parts"]).index(0)])
+    np.testing.assert_array_equal(cond[5 : 5 + n], np.eye(n)[part])
+    np.testing.assert_array_equal(cond[5 + n :], data["texture_features"][list(data["parts"]).index(0)])
     with pytest.raises(TmnetError, match="train the PartVAEs first"):
-        PriorSource(encoded_run / "encoded", prepared_tables, prepared_tables.split("train"), "top", "seed",
-                    "part_latent", tmp_path / "missing.npz")
+        PriorSource(
+            encoded_run / "encoded",
+            prepared_tables,
+            prepared_tables.split("train"),
+            "top",
+            "seed",
+            "part_latent",
+            tmp_path / "missing.npz",
+        )
 
 
 def test_prior_without_encoded_maps_is_a_clear_error(prepared_tables, tmp_path):
@@ -117,7 +148,9 @@ def test_encode_with_local_vgg16_weights_writes_its_logits(prepared_tables, enco
     rng = np.random.default_rng(0)
     path = tmp_path / "vgg.npz"
     np.savez(path, **{k: rng.normal(0, 0.1, s).astype(np.float32) for k, s in V.torchvision_keys(narrow).items()})
-    index = encode_dataset(encoded_run, prepared_tables, tmp_path / "enc", vgg16=path, vgg16_config=narrow, progress=False)
+    index = encode_dataset(
+        encoded_run, prepared_tables, tmp_path / "enc", vgg16=path, vgg16_config=narrow, progress=False
+    )
     assert index["texture_features"] == "vgg16" and index["feature_dim"] == 60
     with np.load(tmp_path / "enc" / f"{prepared_tables.shapes[0]}.npz") as data:
         assert data["texture_features"].shape == (len(data["parts"]), 60)

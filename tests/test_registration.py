@@ -44,11 +44,23 @@ def test_normal_equations_match_explicit_least_squares():
     a, b = prob.system(rest, targets, normals, w1, w2, w4, wr, (cov_w, cov_s))
     rows, rhs = [], []
     for i in range(n):
-        r = np.zeros(6 * n); r[3 * i : 3 * i + 3] = np.sqrt(w1) * normals[i]; rows.append(r); rhs.append(np.sqrt(w1) * normals[i] @ targets[i])
+        r = np.zeros(6 * n)
+        r[3 * i : 3 * i + 3] = np.sqrt(w1) * normals[i]
+        rows.append(r)
+        rhs.append(np.sqrt(w1) * normals[i] @ targets[i])
         for c in range(3):
-            r = np.zeros(6 * n); r[3 * i + c] = np.sqrt(w2); rows.append(r); rhs.append(np.sqrt(w2) * targets[i, c])
-            r = np.zeros(6 * n); r[3 * n + 3 * i + c] = np.sqrt(wr); rows.append(r); rhs.append(0.0)
-            r = np.zeros(6 * n); r[3 * i + c] = np.sqrt(cov_w[i]); rows.append(r); rhs.append(cov_s[i, c] / np.sqrt(cov_w[i]))
+            r = np.zeros(6 * n)
+            r[3 * i + c] = np.sqrt(w2)
+            rows.append(r)
+            rhs.append(np.sqrt(w2) * targets[i, c])
+            r = np.zeros(6 * n)
+            r[3 * n + 3 * i + c] = np.sqrt(wr)
+            rows.append(r)
+            rhs.append(0.0)
+            r = np.zeros(6 * n)
+            r[3 * i + c] = np.sqrt(cov_w[i])
+            rows.append(r)
+            rhs.append(cov_s[i, c] / np.sqrt(cov_w[i]))
     for k, (i, j) in enumerate(zip(prob.src, prob.dst)):
         e = rest[k]
         for c in range(3):

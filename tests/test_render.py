@@ -213,7 +213,12 @@ def test_unit_cube_normalization():
 
 def test_render_views_contact_sheet_and_png(tmp_path):
     left = _quad(0.0, color=(0.9, 0.2, 0.2, 1.0))
-    right = TexturedMesh(left.vertices + [1.2, 0.3, -0.4], left.faces, (Material("b", np.array([0.2, 0.2, 0.9, 1.0])),), left.face_material)
+    right = TexturedMesh(
+        left.vertices + [1.2, 0.3, -0.4],
+        left.faces,
+        (Material("b", np.array([0.2, 0.2, 0.9, 1.0])),),
+        left.face_material,
+    )
     images = render_views([left, right], views=6, size=(40, 56))
     assert len(images) == 6
     assert all(im.shape == (40, 56, 3) and im.dtype == np.uint8 for im in images)
@@ -237,8 +242,15 @@ def test_render_views_contact_sheet_and_png(tmp_path):
 def test_vertex_and_material_colors():
     corners = np.array([[1.0, 0, 0, 1], [0, 1.0, 0, 1], [0, 0, 1.0, 1]])
     tri_v = np.array([[-0.5, -0.5, 0.0], [0.0, -0.5, 0.0], [-0.25, 0.4, 0.0]])
-    colored = TexturedMesh(tri_v, np.array([[0, 1, 2]]), (Material("vc"),), np.zeros(1, np.int64), vertex_colors=corners)
-    plain = TexturedMesh(tri_v + [0.6, 0, 0], np.array([[0, 1, 2]]), (Material("mc", np.array([0.2, 0.7, 0.3, 1.0])),), np.zeros(1, np.int64))
+    colored = TexturedMesh(
+        tri_v, np.array([[0, 1, 2]]), (Material("vc"),), np.zeros(1, np.int64), vertex_colors=corners
+    )
+    plain = TexturedMesh(
+        tri_v + [0.6, 0, 0],
+        np.array([[0, 1, 2]]),
+        (Material("mc", np.array([0.2, 0.7, 0.3, 1.0])),),
+        np.zeros(1, np.int64),
+    )
     img = render([colored, plain], FRONT, SIZE, normalization=IDENTITY).reshape(-1, 3).astype(int)
     factor = _front_factor()
     x, y = (a.ravel() for a in _pixel_world_xy(0.0))

@@ -6,9 +6,9 @@ import zipfile
 import numpy as np
 import pytest
 
+from tmnet_jax.data.builtin import round_table, slatted_armchair
 from tmnet_jax.data.sh3f_import import LabelError, Piece, import_sh3f, label_chair
 from tmnet_jax.data.shapes import load_textured_shape
-from tmnet_jax.data.builtin import slatted_armchair, round_table
 from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.export import export_obj
 from tmnet_jax.geometry.textured import TexturedMesh
@@ -27,16 +27,25 @@ def _library(tmp_path) -> str:
     chair = {k: type(m)(m.vertices * 100 + [30, 0, -20], m.faces, k) for k, m in chair.items()}
     _, table = round_table()
     stool = {"seat": P.cylinder(0.18, 0.04, center=(0, 0.6, 0)), "leg": P.cylinder(0.02, 0.58, center=(0, 0.29, 0))}
-    models = {"chair1": ("Dining chair", chair), "table1": ("Round table", table), "stool1": ("Bar stool", stool),
-              "lamp1": ("Lamp", {"shade": P.cylinder(0.2, 0.3)})}
+    models = {
+        "chair1": ("Dining chair", chair),
+        "table1": ("Round table", table),
+        "stool1": ("Bar stool", stool),
+        "lamp1": ("Lamp", {"shade": P.cylinder(0.2, 0.3)}),
+    }
     catalog = ["id=Test", "license=CC-BY 4.0", "height#1=85.0"]  # the chair's catalog height in cm
     path = tmp_path / "furniture.sh3f"
     with zipfile.ZipFile(path, "w") as z:
         for k, (folder, (name, parts)) in enumerate(models.items(), start=1):
             for filename, data in _model_files(parts, tmp_path, folder).items():
                 z.writestr(f"models/{folder}/{filename}", data)
-            catalog += [f"id#{k}=Test#{folder}", f"name#{k}={name}", f"category#{k}=Living room",
-                        f"model#{k}=/models/{folder}/{folder}.obj", f"creator#{k}=Maker {k}"]
+            catalog += [
+                f"id#{k}=Test#{folder}",
+                f"name#{k}={name}",
+                f"category#{k}=Living room",
+                f"model#{k}=/models/{folder}/{folder}.obj",
+                f"creator#{k}=Maker {k}",
+            ]
         z.writestr("PluginFurnitureCatalog.properties", "\n".join(catalog) + "\n")
     return path
 
@@ -49,7 +58,10 @@ def test_import_names_chair_parts(tmp_path):
     assert set(labels) == {"back", "seat", "leg_ver_1", "leg_ver_2", "leg_ver_3", "leg_ver_4", "hand_1", "hand_2"}
     parts = load_textured_shape(folder)
     seat_center = parts["seat"].vertices.mean(0)
-    assert parts["back"].vertices[:, 2].mean() < seat_center[2] and parts["back"].vertices[:, 1].min() > seat_center[1] - 10
+    assert (
+        parts["back"].vertices[:, 2].mean() < seat_center[2]
+        and parts["back"].vertices[:, 1].min() > seat_center[1] - 10
+    )
     fl = parts["leg_ver_1"].vertices.mean(0)
     assert fl[0] < seat_center[0] and fl[2] > seat_center[2]  # front-left
     assert parts["hand_1"].vertices[:, 0].mean() < seat_center[0] < parts["hand_2"].vertices[:, 0].mean()

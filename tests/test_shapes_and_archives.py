@@ -18,7 +18,11 @@ from tmnet_jax.geometry.textured import TexturedMesh
 
 def _table_pieces():
     top = TexturedMesh.plain(P.box((1.0, 0.05, 0.6), center=(0, 0.72, 0)), (0.7, 0.5, 0.3, 1))
-    legs = [TexturedMesh.plain(P.box((0.05, 0.7, 0.05), center=(x, 0.35, z)), (0.2, 0.2, 0.2, 1)) for x in (-0.45, 0.45) for z in (-0.25, 0.25)]
+    legs = [
+        TexturedMesh.plain(P.box((0.05, 0.7, 0.05), center=(x, 0.35, z)), (0.2, 0.2, 0.2, 1))
+        for x in (-0.45, 0.45)
+        for z in (-0.25, 0.25)
+    ]
     screw = TexturedMesh.plain(P.box((0.01, 0.01, 0.01), center=(0.46, 0.69, 0.26)))  # tiny, touches nothing big
     return top, legs, screw
 
@@ -29,13 +33,19 @@ def test_components_weld_uv_seams_and_merge_small_pieces():
 
     whole = concatenate([top, *legs, screw])
     # duplicate every vertex per face (as UV seams do): welding must still find 6 components
-    unwelded = TexturedMesh(whole.vertices[whole.faces.reshape(-1)], np.arange(3 * len(whole.faces)).reshape(-1, 3),
-                            whole.materials, whole.face_material)
+    unwelded = TexturedMesh(
+        whole.vertices[whole.faces.reshape(-1)],
+        np.arange(3 * len(whole.faces)).reshape(-1, 3),
+        whole.materials,
+        whole.face_material,
+    )
     assert len(np.unique(face_components(unwelded.vertices, unwelded.faces))) == 6
     parts = split_into_parts([("table", unwelded)])
     assert len(parts) == 5  # the screw joins its nearest piece
     assert list(parts)[0] == "part_00" and len(parts["part_00"].faces) >= len(top.faces)
-    groups = split_into_parts([("top", top), ("legs", legs[0]), ("legs", legs[1])], SplitConfig(mode="groups", min_area_fraction=0.0))
+    groups = split_into_parts(
+        [("top", top), ("legs", legs[0]), ("legs", legs[1])], SplitConfig(mode="groups", min_area_fraction=0.0)
+    )
     assert len(groups) == 2
     with pytest.raises(Exception, match="split mode"):
         split_into_parts([("x", top)], SplitConfig(mode="voxels"))
@@ -54,8 +64,10 @@ def test_shape_folders(tmp_path):
 
 
 def _write_library(path, model_folder="models/chair1", extra_entries=()):
-    obj = "mtllib c.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\nusemtl wood\n" \
-          "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n"
+    obj = (
+        "mtllib c.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\nusemtl wood\n"
+        "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n"
+    )
     catalog = (
         "# test catalog\nid=Test\nlicense=CC-BY 4.0\n"
         "id#1=Test#chair1\nname#1=Caf\\u00e9 chair\ncategory#1=Living room\n"
@@ -81,7 +93,9 @@ def test_read_and_extract_library(tmp_path):
     _write_library(lib)
     entries = read_catalog(lib)
     assert [(e.name, e.category, e.creator, e.license) for e in entries] == [
-        ("Café chair", "Living room", "Someone", "CC-BY 4.0"), ("Lamp", "Lights", "Other", "CC-BY 4.0")]
+        ("Café chair", "Living room", "Someone", "CC-BY 4.0"),
+        ("Lamp", "Lights", "Other", "CC-BY 4.0"),
+    ]
     assert entries[0].tags == "Seat, Wood"
     made = extract_models(lib, tmp_path / "out", lambda e: "chair" in e.name.lower())
     assert len(made) == 1
@@ -130,10 +144,27 @@ def test_render_and_eval_representation_cli(tmp_path):
     (shapes / "broken" / "b.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
     result = _tmnet("render", shapes / "table", "--views", "6", "--size", "64", "--out", tmp_path / "renders")
     assert result.returncode == 0, result.stderr
-    assert len(list((tmp_path / "renders").glob("view_*.png"))) == 6 and (tmp_path / "renders" / "contact_sheet.png").exists()
+    assert (
+        len(list((tmp_path / "renders").glob("view_*.png"))) == 6
+        and (tmp_path / "renders" / "contact_sheet.png").exists()
+    )
     out = tmp_path / "report.json"
-    result = _tmnet("eval", "representation", shapes, "--json", out, "--out", tmp_path / "boxes", "--size", "96",
-                    "--l", "64", "--iterations", "15", "--quiet")
+    result = _tmnet(
+        "eval",
+        "representation",
+        shapes,
+        "--json",
+        out,
+        "--out",
+        tmp_path / "boxes",
+        "--size",
+        "96",
+        "--l",
+        "64",
+        "--iterations",
+        "15",
+        "--quiet",
+    )
     assert result.returncode == 0, result.stderr
     assert "skipped" in result.stderr and "broken" in result.stderr and "Traceback" not in result.stderr
     report = json.loads(out.read_text())
@@ -143,4 +174,6 @@ def test_render_and_eval_representation_cli(tmp_path):
     assert shape["ssim"] > 0.9 and shape["chamfer"] < 0.01 and 0.0 <= shape["seam"] < 0.05
     assert report["mean_ssim"] == pytest.approx(shape["ssim"])
     assert report["failed"][0]["name"] == "broken"
-    assert (tmp_path / "boxes" / "table" / "boxes.glb").exists() and (tmp_path / "boxes" / "table" / "boxes.png").exists()
+    assert (tmp_path / "boxes" / "table" / "boxes.glb").exists() and (
+        tmp_path / "boxes" / "table" / "boxes.png"
+    ).exists()

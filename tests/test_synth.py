@@ -19,7 +19,13 @@ def test_deterministic_per_seed_and_varied():
         np.testing.assert_array_equal(a.parts[name].materials[0].image, b.parts[name].materials[0].image)
     others = [make_shape("chair", 3, k) for k in range(8)]
     assert len({round(s.params["seat_width"], 6) for s in others}) == 8
-    assert len({s.params["back_kind"] for s in others} | {s.params["back_kind"] for s in (make_shape("chair", 4, k) for k in range(8))}) == 3
+    assert (
+        len(
+            {s.params["back_kind"] for s in others}
+            | {s.params["back_kind"] for s in (make_shape("chair", 4, k) for k in range(8))}
+        )
+        == 3
+    )
 
 
 @pytest.mark.parametrize("category", ["chair", "table"])

@@ -14,8 +14,8 @@ from tmnet_jax.models.texture_vae import (
     TextureVAEConfig,
     apply_codebook_updates,
     ema_update,
-    perplexity,
     hole_loss,
+    perplexity,
     pick_candidates,
     reseed_dead_codes,
     seam_loss,
@@ -132,12 +132,15 @@ def test_dead_codes_are_reseeded_from_encoder_outputs():
 
 def test_candidates_drawn_on_sharded_batch_match_one_device():
     """Re-seeding picks the same encoder outputs whether the batch sits on one device or four."""
-    from jax.sharding import NamedSharding, PartitionSpec as P
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
 
     z = jax.random.normal(jax.random.key(1), (64, 3))
     key = jax.random.key(2)
     mesh = jax.make_mesh((4,), ("data",), devices=jax.devices()[:4])
-    sharded = jax.jit(jax.shard_map(lambda zz: pick_candidates(zz, key, 10, "data"), mesh=mesh, in_specs=P("data"), out_specs=P()))
+    sharded = jax.jit(
+        jax.shard_map(lambda zz: pick_candidates(zz, key, 10, "data"), mesh=mesh, in_specs=P("data"), out_specs=P())
+    )
     z_sharded = jax.device_put(z, NamedSharding(mesh, P("data")))
     np.testing.assert_array_equal(sharded(z_sharded), pick_candidates(z, key, 10))
 
@@ -181,7 +184,9 @@ def test_pure_step_trains_and_updates_codebooks():
 def test_perplexity_closed_form():
     assert float(perplexity(jnp.ones(16))) == pytest.approx(16.0, rel=1e-5)
     assert float(perplexity(jnp.array([0.0, 5.0, 0.0]))) == pytest.approx(1.0)
-    assert float(perplexity(jnp.array([1.0, 1.0, 2.0]))) == pytest.approx(np.exp(-(0.25 * np.log(0.25) * 2 + 0.5 * np.log(0.5))), rel=1e-5)
+    assert float(perplexity(jnp.array([1.0, 1.0, 2.0]))) == pytest.approx(
+        np.exp(-(0.25 * np.log(0.25) * 2 + 0.5 * np.log(0.5))), rel=1e-5
+    )
 
 
 def test_rarely_used_codes_are_moved_and_stay_while_used():

@@ -124,7 +124,9 @@ def _position_colored_box(extents):
         m = m.subdivide()
     v = m.vertices
     colors = np.concatenate([(v - v.min(0)) / (v.max(0) - v.min(0)), np.ones((len(v), 1))], 1)
-    return TexturedMesh(v, m.faces, (Material("pos"),), np.zeros(len(m.faces), np.int64), vertex_colors=colors, source="box")
+    return TexturedMesh(
+        v, m.faces, (Material("pos"),), np.zeros(len(m.faces), np.int64), vertex_colors=colors, source="box"
+    )
 
 
 def test_bake_reproduces_a_known_texture(chair_box):
@@ -142,8 +144,12 @@ def test_bake_reproduces_a_known_texture(chair_box):
 
 def test_bake_holes_get_alpha_zero(chair_box):
     # a slab with a square hole through it (four bars around the hole)
-    bars = [P.box((1.0, 0.3, 0.1), center=(0, 0.35, 0)), P.box((1.0, 0.3, 0.1), center=(0, -0.35, 0)),
-            P.box((0.3, 0.4, 0.1), center=(-0.35, 0, 0)), P.box((0.3, 0.4, 0.1), center=(0.35, 0, 0))]
+    bars = [
+        P.box((1.0, 0.3, 0.1), center=(0, 0.35, 0)),
+        P.box((1.0, 0.3, 0.1), center=(0, -0.35, 0)),
+        P.box((0.3, 0.4, 0.1), center=(-0.35, 0, 0)),
+        P.box((0.3, 0.4, 0.1), center=(0.35, 0, 0)),
+    ]
     frame = P.combine(bars, "frame")
     part = TexturedMesh.plain(frame, (0.9, 0.1, 0.1, 1))
     v = register_to_mesh(frame, chair_box).vertices
@@ -174,7 +180,10 @@ def test_export_round_trips_in_trimesh(tmp_path, chair_box):
     atlas[..., 1] = np.arange(96)[:, None] * 2
     atlas[..., 3] = 255
     atlas[40:50, 40:50, 3] = 0
-    parts = {"back": box_part_mesh(box.vertices, atlas, box, "back"), "seat": box_part_mesh(box.vertices + [2, 0, 0], atlas, box, "seat")}
+    parts = {
+        "back": box_part_mesh(box.vertices, atlas, box, "back"),
+        "seat": box_part_mesh(box.vertices + [2, 0, 0], atlas, box, "seat"),
+    }
     export_glb(parts, tmp_path / "s.glb")
     obj = export_obj(parts, tmp_path, "s")
     assert (tmp_path / "s_back.png").exists() and "map_d s_back.png" in (tmp_path / "s.mtl").read_text()

@@ -73,8 +73,22 @@ def test_cli_import_with_a_template_obj(prepared_tables, their_order, tmp_path):
     box = template_box("table", l=32)
     template = tmp_path / "box_table.obj"
     template.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in box.vertices[their_order]))
-    cmd = [sys.executable, "-m", "tmnet_jax.cli", "data", "import-tmnet", str(src), "--category", "table",
-           "--template", str(template), "--out", str(tmp_path / "ds"), "--l", "32"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "tmnet_jax.cli",
+        "data",
+        "import-tmnet",
+        str(src),
+        "--category",
+        "table",
+        "--template",
+        str(template),
+        "--out",
+        str(tmp_path / "ds"),
+        "--l",
+        "32",
+    ]
     result = subprocess.run(cmd, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert Dataset.open(tmp_path / "ds").shapes == prepared_tables.shapes

@@ -16,7 +16,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
-
 from micro_config import PATH as MICRO_CONFIG
 from micro_config import micro, set_flags
 
@@ -95,8 +94,20 @@ def test_stage_layout_config_metrics_and_keep_last(prepared_tables, tmp_path):
     assert json.loads((stage / "config.json").read_text()) == to_dict(config)
     records = read_metrics(stage / "metrics.jsonl")
     assert [r["step"] for r in records] == [3, 6, 9, 12]
-    assert all({"loss", "l1", "seam", "commitment", "perplexity_top", "perplexity_bottom", "learning_rate",
-                "patches_per_second"} <= set(r) for r in records)
+    assert all(
+        {
+            "loss",
+            "l1",
+            "seam",
+            "commitment",
+            "perplexity_top",
+            "perplexity_bottom",
+            "learning_rate",
+            "patches_per_second",
+        }
+        <= set(r)
+        for r in records
+    )
     assert list((stage / "tensorboard").glob("events.out.tfevents.*"))
     assert Checkpoints(stage / "checkpoints").all_steps() == [10, 12]
     assert summary["checkpoint"] == 12
@@ -104,16 +115,27 @@ def test_stage_layout_config_metrics_and_keep_last(prepared_tables, tmp_path):
     assert again["trained_steps"] == 0  # finished stages are skipped
     with pytest.raises(ConfigError, match="different config"):
         train_texture_vae(override(config, ["texture_vae.n_codes=32"]), prepared_tables, tmp_path, progress=False)
-    longer = train_texture_vae(override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, mesh=data_mesh(2), progress=False)
+    longer = train_texture_vae(
+        override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, mesh=data_mesh(2), progress=False
+    )
     assert longer["resumed_from"] == 12 and longer["trained_steps"] == 2
-    # a config.json written before a field existed (here: prior_geometry, sp_vae_optimizer) still resumes at the defaults
+    # a config.json written before a field existed (prior_geometry, sp_vae_optimizer) still resumes at the defaults
     written = json.loads((stage / "config.json").read_text())
     del written["prior_geometry"], written["sp_vae_optimizer"]
     (stage / "config.json").write_text(json.dumps(written))
-    assert train_texture_vae(override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, progress=False)["trained_steps"] == 0
+    assert (
+        train_texture_vae(override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, progress=False)[
+            "trained_steps"
+        ]
+        == 0
+    )
     with pytest.raises(ConfigError, match="prior_geometry: 'part_latent' -> 'descriptor'"):
-        train_texture_vae(override(config, ["texture_train.steps=14", "prior_geometry=descriptor"]), prepared_tables, tmp_path,
-                          progress=False)
+        train_texture_vae(
+            override(config, ["texture_train.steps=14", "prior_geometry=descriptor"]),
+            prepared_tables,
+            tmp_path,
+            progress=False,
+        )
 
 
 def test_checkpoint_from_four_devices_restores_on_one_and_for_inference(prepared_tables, tmp_path):
@@ -172,8 +194,12 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(prepared_tables, tmp_
     config = micro_config(steps=30, checkpoint_every=2)
     clean = TexturePatchSource(prepared_tables, "train")
     bad_index, bad_step = _first_new_example(clean, after_step=4)
-    with pytest.raises(TrainingDiverged, match=rf"non-finite loss .* at step {bad_step};.*last good checkpoint \(step (\d+)\)") as info:
-        run_stage(texture_stage(config), config, _Poisoned(clean, bad_index), tmp_path, mesh=data_mesh(1), progress=False)
+    with pytest.raises(
+        TrainingDiverged, match=rf"non-finite loss .* at step {bad_step};.*last good checkpoint \(step (\d+)\)"
+    ) as info:
+        run_stage(
+            texture_stage(config), config, _Poisoned(clean, bad_index), tmp_path, mesh=data_mesh(1), progress=False
+        )
     import re
 
     kept = int(re.search(r"checkpoint \(step (\d+)\)", str(info.value)).group(1))
@@ -181,7 +207,10 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(prepared_tables, tmp_
     model, _, step = load_texture_vae(tmp_path)
     assert step == kept
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(jax.tree.map(jnp.asarray, _state_arrays(model))))
-    assert all(r["step"] < bad_step and np.isfinite(r["loss"]) for r in read_metrics(tmp_path / "texture_vae" / "metrics.jsonl"))
+    assert all(
+        r["step"] < bad_step and np.isfinite(r["loss"])
+        for r in read_metrics(tmp_path / "texture_vae" / "metrics.jsonl")
+    )
 
 
 def _state_arrays(model):
@@ -192,17 +221,35 @@ def _state_arrays(model):
 
 def _train_command(data: Path, workdir: Path, steps: int) -> list[str]:
     """`tmnet train texture-vae` of the micro config, `steps` long, logging every step and checkpointing every 4."""
-    return [sys.executable, "-m", "tmnet_jax.cli", "train", "texture-vae", "--config", str(MICRO_CONFIG), "--data", str(data),
-            "--workdir", str(workdir), "--quiet", "--no-eval",
-            *set_flags(f"texture_train.steps={steps}", "texture_train.log_every=1", "texture_train.checkpoint_every=4",
-                       "texture_optimizer.learning_rate=1e-3")]
+    return [
+        sys.executable,
+        "-m",
+        "tmnet_jax.cli",
+        "train",
+        "texture-vae",
+        "--config",
+        str(MICRO_CONFIG),
+        "--data",
+        str(data),
+        "--workdir",
+        str(workdir),
+        "--quiet",
+        "--no-eval",
+        *set_flags(
+            f"texture_train.steps={steps}",
+            "texture_train.log_every=1",
+            "texture_train.checkpoint_every=4",
+            "texture_optimizer.learning_rate=1e-3",
+        ),
+    ]
 
 
 def test_kill_9_then_resume_reproduces_the_uninterrupted_losses(prepared_tables, tmp_path):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(_train_command(prepared_tables.root, killed, 400), env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        _train_command(prepared_tables.root, killed, 400), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     metrics = killed / "texture_vae" / "metrics.jsonl"
     deadline = time.time() + 240
     while time.time() < deadline and len(read_metrics(metrics)) < 10 and proc.poll() is None:
@@ -252,9 +299,22 @@ def test_two_processes_with_two_devices_each(prepared_tables, tmp_path):
     """launch/local.py runs 2 JAX processes x 2 CPU devices on 127.0.0.1: one 4-device data mesh."""
     bin_dir = Path(sys.executable).parent
     env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
-    run = subprocess.run([sys.executable, str(ROOT / "launch" / "local.py"), "--processes", "2", "--cpu-devices", "2", "--",
-                          *_train_command(prepared_tables.root, tmp_path / "run", 8)],
-                         env=env, capture_output=True, text=True, timeout=300)
+    run = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "launch" / "local.py"),
+            "--processes",
+            "2",
+            "--cpu-devices",
+            "2",
+            "--",
+            *_train_command(prepared_tables.root, tmp_path / "run", 8),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert run.returncode == 0, run.stdout[-3000:]
     assert "[p0] texture_vae: trained steps 0..8 on 4 devices" in run.stdout
     records = read_metrics(tmp_path / "run" / "texture_vae" / "metrics.jsonl")

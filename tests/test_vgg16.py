@@ -134,7 +134,9 @@ def test_loader_errors_name_file_and_key(narrow_npz, tmp_path):
 
     wrong = dict(sd, **{"classifier.0.weight": sd["classifier.0.weight"][:, :-1]})
     np.savez(tmp_path / "wrong.npz", **wrong)
-    with pytest.raises(WeightsError, match=r"wrong\.npz: key 'classifier\.0\.weight' has shape \(32, 783\), expected \(32, 784\)"):
+    with pytest.raises(
+        WeightsError, match=r"wrong\.npz: key 'classifier\.0\.weight' has shape \(32, 783\), expected \(32, 784\)"
+    ):
         load_vgg16(tmp_path / "wrong.npz", NARROW)
 
     np.savez(tmp_path / "extra.npz", **sd, **{"features.1.running_mean": np.zeros(4, np.float32)})
@@ -182,7 +184,9 @@ def test_seed_texture_features_shapes_order_and_alpha(imagenet_head):
     # a fully transparent part gives the features of black patches
     clear = patches.at[..., 3].set(-1.0)
     black = trunk(jnp.zeros((12, 224, 224, 3)))
-    np.testing.assert_allclose(np.asarray(seed_texture_features(clear, trunk)), np.asarray(black).reshape(2, 6000), atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(seed_texture_features(clear, trunk)), np.asarray(black).reshape(2, 6000), atol=1e-5
+    )
 
 
 def test_seed_texture_features_rgb_parts_and_bad_shapes(narrow_npz):

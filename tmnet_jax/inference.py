@@ -114,8 +114,14 @@ class Run:
     TextureVAE and the four priors (None when the run has no trained priors); texture_vae: the
     TextureVAE (also without priors, for interpolation)."""
 
-    def __init__(self, workdir: str | Path, geometry: GeometryModel, textures: TextureModel | None = None,
-                 texture_vae: TextureVAE | None = None, l: int | None = None):
+    def __init__(
+        self,
+        workdir: str | Path,
+        geometry: GeometryModel,
+        textures: TextureModel | None = None,
+        texture_vae: TextureVAE | None = None,
+        l: int | None = None,
+    ):
         self.workdir, self.geometry, self.textures = Path(workdir), geometry, textures
         self.texture_vae = textures.texture_vae if textures is not None else texture_vae
         self.l = textures.config.l if textures is not None else l  # atlas patch size in texels
@@ -127,26 +133,49 @@ class Run:
 
     def _need_textures(self) -> TextureModel:
         if self.textures is None:
-            missing = [s for s in (TEXTURE_VAE, *(prior_stage(*p) for p in PRIOR_ORDER)) if not RunLayout(self.workdir).has_stage(s)]
+            missing = [
+                s
+                for s in (TEXTURE_VAE, *(prior_stage(*p) for p in PRIOR_ORDER))
+                if not RunLayout(self.workdir).has_stage(s)
+            ]
             raise TmnetError(f"{self.workdir}: no trained texture stages ({', '.join(missing)}); run `tmnet train all`")
         return self.textures
 
-    def _textured(self, name: str, vertices: np.ndarray, drawn: dict[int, dict], record: dict[str, Any],
-                  shared: dict[int, int], geometry: GeneratedGeometry | None = None) -> TexturedShape:
+    def _textured(
+        self,
+        name: str,
+        vertices: np.ndarray,
+        drawn: dict[int, dict],
+        record: dict[str, Any],
+        shared: dict[int, int],
+        geometry: GeneratedGeometry | None = None,
+    ) -> TexturedShape:
         parts = textured_parts(vertices, drawn, self.category.name, self.l)
         names = self.part_names
-        record = record | {"transparent": transparent_fractions(drawn, self.category.name),
-                           "texture_from": {names[t]: names[s] for t, s in shared.items()}}
+        record = record | {
+            "transparent": transparent_fractions(drawn, self.category.name),
+            "texture_from": {names[t]: names[s] for t, s in shared.items()},
+        }
         return TexturedShape(name, parts, record, drawn, geometry)
 
     # -- generation -------------------------------------------------------------------------------
-    def generate_geometry(self, num: int, seed: int = 0, temperature: float = 1.0, *, mirror: bool = True,
-                          floor: bool = True, start: int = 0) -> list[GeneratedGeometry]:
+    def generate_geometry(
+        self,
+        num: int,
+        seed: int = 0,
+        temperature: float = 1.0,
+        *,
+        mirror: bool = True,
+        floor: bool = True,
+        start: int = 0,
+    ) -> list[GeneratedGeometry]:
         """Untextured shapes start .. start + num - 1 of `seed` (shape k depends only on (seed, k))."""
         z = self.geometry.sample_latents(num, seed=seed, temperature=temperature, start=start)
         return [self.geometry.decode(z[k : k + 1], mirror=mirror, floor=floor)[0] for k in range(num)]
 
-    def generate_one(self, k: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True) -> TexturedShape:
+    def generate_one(
+        self, k: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True
+    ) -> TexturedShape:
         """Textured shape k of `seed`: SP-VAE draw (seed, k) -> geometry -> seed part's priors -> TextureVAE
         decoder -> seed texture features -> the other parts' priors, with texture key fold_in(key(seed), k).
         share_mirrored: the second part of each mirror pair takes its partner's texture (the paper samples
@@ -155,14 +184,23 @@ class Run:
         from tmnet_jax.pipeline.results import sample_name
 
         sample = self.geometry.decode(self.geometry.sample_latents(1, seed=seed, temperature=temperature, start=k))[0]
-        vectors = geometry_vectors(textures.config.prior_geometry, sample.exists, sample.part_latents, sample.features,
-                                   sample.structure)
+        vectors = geometry_vectors(
+            textures.config.prior_geometry, sample.exists, sample.part_latents, sample.features, sample.structure
+        )
         shared = mirror_sources(sample.shape.pairs, sample.shape.exists) if share_mirrored else {}
         drawn = textures.sample_shape(vectors, jax.random.fold_in(jax.random.key(seed), k), temperature, shared)
-        return self._textured(sample_name(seed, k), sample.shape.vertices, drawn,
-                              structure_record(sample, self.part_names), shared, sample)
+        return self._textured(
+            sample_name(seed, k),
+            sample.shape.vertices,
+            drawn,
+            structure_record(sample, self.part_names),
+            shared,
+            sample,
+        )
 
-    def generate(self, num: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True) -> list[TexturedShape]:
+    def generate(
+        self, num: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True
+    ) -> list[TexturedShape]:
         """Textured shapes 0 .. num - 1 of `seed` (see `generate_one`)."""
         return [self.generate_one(k, seed, temperature, share_mirrored) for k in range(num)]
 
@@ -173,7 +211,9 @@ class Run:
         shape_dir = Path(shape_dir)
         meshes = load_raw_shape(shape_dir, self.category.name)
         if self.category.seed not in meshes:
-            raise ShapeError(f"{shape_dir}: no {self.category.seed} part; the seed part's texture conditions every other part")
+            raise ShapeError(
+                f"{shape_dir}: no {self.category.seed} part; the seed part's texture conditions every other part"
+            )
         t0 = time.perf_counter()
         boxed = build_box_shape(meshes, self.category.name, shape_dir.name)
         vaes = self.geometry.part_vaes
@@ -186,22 +226,30 @@ class Run:
             exists[i], vertices[i] = True, part.vertices
             features[i] = vaes.normalizer.normalize(part.features)
         seconds = time.perf_counter() - t0
-        return BoxedInput(shape_dir.name, exists, vertices, features, boxed.structure, vaes.encode(features, exists), seconds)
+        return BoxedInput(
+            shape_dir.name, exists, vertices, features, boxed.structure, vaes.encode(features, exists), seconds
+        )
 
-    def texture_one(self, shape: BoxedInput, k: int, seed: int = 0, temperature: float = 1.0,
-                    share_mirrored: bool = True) -> TexturedShape:
+    def texture_one(
+        self, shape: BoxedInput, k: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True
+    ) -> TexturedShape:
         """Texture k of a given shape (texture key fold_in(key(seed), k)), on the shape's own boxes."""
         textures = self._need_textures()
-        vectors = geometry_vectors(textures.config.prior_geometry, shape.exists, shape.latents, shape.features, shape.structure)
+        vectors = geometry_vectors(
+            textures.config.prior_geometry, shape.exists, shape.latents, shape.features, shape.structure
+        )
         shared = mirror_sources(symmetric_pairs(shape.structure, shape.exists), shape.exists) if share_mirrored else {}
         drawn = textures.sample_shape(vectors, jax.random.fold_in(jax.random.key(seed), k), temperature, shared)
         layout = StructureLayout(self.category.num_parts)
-        structure = {self.category.parts[i]: {"center": shape.structure[i, layout.center].tolist()}
-                     for i in np.flatnonzero(shape.exists)}
+        structure = {
+            self.category.parts[i]: {"center": shape.structure[i, layout.center].tolist()}
+            for i in np.flatnonzero(shape.exists)
+        }
         return self._textured(f"{shape.name}_{k}", shape.vertices, drawn, {"parts": structure}, shared)
 
-    def texture(self, shape_dir: str | Path, num: int, seed: int = 0, temperature: float = 1.0,
-                share_mirrored: bool = True) -> list[TexturedShape]:
+    def texture(
+        self, shape_dir: str | Path, num: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True
+    ) -> list[TexturedShape]:
         """`num` textures of the shape in a raw shape folder (see `boxed_input`, `texture_one`)."""
         if num < 1:
             raise ShapeError(f"--num must be at least 1, got {num}")

@@ -20,8 +20,15 @@ def _format_seconds(seconds: float) -> str:
 class Progress:
     """Progress over `total` items: call `update(n=1, **info)`, then `close()`."""
 
-    def __init__(self, total: int, label: str = "", stream=None, min_interval: float = 1.0, enabled: bool = True,
-                 initial: int = 0):
+    def __init__(
+        self,
+        total: int,
+        label: str = "",
+        stream=None,
+        min_interval: float = 1.0,
+        enabled: bool = True,
+        initial: int = 0,
+    ):
         self.total = max(int(total), 0)
         self.initial = int(initial)  # items done before this process started (a resumed job)
         self.label = label

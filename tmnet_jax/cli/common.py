@@ -19,14 +19,21 @@ def _quiet(p: argparse.ArgumentParser) -> None:
 def _registration(p: argparse.ArgumentParser) -> None:
     p.add_argument("--oriented", action="store_true", help="start from an oriented instead of an axis-aligned box")
     p.add_argument("--iterations", type=int, default=40, help="registration iterations (default 40)")
-    p.add_argument("--authors-energy", action="store_true",
-                   help="use exactly the authors' energy (no target-to-box coverage term)")
+    p.add_argument(
+        "--authors-energy", action="store_true", help="use exactly the authors' energy (no target-to-box coverage term)"
+    )
 
 
 def _split(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--parts", choices=["components", "groups"], default="components",
-                   help="how a single mesh file becomes parts (default: connected components)")
-    p.add_argument("--max-parts", type=int, default=16, help="merge the smallest pieces beyond this many parts (default 16)")
+    p.add_argument(
+        "--parts",
+        choices=["components", "groups"],
+        default="components",
+        help="how a single mesh file becomes parts (default: connected components)",
+    )
+    p.add_argument(
+        "--max-parts", type=int, default=16, help="merge the smallest pieces beyond this many parts (default 16)"
+    )
 
 
 def _render(p: argparse.ArgumentParser) -> None:
@@ -39,9 +46,13 @@ def _vgg16(p: argparse.ArgumentParser) -> None:
 
 
 def _pairs(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--independent-pairs", dest="share_mirrored", action="store_false",
-                   help="sample both parts of a mirror pair (left / right legs, arms) on their own, as the paper "
-                        "does, instead of giving the second the first one's texture")
+    p.add_argument(
+        "--independent-pairs",
+        dest="share_mirrored",
+        action="store_false",
+        help="sample both parts of a mirror pair (left / right legs, arms) on their own, as the paper "
+        "does, instead of giving the second the first one's texture",
+    )
 
 
 def _sampling(p: argparse.ArgumentParser) -> None:
@@ -62,8 +73,11 @@ def registration_config(args: argparse.Namespace):
     """The RegistrationConfig of the registration flags."""
     from tmnet_jax.geometry.registration import RegistrationConfig
 
-    return RegistrationConfig(iterations=args.iterations, oriented=args.oriented,
-                              w_coverage=0.0 if args.authors_energy else RegistrationConfig.w_coverage)
+    return RegistrationConfig(
+        iterations=args.iterations,
+        oriented=args.oriented,
+        w_coverage=0.0 if args.authors_energy else RegistrationConfig.w_coverage,
+    )
 
 
 def split_config(args: argparse.Namespace):

@@ -34,11 +34,15 @@ def _prepare(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise TmnetError(f"--workers must be at least 1, got {args.workers}")
     config = PrepareConfig(
-        category=args.category, test_fraction=args.test_fraction, split_seed=args.split_seed,
-        registration=registration_config(args), bake=BakeConfig(l=args.l, alpha_threshold=args.alpha_threshold),
+        category=args.category,
+        test_fraction=args.test_fraction,
+        split_seed=args.split_seed,
+        registration=registration_config(args),
+        bake=BakeConfig(l=args.l, alpha_threshold=args.alpha_threshold),
     )
     total = len(raw_shapes(Path(args.raw)))
     bar = Progress(total, "prepare", enabled=not args.quiet)
+
     def progress(name, reason):
         bar.update(shape=name)
         if reason is not None:
@@ -61,8 +65,14 @@ def _import_sh3f(args: argparse.Namespace) -> int:
         report = import_sh3f(library, args.category, args.out)
         total += len(report["imported"])
         for item in report["skipped"]:
-            print(f"tmnet: skipped {Path(library).name} #{item['index']} {item['name']!r}: {item['reason']}", file=sys.stderr)
-        print(f"{Path(library).name}: {len(report['imported'])} {args.category}s imported, {len(report['skipped'])} skipped")
+            print(
+                f"tmnet: skipped {Path(library).name} #{item['index']} {item['name']!r}: {item['reason']}",
+                file=sys.stderr,
+            )
+        print(
+            f"{Path(library).name}: {len(report['imported'])} {args.category}s imported, {len(report['skipped'])} "
+            "skipped"
+        )
     print(f"{total} {args.category}s in {args.out}/ (names, creators and licenses in each folder's source.json)")
     return 0
 
@@ -86,58 +96,91 @@ def _info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
-    print(f"{info['root']}: {info['category']} data set, format {info['format_version']}, atlas l = {info['l']}, "
-          f"{info['template_vertices']}-vertex boxes")
-    print(f"  {info['shapes']} shapes: {info['train']} train, {info['test']} test; {info['failed']} failed in report.json")
+    print(
+        f"{info['root']}: {info['category']} data set, format {info['format_version']}, atlas l = {info['l']}, "
+        f"{info['template_vertices']}-vertex boxes"
+    )
+    print(
+        f"  {info['shapes']} shapes: {info['train']} train, {info['test']} test; {info['failed']} failed in report.json"
+    )
     print("  parts present: " + ", ".join(f"{k} {v}" for k, v in info["part_counts"].items()))
     r = info["ranges"]
-    print(f"  feature ranges (train): log R [{r['rot_min']:.4f}, {r['rot_max']:.4f}], S [{r['scale_min']:.4f}, {r['scale_max']:.4f}]")
+    print(
+        f"  feature ranges (train): log R [{r['rot_min']:.4f}, {r['rot_max']:.4f}], S [{r['scale_min']:.4f}, "
+        f"{r['scale_max']:.4f}]"
+    )
     return 0
 
 
 def register(sub) -> None:
     p = sub.add_parser("data", help="data set commands")
     data_sub = p.add_subparsers(dest="data_command", metavar="WHAT", required=True)
-    p = data_sub.add_parser("synth", parents=[QUIET], help="write a procedural textured furniture data set", description=(
-        "Write NUM procedural textured chairs or tables as raw shape folders (one OBJ + MTL + PNG per part, and "
-        "shape.json) under OUT. Deterministic per seed; shapes already in OUT are kept, so an interrupted run resumes."))
+    p = data_sub.add_parser(
+        "synth",
+        parents=[QUIET],
+        help="write a procedural textured furniture data set",
+        description=(
+            "Write NUM procedural textured chairs or tables as raw shape folders (one OBJ + MTL + PNG per part, and "
+            "shape.json) under OUT. Deterministic per seed; shapes already in OUT are kept, so an interrupted run "
+            "resumes."
+        ),
+    )
     p.add_argument("--category", choices=["chair", "table"], required=True)
     p.add_argument("--num", type=int, required=True, help="number of shapes")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     p.add_argument("--out", required=True, help="output folder (the raw data set)")
     p.set_defaults(func=_synth)
 
-    p = data_sub.add_parser("prepare", parents=[QUIET, REGISTRATION], help="turn raw shape folders into a training data set",
-                            description=(
-        "Register, featurise, bake and analyse every raw shape folder of RAW into DATASET (see docs/data.md). "
-        "Parallel over shapes; a second run skips finished shapes; a shape that fails is skipped and "
-        "listed with its reason in DATASET/report.json; a kill at any moment leaves a valid data set."))
+    p = data_sub.add_parser(
+        "prepare",
+        parents=[QUIET, REGISTRATION],
+        help="turn raw shape folders into a training data set",
+        description=(
+            "Register, featurise, bake and analyse every raw shape folder of RAW into DATASET (see docs/data.md). "
+            "Parallel over shapes; a second run skips finished shapes; a shape that fails is skipped and "
+            "listed with its reason in DATASET/report.json; a kill at any moment leaves a valid data set."
+        ),
+    )
     p.add_argument("raw", help="raw data folder: one sub-folder per shape, one mesh file per part")
     p.add_argument("--category", required=True, help="chair, table, car or plane")
     p.add_argument("--out", required=True, help="data set folder")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     p.add_argument("--l", type=int, default=256, help="atlas patch size in texels (default 256)")
-    p.add_argument("--alpha-threshold", type=float, default=0.02, help="transparency distance, fraction of part diagonal")
+    p.add_argument(
+        "--alpha-threshold", type=float, default=0.02, help="transparency distance, fraction of part diagonal"
+    )
     p.add_argument("--test-fraction", type=float, default=0.1, help="share of shapes in the test split (default 0.1)")
     p.add_argument("--split-seed", type=int, default=0, help="seed of the train/test assignment (default 0)")
     p.set_defaults(func=_prepare)
 
-    p = data_sub.add_parser("import-sh3f", help="import chairs or tables from Sweet Home 3D libraries", description=(
-        "Select a category's models from .sh3f furniture libraries, split each into pieces and name them by "
-        "geometric rules (seat, back, legs, arms; surface, legs), and write raw shape folders with each model's "
-        "name, creator and license. Archive entries with absolute paths or '..' are refused."))
+    p = data_sub.add_parser(
+        "import-sh3f",
+        help="import chairs or tables from Sweet Home 3D libraries",
+        description=(
+            "Select a category's models from .sh3f furniture libraries, split each into pieces and name them by "
+            "geometric rules (seat, back, legs, arms; surface, legs), and write raw shape folders with each model's "
+            "name, creator and license. Archive entries with absolute paths or '..' are refused."
+        ),
+    )
     p.add_argument("libraries", nargs="+", help=".sh3f library files")
     p.add_argument("--category", choices=["chair", "table"], required=True)
     p.add_argument("--out", required=True, help="raw data folder to write")
     p.set_defaults(func=_import_sh3f)
 
-    p = data_sub.add_parser("import-tmnet", help="import data in the authors' TM-NET layout", description=(
-        "Import SRC/<id>/<id>_<part>.mat (fmlogdr, fms), <id>_<part>.png or _patch1..6.png and optional code.mat "
-        "into a prepared data set. Their vertex order is mapped to ours by position on the grid, using their "
-        "template box mesh (--template)."))
+    p = data_sub.add_parser(
+        "import-tmnet",
+        help="import data in the authors' TM-NET layout",
+        description=(
+            "Import SRC/<id>/<id>_<part>.mat (fmlogdr, fms), <id>_<part>.png or _patch1..6.png and optional code.mat "
+            "into a prepared data set. Their vertex order is mapped to ours by position on the grid, using their "
+            "template box mesh (--template)."
+        ),
+    )
     p.add_argument("src", help="folder of <id> shape folders")
     p.add_argument("--category", required=True, help="chair, table, car or plane")
-    p.add_argument("--template", required=True, help="the authors' template box mesh (e.g. their box OBJ), in their vertex order")
+    p.add_argument(
+        "--template", required=True, help="the authors' template box mesh (e.g. their box OBJ), in their vertex order"
+    )
     p.add_argument("--out", required=True, help="data set folder to write")
     p.add_argument("--l", type=int, default=256, help="atlas patch size of the data (default 256: 1024 x 768 atlases)")
     p.set_defaults(func=_import_tmnet)

@@ -10,25 +10,42 @@ from tmnet_jax.cli.common import RENDER
 def _demo(args: argparse.Namespace) -> int:
     from tmnet_jax.pipeline.demo import DEMO_OVERRIDES, run_demo
 
-    summary = run_demo(args.out, config_path=args.config, overrides=DEMO_OVERRIDES + tuple(args.set or ()),
-                       num_shapes=args.shapes, generate_num=args.generate, views=args.views, size=args.size,
-                       progress=not args.quiet)
+    summary = run_demo(
+        args.out,
+        config_path=args.config,
+        overrides=DEMO_OVERRIDES + tuple(args.set or ()),
+        num_shapes=args.shapes,
+        generate_num=args.generate,
+        views=args.views,
+        size=args.size,
+        progress=not args.quiet,
+    )
     steps = ", ".join(f"{k} {v / 60:.1f} min" for k, v in summary["seconds"].items())
-    print(f"demo done in {summary['total_seconds'] / 60:.1f} min ({steps}): {summary['shapes']['train']} train / "
-          f"{summary['shapes']['test']} test chairs; autoencoding SSIM {summary['autoencoding_ssim']:.3f}, texture PSNR "
-          f"{summary['texture_psnr']:.2f} dB, texturing diversity {summary['diversity']:.3f}")
+    print(
+        f"demo done in {summary['total_seconds'] / 60:.1f} min ({steps}): {summary['shapes']['train']} train / "
+        f"{summary['shapes']['test']} test chairs; autoencoding SSIM {summary['autoencoding_ssim']:.3f}, texture PSNR "
+        f"{summary['texture_psnr']:.2f} dB, texturing diversity {summary['diversity']:.3f}"
+    )
     print(f"gallery: {summary['gallery']}; numbers: {summary['eval']}; everything under {summary['out']}/")
     return 0
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", parents=[RENDER], help="the whole system on embedded data, in one command", description=(
-        "Synthesize procedural textured chairs, prepare them, train every stage (the tiny config, shortened), then "
-        "generate textured chairs, texture a held-out shape, interpolate two shapes, evaluate, and write a gallery "
-        "(OUT/index.html). About 20 minutes on 2 CPU cores; running it again resumes."))
+    p = sub.add_parser(
+        "demo",
+        parents=[RENDER],
+        help="the whole system on embedded data, in one command",
+        description=(
+            "Synthesize procedural textured chairs, prepare them, train every stage (the tiny config, shortened), then "
+            "generate textured chairs, texture a held-out shape, interpolate two shapes, evaluate, and write a gallery "
+            "(OUT/index.html). About 20 minutes on 2 CPU cores; running it again resumes."
+        ),
+    )
     p.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
     p.add_argument("--config", help="run config: a packaged name (tiny, chair, ...) or a file (default: tiny)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field after the demo's own (repeatable)")
+    p.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a config field after the demo's own (repeatable)"
+    )
     p.add_argument("--shapes", type=int, default=40, help="procedural chairs to synthesize (default 40)")
     p.add_argument("--generate", type=int, default=8, help="shapes to generate (default 8)")
     p.add_argument("--quiet", action="store_true", help="no progress output")

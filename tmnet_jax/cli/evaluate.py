@@ -15,15 +15,32 @@ def _eval_run(args: argparse.Namespace) -> int:
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.pipeline.evaluate import evaluate_run
 
-    r = evaluate_run(args.workdir, Dataset.open(args.data), args.json, views=args.views, size=args.size,
-                     max_shapes=args.max_shapes, diversity_shapes=args.diversity_shapes, diversity_k=args.diversity_k,
-                     generated=args.generated, vgg16=args.vgg16, progress=not args.quiet)
-    nll = ", ".join(f"{k} {v['nll_bits_per_token']:.2f} (unigram {v['unigram_bits_per_token']:.2f})"
-                    for k, v in r["priors"].items() if v)
-    print(f"autoencoding SSIM {r['autoencoding']['ssim']:.3f} over {r['autoencoding']['shapes']} test shapes; texture PSNR "
-          f"{r['texture']['psnr']:.2f} dB; prior NLL bits/token: {nll}; texturing diversity (1 - SSIM) "
-          f"{r['diversity']['mean_1_minus_ssim']:.3f}; novelty: median nearest-training Chamfer "
-          f"{r['novelty']['nearest_training']['median']:.4f} ({r['seconds']:.0f} s)" + (f"; report {args.json}" if args.json else ""))
+    r = evaluate_run(
+        args.workdir,
+        Dataset.open(args.data),
+        args.json,
+        views=args.views,
+        size=args.size,
+        max_shapes=args.max_shapes,
+        diversity_shapes=args.diversity_shapes,
+        diversity_k=args.diversity_k,
+        generated=args.generated,
+        vgg16=args.vgg16,
+        progress=not args.quiet,
+    )
+    nll = ", ".join(
+        f"{k} {v['nll_bits_per_token']:.2f} (unigram {v['unigram_bits_per_token']:.2f})"
+        for k, v in r["priors"].items()
+        if v
+    )
+    print(
+        f"autoencoding SSIM {r['autoencoding']['ssim']:.3f} over {r['autoencoding']['shapes']} test shapes; texture "
+        "PSNR "
+        f"{r['texture']['psnr']:.2f} dB; prior NLL bits/token: {nll}; texturing diversity (1 - SSIM) "
+        f"{r['diversity']['mean_1_minus_ssim']:.3f}; novelty: median nearest-training Chamfer "
+        f"{r['novelty']['nearest_training']['median']:.4f} ({r['seconds']:.0f} s)"
+        + (f"; report {args.json}" if args.json else "")
+    )
     return 0
 
 
@@ -43,10 +60,16 @@ def _eval_representation(args: argparse.Namespace) -> int:
     )
     report = evaluate_representation(args.path, config, json_out=args.json, out_dir=args.out, progress=not args.quiet)
     for shape in report["shapes"]:
-        print(f"{shape['name']}: SSIM {shape['ssim']:.4f}, seam {shape['seam']:.4f}, Chamfer {shape['chamfer']:.4%}, {shape['num_parts']} parts")
+        print(
+            f"{shape['name']}: SSIM {shape['ssim']:.4f}, seam {shape['seam']:.4f}, Chamfer {shape['chamfer']:.4%}, "
+            f"{shape['num_parts']} parts"
+        )
     for item in report["failed"]:
         print(f"skipped {item['path']}: {item['reason']}", file=sys.stderr)
-    print(f"mean SSIM {report['mean_ssim']:.4f} over {report['num_shapes']} shapes; {len(report['failed'])} skipped; JSON in {args.json}")
+    print(
+        f"mean SSIM {report['mean_ssim']:.4f} over {report['num_shapes']} shapes; {len(report['failed'])} skipped; "
+        f"JSON in {args.json}"
+    )
     return 0 if report["shapes"] or not report["failed"] else 1
 
 
@@ -69,12 +92,17 @@ def _eval_texture_vae(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("eval", parents=[QUIET, VGG16], help="evaluate a trained run (or, with WHAT, one part of the system)",
-                       description=(
-        "`tmnet eval --workdir RUN --data DATASET --json OUT`: the paper's evaluation of a trained run on the data "
-        "set's test split: autoencoding (12-view SSIM between input and decoded textured shapes), texture PSNR, "
-        "prior NLL, diversity of shape-conditioned texturing (mean pairwise 1 - SSIM), novelty of generated shapes "
-        "(nearest training shape by Chamfer on 1,024 surface points). `tmnet eval WHAT ...` evaluates one part."))
+    p = sub.add_parser(
+        "eval",
+        parents=[QUIET, VGG16],
+        help="evaluate a trained run (or, with WHAT, one part of the system)",
+        description=(
+            "`tmnet eval --workdir RUN --data DATASET --json OUT`: the paper's evaluation of a trained run on the data "
+            "set's test split: autoencoding (12-view SSIM between input and decoded textured shapes), texture PSNR, "
+            "prior NLL, diversity of shape-conditioned texturing (mean pairwise 1 - SSIM), novelty of generated shapes "
+            "(nearest training shape by Chamfer on 1,024 surface points). `tmnet eval WHAT ...` evaluates one part."
+        ),
+    )
     p.add_argument("--workdir", help="run folder with every stage trained")
     p.add_argument("--data", help="prepared data set folder")
     p.add_argument("--json", help="write the report here")
@@ -87,11 +115,16 @@ def register(sub) -> None:
     p.set_defaults(func=_eval_run)
     eval_sub = p.add_subparsers(dest="eval_command", metavar="WHAT", required=False)
 
-    p = eval_sub.add_parser("representation", parents=[QUIET, SPLIT, REGISTRATION],
-                            help="fidelity of the textured box representation", description=(
-        "For a shape (mesh file or folder) or a folder of shapes: register a box to every part, bake its RGBA "
-        "atlas, render input and boxes from the same viewpoints and report SSIM (representation fidelity), seam "
-        "consistency and registration Chamfer. Shapes that fail are skipped and listed."))
+    p = eval_sub.add_parser(
+        "representation",
+        parents=[QUIET, SPLIT, REGISTRATION],
+        help="fidelity of the textured box representation",
+        description=(
+            "For a shape (mesh file or folder) or a folder of shapes: register a box to every part, bake its RGBA "
+            "atlas, render input and boxes from the same viewpoints and report SSIM (representation fidelity), seam "
+            "consistency and registration Chamfer. Shapes that fail are skipped and listed."
+        ),
+    )
     p.add_argument("path", help="shape, or folder of shapes")
     p.add_argument("--json", required=True, help="write the report here")
     p.add_argument("--out", help="also write each shape's boxes (GLB, OBJ) and contact sheets here")
@@ -99,13 +132,22 @@ def register(sub) -> None:
     p.add_argument("--views", type=int, default=12, help="viewpoints (default 12)")
     p.add_argument("--size", type=int, default=256, help="render size (default 256)")
     p.add_argument("--l", type=int, default=256, help="atlas patch size in texels (default 256)")
-    p.add_argument("--alpha-threshold", type=float, default=0.02,
-                   help="texels farther than this fraction of the part diagonal from its surface are transparent")
+    p.add_argument(
+        "--alpha-threshold",
+        type=float,
+        default=0.02,
+        help="texels farther than this fraction of the part diagonal from its surface are transparent",
+    )
     p.set_defaults(func=_eval_representation)
 
-    p = eval_sub.add_parser("texture-vae", help="held-out reconstruction quality of a trained TextureVAE", description=(
-        "PSNR (RGB where alpha = 1), alpha accuracy, codebook perplexity per level and seam consistency of "
-        "the decoded atlases of a data set split."))
+    p = eval_sub.add_parser(
+        "texture-vae",
+        help="held-out reconstruction quality of a trained TextureVAE",
+        description=(
+            "PSNR (RGB where alpha = 1), alpha accuracy, codebook perplexity per level and seam consistency of "
+            "the decoded atlases of a data set split."
+        ),
+    )
     p.add_argument("--workdir", required=True, help="run folder with a trained texture_vae stage")
     p.add_argument("--data", required=True, help="prepared data set folder")
     p.add_argument("--split", default="test", help="train or test (default test)")

@@ -10,11 +10,17 @@ from tmnet_jax.cli.common import QUIET, parent
 
 
 def _train_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, help="run config: a packaged name (tiny, chair, table, car, plane) or a file")
+    p.add_argument(
+        "--config", required=True, help="run config: a packaged name (tiny, chair, table, car, plane) or a file"
+    )
     p.add_argument("--data", required=True, help="prepared data set folder (tmnet data prepare)")
     p.add_argument("--workdir", required=True, help="run folder (RUN)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a config field, e.g. texture_train.steps=50 (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a config field, e.g. texture_train.steps=50 (repeatable)",
+    )
     p.add_argument("--devices", type=int, help="use only the first N devices (default: all)")
     p.add_argument("--no-eval", dest="eval", action="store_false", help="skip the held-out evaluation")
 
@@ -26,9 +32,11 @@ def _stage_line(summary: dict, workdir: str, devices: int, unit: str = "") -> st
     stage = summary["stage"]
     if summary["trained_steps"] == 0:
         return f"{stage}: already trained to step {summary['steps']} in {Path(workdir) / stage}/"
-    return (f"{stage}: trained steps {summary['resumed_from']}..{summary['checkpoint']} on {devices} devices "
-            f"in {summary['seconds']:.1f} s; loss {summary['final'].get('loss', float('nan')):.4f}{unit}; "
-            f"checkpoints in {Path(workdir) / stage / 'checkpoints'}/")
+    return (
+        f"{stage}: trained steps {summary['resumed_from']}..{summary['checkpoint']} on {devices} devices "
+        f"in {summary['seconds']:.1f} s; loss {summary['final'].get('loss', float('nan')):.4f}{unit}; "
+        f"checkpoints in {Path(workdir) / stage / 'checkpoints'}/"
+    )
 
 
 def _report(args: argparse.Namespace, dataset, devices: int):
@@ -39,16 +47,23 @@ def _report(args: argparse.Namespace, dataset, devices: int):
             for group in summary["groups"].values():
                 print(_stage_line(group, args.workdir, devices))
             for group in summary["skipped"]:
-                print(f"part_vae/{group}: no training parts in {dataset.root}; these parts are never generated", file=sys.stderr)
+                print(
+                    f"part_vae/{group}: no training parts in {dataset.root}; these parts are never generated",
+                    file=sys.stderr,
+                )
             if summary["latents"]:
                 print(f"part latents of {len(dataset.shapes)} shapes in {summary['latents']}")
         elif spec.name == "encoded":
-            print(f"encode: {summary['encoded']} shapes encoded, {summary['skipped']} already there, "
-                  f"{len(summary['failed'])} failed ({summary['wall_seconds']:.1f} s)")
+            print(
+                f"encode: {summary['encoded']} shapes encoded, {summary['skipped']} already there, "
+                f"{len(summary['failed'])} failed ({summary['wall_seconds']:.1f} s)"
+            )
             for item in summary["failed"]:
                 print(f"skipped {item['shape']}: {item['reason']}", file=sys.stderr)
         else:
-            print(_stage_line(summary, args.workdir, devices, " nats/token" if spec.name.startswith("pixelsnail") else ""))
+            print(
+                _stage_line(summary, args.workdir, devices, " nats/token" if spec.name.startswith("pixelsnail") else "")
+            )
         if "eval" in summary and spec.eval_line is not None:
             print(spec.eval_line(summary["eval"]))
         elif "eval_skipped" in summary:
@@ -71,11 +86,16 @@ def _train(args: argparse.Namespace, specs) -> int:
     config = override(load_config(args.config), args.set or [])
     dataset = Dataset.open(args.data)
     mesh = data_mesh(args.devices)
-    options = {"groups": getattr(args, "group", None), "encoded": getattr(args, "encoded", None),
-               "vgg16": getattr(args, "vgg16", None)}
+    options = {
+        "groups": getattr(args, "group", None),
+        "encoded": getattr(args, "encoded", None),
+        "vgg16": getattr(args, "vgg16", None),
+    }
     ctx = StageContext(config, dataset, Path(args.workdir), mesh, not args.quiet, options)
     lead = jax.process_index() == 0
-    results = run_stages(specs, ctx, evaluate=args.eval, report=_report(args, dataset, mesh.devices.size) if lead else None)
+    results = run_stages(
+        specs, ctx, evaluate=args.eval, report=_report(args, dataset, mesh.devices.size) if lead else None
+    )
     if lead and len(specs) > 1:
         print(f"all stages done in {results['seconds'] / 60:.1f} min; run folder {args.workdir}/")
     return 0
@@ -85,7 +105,9 @@ def _train_one(name: str):
     def run(args: argparse.Namespace) -> int:
         from tmnet_jax.pipeline import stages
 
-        return _train(args, [{"part_vae": stages.PART_VAES, "sp_vae": stages.SP_VAES, "texture_vae": stages.TEXTURE_VAES}[name]])
+        return _train(
+            args, [{"part_vae": stages.PART_VAES, "sp_vae": stages.SP_VAES, "texture_vae": stages.TEXTURE_VAES}[name]]
+        )
 
     return run
 
@@ -110,69 +132,111 @@ def _encode(args: argparse.Namespace) -> int:
 
     index = encode_dataset(args.workdir, Dataset.open(args.data), args.out, vgg16=args.vgg16, progress=not args.quiet)
     out = Path(args.out) if args.out else RunLayout(args.workdir).encoded_dir
-    print(f"index maps of {index['encoded'] + index['skipped']} shapes in {out}/ ({index['encoded']} encoded, "
-          f"{index['skipped']} already there; checkpoint step {index['checkpoint_step']}; "
-          f"top {'x'.join(map(str, index['top_shape']))}, bottom {'x'.join(map(str, index['bottom_shape']))} per part)")
+    print(
+        f"index maps of {index['encoded'] + index['skipped']} shapes in {out}/ ({index['encoded']} encoded, "
+        f"{index['skipped']} already there; checkpoint step {index['checkpoint_step']}; "
+        f"top {'x'.join(map(str, index['top_shape']))}, bottom {'x'.join(map(str, index['bottom_shape']))} per part)"
+    )
     for item in index["failed"]:
         print(f"skipped {item['shape']}: {item['reason']}", file=sys.stderr)
     return 0
 
 
-VGG16_HELP = ("texture features from a local VGG16 weights file (torchvision's state_dict saved as .npz; see "
-              "docs/models.md) instead of the pooled TextureVAE features")
+VGG16_HELP = (
+    "texture features from a local VGG16 weights file (torchvision's state_dict saved as .npz; see "
+    "docs/models.md) instead of the pooled TextureVAE features"
+)
 
 
 def register(sub) -> None:
     p = sub.add_parser("train", help="train a stage of the model")
     train_sub = p.add_subparsers(dest="train_command", metavar="STAGE", required=True)
-    p = train_sub.add_parser("texture-vae", parents=[TRAIN, QUIET], help="train the TextureVAE (VQ-VAE-2) on the data set's atlases",
-                             description=(
-        "Train the two-level TextureVAE on the training split's part atlases, data-parallel over all devices "
-        "(or --devices N). Writes RUN/texture_vae/{config.json, metrics.jsonl, tensorboard/, checkpoints/}; "
-        "running the same command again resumes from the newest checkpoint. Then evaluates the test split "
-        "(RUN/texture_vae/eval.json). Multi-host: see launch/README.md."))
+    p = train_sub.add_parser(
+        "texture-vae",
+        parents=[TRAIN, QUIET],
+        help="train the TextureVAE (VQ-VAE-2) on the data set's atlases",
+        description=(
+            "Train the two-level TextureVAE on the training split's part atlases, data-parallel over all devices "
+            "(or --devices N). Writes RUN/texture_vae/{config.json, metrics.jsonl, tensorboard/, checkpoints/}; "
+            "running the same command again resumes from the newest checkpoint. Then evaluates the test split "
+            "(RUN/texture_vae/eval.json). Multi-host: see launch/README.md."
+        ),
+    )
     p.set_defaults(func=_train_one("texture_vae"))
 
-    p = train_sub.add_parser("all", parents=[TRAIN, QUIET], help="train every stage in the paper's order", description=(
-        "Train (or resume) every stage in the paper's order: the PartVAEs, the SP-VAE, the TextureVAE, encoding, the "
-        "seed part's top and bottom priors, then the other parts' priors (conditioned on the seed texture's "
-        "features). Each stage is resumable and skipped when finished, so running the command again continues a "
-        "killed run; each is evaluated on the test split after training (RUN/<stage>/eval.json), as `tmnet train "
-        "<stage>` does. Evaluate the whole run with `tmnet eval`."))
+    p = train_sub.add_parser(
+        "all",
+        parents=[TRAIN, QUIET],
+        help="train every stage in the paper's order",
+        description=(
+            "Train (or resume) every stage in the paper's order: the PartVAEs, the SP-VAE, the TextureVAE, "
+            "encoding, the "
+            "seed part's top and bottom priors, then the other parts' priors (conditioned on the seed texture's "
+            "features). Each stage is resumable and skipped when finished, so running the command again continues a "
+            "killed run; each is evaluated on the test split after training (RUN/<stage>/eval.json), as `tmnet train "
+            "<stage>` does. Evaluate the whole run with `tmnet eval`."
+        ),
+    )
     p.add_argument("--vgg16", metavar="WEIGHTS.npz", help=VGG16_HELP)
     p.set_defaults(func=_train_all)
 
-    p = train_sub.add_parser("part-vae", parents=[TRAIN, QUIET],
-                             help="train the PartVAEs (one per part group) on the parts' ACAP features", description=(
-        "Train one PartVAE per part group (with part_vae_share, left / right and numbered copies share one: chair "
-        "back, seat, legs, arms) on the training split's normalised ACAP features. Writes RUN/part_vae/<group>/ like "
-        "every stage (resumes), RUN/part_vae/{normalizer.json, groups.json} and the part latents of every shape "
-        "(RUN/part_vae/latents.npz, the SP-VAE's input); then reports the held-out vertex error (eval.json)."))
+    p = train_sub.add_parser(
+        "part-vae",
+        parents=[TRAIN, QUIET],
+        help="train the PartVAEs (one per part group) on the parts' ACAP features",
+        description=(
+            "Train one PartVAE per part group (with part_vae_share, left / right and numbered copies share one: chair "
+            "back, seat, legs, arms) on the training split's normalised ACAP features. Writes RUN/part_vae/<group>/ "
+            "like "
+            "every stage (resumes), RUN/part_vae/{normalizer.json, groups.json} and the part latents of every shape "
+            "(RUN/part_vae/latents.npz, the SP-VAE's input); then reports the held-out vertex error (eval.json)."
+        ),
+    )
     p.add_argument("--group", action="append", help="train only this part group (repeatable; default all)")
     p.set_defaults(func=_train_one("part_vae"))
 
-    p = train_sub.add_parser("sp-vae", parents=[TRAIN, QUIET], help="train the SP-VAE on structure codes and part latents",
-                             description=(
-        "Train the SP-VAE on the training shapes' structure codes and PartVAE latents (RUN/part_vae/latents.npz: "
-        "train the PartVAEs first). Writes RUN/sp_vae/ like every stage (resumes); then decodes the held-out shapes "
-        "to meshes and reports Chamfer distance and part existence accuracy (eval.json)."))
+    p = train_sub.add_parser(
+        "sp-vae",
+        parents=[TRAIN, QUIET],
+        help="train the SP-VAE on structure codes and part latents",
+        description=(
+            "Train the SP-VAE on the training shapes' structure codes and PartVAE latents (RUN/part_vae/latents.npz: "
+            "train the PartVAEs first). Writes RUN/sp_vae/ like every stage (resumes); then decodes the held-out "
+            "shapes "
+            "to meshes and reports Chamfer distance and part existence accuracy (eval.json)."
+        ),
+    )
     p.set_defaults(func=_train_one("sp_vae"))
 
-    p = train_sub.add_parser("pixelsnail", parents=[TRAIN, QUIET], help="train a PixelSNAIL prior on the encoded index maps",
-                             description=(
-        "Train one conditional PixelSNAIL prior on RUN/encoded (tmnet encode): --level top (conditioned on the part's "
-        "geometry, and for --part others also the seed part's texture features) or --level bottom (conditioned on "
-        "the part's top map). Writes RUN/pixelsnail_<level>_<part>/ like every stage, resumes, then reports held-out "
-        "negative log-likelihood in bits per token against a unigram baseline (eval.json)."))
+    p = train_sub.add_parser(
+        "pixelsnail",
+        parents=[TRAIN, QUIET],
+        help="train a PixelSNAIL prior on the encoded index maps",
+        description=(
+            "Train one conditional PixelSNAIL prior on RUN/encoded (tmnet encode): --level top (conditioned on the "
+            "part's "
+            "geometry, and for --part others also the seed part's texture features) or --level bottom (conditioned on "
+            "the part's top map). Writes RUN/pixelsnail_<level>_<part>/ like every stage, resumes, then reports "
+            "held-out "
+            "negative log-likelihood in bits per token against a unigram baseline (eval.json)."
+        ),
+    )
     p.add_argument("--level", required=True, choices=("top", "bottom"), help="which index map")
     p.add_argument("--part", required=True, choices=("seed", "others"), help="the seed part or the other parts")
     p.add_argument("--encoded", help="encoded maps folder (default RUN/encoded)")
     p.set_defaults(func=_train_prior)
 
-    p = sub.add_parser("encode", parents=[QUIET], help="index maps of every part with a trained TextureVAE", description=(
-        "Encode every shape of the data set with RUN/texture_vae's newest checkpoint: writes RUN/encoded/<shape>.npz "
-        "(top and bottom index maps of each part's six patches stacked vertically, pooled texture features) and "
-        "RUN/encoded/index.json. A second run skips shapes encoded with the same checkpoint."))
+    p = sub.add_parser(
+        "encode",
+        parents=[QUIET],
+        help="index maps of every part with a trained TextureVAE",
+        description=(
+            "Encode every shape of the data set with RUN/texture_vae's newest checkpoint: writes "
+            "RUN/encoded/<shape>.npz "
+            "(top and bottom index maps of each part's six patches stacked vertically, pooled texture features) and "
+            "RUN/encoded/index.json. A second run skips shapes encoded with the same checkpoint."
+        ),
+    )
     p.add_argument("--workdir", required=True, help="run folder with a trained texture_vae stage")
     p.add_argument("--data", required=True, help="prepared data set folder")
     p.add_argument("--out", help="output folder (default RUN/encoded)")

@@ -15,7 +15,12 @@ from tmnet_jax.geometry.mesh_io import Mesh
 
 
 def _chair_legs(half_x: float, half_z: float, height: float, leg) -> dict[str, Mesh]:
-    spots = {"leg_ver_1": (-half_x, half_z), "leg_ver_2": (half_x, half_z), "leg_ver_3": (-half_x, -half_z), "leg_ver_4": (half_x, -half_z)}
+    spots = {
+        "leg_ver_1": (-half_x, half_z),
+        "leg_ver_2": (half_x, half_z),
+        "leg_ver_3": (-half_x, -half_z),
+        "leg_ver_4": (half_x, -half_z),
+    }
     return {name: leg((x, 0.5 * height, z), name) for name, (x, z) in spots.items()}
 
 
@@ -34,6 +39,7 @@ def slatted_armchair() -> tuple[str, dict[str, Mesh]]:
     rails = [P.box((0.5, 0.05, 0.04), center=(0, y, 0)) for y in (-0.2, 0.2)]
     slats = [P.box((0.04, 0.36, 0.03), center=(x, 0, 0)) for x in (-0.2, -0.1, 0.0, 0.1, 0.2)]
     back = P.translated(P.combine(rails + slats, "back"), (0, 0.72, -0.21), "back")
+
     def arm(x: float, name: str) -> Mesh:
         rest = P.box((0.05, 0.05, 0.42), center=(0, 0.19, 0))
         post = P.box((0.04, 0.18, 0.04), center=(0, 0.09, 0.17))  # stands on the seat
@@ -52,7 +58,12 @@ def slatted_armchair() -> tuple[str, dict[str, Mesh]]:
 def round_table() -> tuple[str, dict[str, Mesh]]:
     """A round top on four tapered, slightly splayed legs."""
     parts = {"surface": P.cylinder(0.45, 0.04, center=(0, 0.72, 0), sections=64)}
-    spots = {"left_leg1": (-0.22, 0.22), "left_leg2": (-0.22, -0.22), "right_leg1": (0.22, 0.22), "right_leg2": (0.22, -0.22)}
+    spots = {
+        "left_leg1": (-0.22, 0.22),
+        "left_leg2": (-0.22, -0.22),
+        "right_leg1": (0.22, 0.22),
+        "right_leg2": (0.22, -0.22),
+    }
     for name, (x, z) in spots.items():
         leg = P.tapered_bent_box((0.05, 0.7, 0.05), taper=0.4, bend=0.0)
         parts[name] = P.translated(leg, (x, 0.35, z), name)

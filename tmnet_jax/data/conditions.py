@@ -28,8 +28,15 @@ def geometry_descriptor(features: np.ndarray, structure_row: np.ndarray) -> np.n
     return np.concatenate([features.mean(0), features.std(0), np.asarray(structure_row, np.float32)]).astype(np.float32)
 
 
-def part_geometry(kind: str, part: int, num_parts: int, *, latent: np.ndarray | None = None,
-                  features: np.ndarray | None = None, structure_row: np.ndarray | None = None) -> np.ndarray:
+def part_geometry(
+    kind: str,
+    part: int,
+    num_parts: int,
+    *,
+    latent: np.ndarray | None = None,
+    features: np.ndarray | None = None,
+    structure_row: np.ndarray | None = None,
+) -> np.ndarray:
     """The geometry vector of part `part` of a shape: "part_latent" -> [latent (d,), one-hot (num_parts,)];
     "descriptor" -> geometry_descriptor(features, structure_row). float32."""
     if kind == "part_latent":

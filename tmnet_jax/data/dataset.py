@@ -37,7 +37,8 @@ class DatasetError(TmnetError, ValueError):
 
 def read_png_rgba(path: Path) -> np.ndarray:
     """(H, W, 4) uint8 RGBA from a PNG; DatasetError naming the file when unreadable."""
-    from tmnet_jax.geometry.png import ImageFileError, read_png_rgba as read_png
+    from tmnet_jax.geometry.png import ImageFileError
+    from tmnet_jax.geometry.png import read_png_rgba as read_png
 
     try:
         return read_png(path)
@@ -59,7 +60,9 @@ class Dataset:
         path = root / MANIFEST
         manifest = read_json(path, "missing; not a prepared data set (run `tmnet data prepare`)", DatasetError)
         if manifest.get("format_version") != FORMAT_VERSION:
-            raise DatasetError(f"{path}: format version {manifest.get('format_version')!r}, this tmnet reads {FORMAT_VERSION}")
+            raise DatasetError(
+                f"{path}: format version {manifest.get('format_version')!r}, this tmnet reads {FORMAT_VERSION}"
+            )
         return cls(root, manifest)
 
     @classmethod
@@ -90,7 +93,9 @@ class Dataset:
         try:
             return list(self.manifest["splits"][name])
         except KeyError:
-            raise DatasetError(f"{self.root}: no split {name!r}; splits: {', '.join(self.manifest['splits'])}") from None
+            raise DatasetError(
+                f"{self.root}: no split {name!r}; splits: {', '.join(self.manifest['splits'])}"
+            ) from None
 
     @property
     def shapes(self) -> list[str]:

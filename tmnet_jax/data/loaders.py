@@ -21,7 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from tmnet_jax.data.dataset import Dataset, DatasetError
-from tmnet_jax.fileio import NPZ_LOCK, read_npz
+from tmnet_jax.fileio import NPZ_LOCK
 from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
 
 
@@ -124,7 +124,9 @@ class LoaderConfig:
 class Loader:
     """An endless, resumable stream of this host's batches (dicts of (local_batch, ...) arrays)."""
 
-    def __init__(self, source: Source, config: LoaderConfig, process_index: int | None = None, process_count: int | None = None):
+    def __init__(
+        self, source: Source, config: LoaderConfig, process_index: int | None = None, process_count: int | None = None
+    ):
         import grain
 
         if process_index is None or process_count is None:
@@ -170,7 +172,9 @@ class Loader:
     def restore(self, state: dict[str, Any]) -> None:
         """Continue exactly after the batch at which `state` was taken."""
         if state.get("seed") != self.config.seed or state.get("batch_size") != self.config.batch_size:
-            raise DatasetError(f"loader state {state} does not match seed {self.config.seed} / batch size {self.config.batch_size}")
+            raise DatasetError(
+                f"loader state {state} does not match seed {self.config.seed} / batch size {self.config.batch_size}"
+            )
         self._iterator = iter(self._dataset.to_iter_dataset())
         self._iterator.set_state({"next_index": int(state["next_index"])})
         self._next = int(state["next_index"])

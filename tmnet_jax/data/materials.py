@@ -45,21 +45,39 @@ _WOODS: tuple[RGB, ...] = (
     (0.62, 0.45, 0.26),  # teak
 )
 _FABRICS: tuple[RGB, ...] = (
-    (0.55, 0.55, 0.56), (0.32, 0.33, 0.35), (0.72, 0.71, 0.69),  # greys
-    (0.20, 0.30, 0.52), (0.35, 0.50, 0.68), (0.15, 0.20, 0.35),  # blues
-    (0.60, 0.15, 0.15), (0.72, 0.32, 0.28),  # reds
-    (0.25, 0.42, 0.28), (0.45, 0.52, 0.32),  # greens
-    (0.80, 0.72, 0.58), (0.70, 0.62, 0.50),  # beige
+    (0.55, 0.55, 0.56),
+    (0.32, 0.33, 0.35),
+    (0.72, 0.71, 0.69),  # greys
+    (0.20, 0.30, 0.52),
+    (0.35, 0.50, 0.68),
+    (0.15, 0.20, 0.35),  # blues
+    (0.60, 0.15, 0.15),
+    (0.72, 0.32, 0.28),  # reds
+    (0.25, 0.42, 0.28),
+    (0.45, 0.52, 0.32),  # greens
+    (0.80, 0.72, 0.58),
+    (0.70, 0.62, 0.50),  # beige
 )
 _MODERN: tuple[RGB, ...] = (
-    (0.93, 0.93, 0.92), (0.08, 0.08, 0.09), (0.55, 0.56, 0.58),  # white, black, grey
-    (0.85, 0.20, 0.15), (0.95, 0.75, 0.10), (0.10, 0.45, 0.75),  # red, yellow, blue
-    (0.15, 0.60, 0.45), (0.95, 0.45, 0.15),  # teal, orange
+    (0.93, 0.93, 0.92),
+    (0.08, 0.08, 0.09),
+    (0.55, 0.56, 0.58),  # white, black, grey
+    (0.85, 0.20, 0.15),
+    (0.95, 0.75, 0.10),
+    (0.10, 0.45, 0.75),  # red, yellow, blue
+    (0.15, 0.60, 0.45),
+    (0.95, 0.45, 0.15),  # teal, orange
 )
 _METALS: tuple[RGB, ...] = ((0.10, 0.10, 0.11), (0.60, 0.61, 0.63), (0.80, 0.80, 0.80), (0.72, 0.58, 0.32))
 _BRIGHT: tuple[RGB, ...] = (
-    (0.95, 0.20, 0.20), (1.00, 0.80, 0.10), (0.15, 0.50, 0.95), (0.20, 0.75, 0.30),
-    (0.95, 0.45, 0.70), (0.60, 0.30, 0.85), (1.00, 0.55, 0.10), (0.10, 0.80, 0.80),
+    (0.95, 0.20, 0.20),
+    (1.00, 0.80, 0.10),
+    (0.15, 0.50, 0.95),
+    (0.20, 0.75, 0.30),
+    (0.95, 0.45, 0.70),
+    (0.60, 0.30, 0.85),
+    (1.00, 0.55, 0.10),
+    (0.10, 0.80, 0.80),
 )
 
 
@@ -121,16 +139,27 @@ class Palette:
         elif style == "modern":
             base = _jitter(rng, _pick(rng, _MODERN), brightness=0.05, tint=0.02)
             accent = _jitter(rng, _pick(rng, _MODERN, exclude=base), brightness=0.05, tint=0.02)
-            metal = base if rng.random() < 0.4 else _jitter(rng, _pick(rng, _METALS + _MODERN[:2]), brightness=0.05, tint=0.01)
+            metal = (
+                base
+                if rng.random() < 0.4
+                else _jitter(rng, _pick(rng, _METALS + _MODERN[:2]), brightness=0.05, tint=0.01)
+            )
         else:  # kids
             base = _jitter(rng, _pick(rng, _BRIGHT), brightness=0.05, tint=0.02)
-            accent = _jitter(rng, _pick(rng, _BRIGHT + ((0.97, 0.97, 0.95),), exclude=base, min_dist=0.4), brightness=0.05, tint=0.02)
+            accent = _jitter(
+                rng, _pick(rng, _BRIGHT + ((0.97, 0.97, 0.95),), exclude=base, min_dist=0.4), brightness=0.05, tint=0.02
+            )
             metal = base if rng.random() < 0.5 else accent
-        dark = _scaled(base, rng.uniform(0.3, 0.5)) if np.mean(base) > 0.25 else _scaled((0.5, 0.5, 0.5), rng.uniform(0.7, 1.1))
+        dark = (
+            _scaled(base, rng.uniform(0.3, 0.5))
+            if np.mean(base) > 0.25
+            else _scaled((0.5, 0.5, 0.5), rng.uniform(0.7, 1.1))
+        )
         return cls(base, accent, dark, wood, wood_dark, metal)
 
 
 # ----------------------------------------------------------------------------- periodic building blocks
+
 
 def _frequencies(size: int) -> tuple[np.ndarray, np.ndarray]:
     """Integer frequencies (cycles per image) of an rfft2 grid: fy (size, 1), fx (1, size//2+1)."""
@@ -207,6 +236,7 @@ def _band_index(size: int, repeats: int, edges: np.ndarray, shift: float) -> np.
 
 
 # ----------------------------------------------------------------------------- materials
+
 
 def wood_grain(rng: np.random.Generator, palette: Palette, size: int = 256) -> np.ndarray:
     """Wood with the grain along the vertical axis (rows run along the board).
@@ -415,12 +445,15 @@ def random_style(rng: np.random.Generator, category: str) -> str:
     """A style for a shape of `category` ("chair": all STYLES; "table": wooden, modern, kids),
     drawn with STYLE_PROBABILITIES."""
     if category not in STYLE_PROBABILITIES:
-        raise ValueError(f"no furniture styles for category {category!r}; expected one of: {', '.join(STYLE_PROBABILITIES)}")
+        raise ValueError(
+            f"no furniture styles for category {category!r}; expected one of: {', '.join(STYLE_PROBABILITIES)}"
+        )
     styles, probabilities = zip(*STYLE_PROBABILITIES[category].items())
     return styles[int(rng.choice(len(styles), p=probabilities))]
 
 
 # ----------------------------------------------------------------------------- whole shapes
+
 
 @dataclass(frozen=True)
 class ShapeTextures:

@@ -30,8 +30,8 @@ from tmnet_jax.geometry.acap import ROTATION_CHANNELS, SCALE_CHANNELS, FeatureNo
 from tmnet_jax.geometry.baking import BakeConfig, bake_patches
 from tmnet_jax.geometry.box import patches_to_atlas, template_box
 from tmnet_jax.geometry.categories import get_category
-from tmnet_jax.geometry.png import encode_png
 from tmnet_jax.geometry.mesh_io import Mesh
+from tmnet_jax.geometry.png import encode_png
 from tmnet_jax.geometry.registration import RegistrationConfig, register_to_mesh
 from tmnet_jax.geometry.structure import StructureConfig, structure_codes
 from tmnet_jax.geometry.textured import concatenate
@@ -69,7 +69,10 @@ def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig) -> dict:
     box = template_box(cat.name, l=config.bake.l)
     files = part_files(raw, cat.name)
     if cat.seed not in files:
-        raise TmnetError(f"{raw}: missing part file for the seed part {cat.seed!r} (e.g. {cat.seed}.obj); its texture conditions all others")
+        raise TmnetError(
+            f"{raw}: missing part file for the seed part {cat.seed!r} (e.g. {cat.seed}.obj); its texture conditions "
+            "all others"
+        )
     parts = {}
     for part, path in sorted(files.items(), key=lambda kv: cat.part_index(kv[0])):
         pieces = [m for _, m in load_textured(path)]
@@ -106,8 +109,14 @@ def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig) -> dict:
         "seconds": {k: round(v, 3) for k, v in seconds.items()} | {"total": round(time.perf_counter() - start, 3)},
     }
     with atomic_folder(out_shapes / raw.name) as tmp:
-        atomic_write_npz(tmp / "geometry.npz", part_names=np.array(cat.parts), exists=exists, vertices=vertices,
-                         features=features, structure=structure)
+        atomic_write_npz(
+            tmp / "geometry.npz",
+            part_names=np.array(cat.parts),
+            exists=exists,
+            vertices=vertices,
+            features=features,
+            structure=structure,
+        )
         for part, atlas in atlases.items():
             atomic_write_bytes(tmp / f"atlas_{part}.png", encode_png(atlas))
         atomic_write_json(tmp / "summary.json", summary)
@@ -156,8 +165,10 @@ def write_manifest(out: Path, config: PrepareConfig, done: dict[str, dict]) -> d
     train = [done[n] for n in splits["train"]] or list(done.values())
     if train:
         ranges = FeatureNormalizer(
-            min(s["rot_range"][0] for s in train), max(s["rot_range"][1] for s in train),
-            min(s["scale_range"][0] for s in train), max(s["scale_range"][1] for s in train),
+            min(s["rot_range"][0] for s in train),
+            max(s["rot_range"][1] for s in train),
+            min(s["scale_range"][0] for s in train),
+            max(s["scale_range"][1] for s in train),
         ).to_dict()
     else:
         ranges = FeatureNormalizer.authors_chair().to_dict()
@@ -217,5 +228,10 @@ def prepare(raw: str | Path, out: str | Path, config: PrepareConfig, workers: in
                 else:
                     os.environ[k] = v
     atomic_write_json(out / "report.json", {"failed": failed, "done": len(done)})
-    return {"done": len(done), "new": len(todo) - len(failed), "skipped": len(shapes) - len(todo), "failed": failed,
-            "seconds": round(time.perf_counter() - start, 2)}
+    return {
+        "done": len(done),
+        "new": len(todo) - len(failed),
+        "skipped": len(shapes) - len(todo),
+        "failed": failed,
+        "seconds": round(time.perf_counter() - start, 2),
+    }

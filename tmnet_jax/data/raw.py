@@ -27,7 +27,9 @@ def part_files(folder: str | Path, category: str) -> dict[str, Path]:
     for path in sorted(folder.iterdir()):
         if path.suffix.lower() in MESH_SUFFIXES and path.stem in cat.parts:
             if path.stem in found:
-                raise InvalidMeshError(str(path), f"second mesh file for part {path.stem!r} (first: {found[path.stem].name})")
+                raise InvalidMeshError(
+                    str(path), f"second mesh file for part {path.stem!r} (first: {found[path.stem].name})"
+                )
             found[path.stem] = path
     if not found:
         raise InvalidMeshError(

@@ -107,14 +107,26 @@ def read_catalog(library: str | Path) -> list[CatalogEntry]:
         raise ArchiveError(f"{library}: not a zip archive ({exc})") from None
     props = parse_properties(text)
     license_text = props.get("license", "")
-    indices = sorted({int(k.split("#", 1)[1]) for k in props if k.startswith("model#") and k.split("#", 1)[1].isdigit()})
+    indices = sorted(
+        {int(k.split("#", 1)[1]) for k in props if k.startswith("model#") and k.split("#", 1)[1].isdigit()}
+    )
     entries = []
     for i in indices:
-        get = lambda key: props.get(f"{key}#{i}", "")  # noqa: E731
-        entries.append(CatalogEntry(
-            i, get("id"), get("name"), get("category"), get("model"), get("creator"), license_text, get("tags"), get("modelRotation"),
-            _positive(get("height")),
-        ))
+        get = lambda key, i=i: props.get(f"{key}#{i}", "")  # noqa: E731
+        entries.append(
+            CatalogEntry(
+                i,
+                get("id"),
+                get("name"),
+                get("category"),
+                get("model"),
+                get("creator"),
+                license_text,
+                get("tags"),
+                get("modelRotation"),
+                _positive(get("height")),
+            )
+        )
     return entries
 
 
@@ -162,10 +174,19 @@ def extract_models(
             slug = re.sub(r"[^a-z0-9]+", "_", f"{library.stem}_{entry.index:03d}_{entry.name}".lower()).strip("_")
             target = out / slug
             extract_folder(archive, entry.folder, target)
-            atomic_write_json(target / "source.json", {
-                "library": library.name, "index": entry.index, "id": entry.id, "name": entry.name,
-                "category": entry.category, "model": entry.model, "creator": entry.creator,
-                "license": entry.license, "tags": entry.tags,
-            })
+            atomic_write_json(
+                target / "source.json",
+                {
+                    "library": library.name,
+                    "index": entry.index,
+                    "id": entry.id,
+                    "name": entry.name,
+                    "category": entry.category,
+                    "model": entry.model,
+                    "creator": entry.creator,
+                    "license": entry.license,
+                    "tags": entry.tags,
+                },
+            )
             made.append((entry, target))
     return made

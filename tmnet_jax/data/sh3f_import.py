@@ -47,7 +47,10 @@ from tmnet_jax.geometry.textured import TexturedMesh, concatenate
 # Stools and benches have no back, the seed part of a TM-NET chair: they are not imported as chairs.
 CHAIR_NAMES = re.compile(r"\b(chair|armchair|seat)\b", re.IGNORECASE)
 TABLE_NAMES = re.compile(r"\btable\b", re.IGNORECASE)
-NOT_FURNITURE = re.compile(r"wheel|fan|tennis|tablet|football|pool|changing|dressing|bedside|workbench|high chair|baby|deck|beach", re.IGNORECASE)
+NOT_FURNITURE = re.compile(
+    r"wheel|fan|tennis|tablet|football|pool|changing|dressing|bedside|workbench|high chair|baby|deck|beach",
+    re.IGNORECASE,
+)
 
 
 # metres, for a catalog entry without a height
@@ -103,19 +106,27 @@ def label_chair(pieces: list[Piece]) -> dict[str, list[int]]:
     lo = np.min([p.lo for p in pieces], 0)
     hi = np.max([p.hi for p in pieces], 0)
     height = hi[1] - lo[1]
-    seats = [p for p in pieces if p.extent[1] < 0.6 * max(p.extent[0], p.extent[2])
-             and 0.15 * height < p.center[1] - lo[1] < 0.7 * height]
+    seats = [
+        p
+        for p in pieces
+        if p.extent[1] < 0.6 * max(p.extent[0], p.extent[2]) and 0.15 * height < p.center[1] - lo[1] < 0.7 * height
+    ]
     if not seats:
         raise LabelError("no seat: no roughly horizontal slab near mid-height")
     seat = max(seats, key=lambda p: p.extent[0] * p.extent[2])
     if seat.extent[0] < 0.4 * (hi[0] - lo[0]) or seat.extent[2] < 0.3 * (hi[2] - lo[2]):
-        raise LabelError("no seat: the largest horizontal slab is too small to be the seat (seat and back may be one piece)")
+        raise LabelError(
+            "no seat: the largest horizontal slab is too small to be the seat (seat and back may be one piece)"
+        )
     named: dict[str, list[Piece]] = {"seat": [seat]}
     sc, s_hi = seat.center, seat.hi
     half_w = 0.5 * max(seat.extent[0], 1e-9)
     rest = [p for p in pieces if p is not seat]
-    back = [p for p in rest if p.center[1] > s_hi[1] and p.center[2] < sc[2] - 0.1 * seat.extent[2]
-            and p.extent[1] > 0.5 * p.extent[2]]
+    back = [
+        p
+        for p in rest
+        if p.center[1] > s_hi[1] and p.center[2] < sc[2] - 0.1 * seat.extent[2] and p.extent[1] > 0.5 * p.extent[2]
+    ]
     if not back:
         raise LabelError("no back: nothing stands above the rear of the seat")
     if max(p.hi[0] for p in back) - min(p.lo[0] for p in back) < 0.4 * seat.extent[0]:
@@ -125,10 +136,19 @@ def label_chair(pieces: list[Piece]) -> dict[str, list[int]]:
     floor = lo[1] + 0.1 * height
     # arms rise above the seat at its sides; one that reaches the floor must be a solid side panel
     # (as deep as half the seat), else it is a leg frame that continues up into an arm rest
-    arms = [p for p in rest if p not in back and p.hi[1] > s_hi[1] + 0.02 * height
-            and abs(p.center[0] - sc[0]) > 0.55 * half_w
-            and (p.lo[1] > floor and p.center[2] > back_front - 0.05 * seat.extent[2]
-                 or p.extent[2] > 0.5 * seat.extent[2] and p.side_fill > 0.6)]
+    arms = [
+        p
+        for p in rest
+        if p not in back
+        and p.hi[1] > s_hi[1] + 0.02 * height
+        and abs(p.center[0] - sc[0]) > 0.55 * half_w
+        and (
+            p.lo[1] > floor
+            and p.center[2] > back_front - 0.05 * seat.extent[2]
+            or p.extent[2] > 0.5 * seat.extent[2]
+            and p.side_fill > 0.6
+        )
+    ]
     for name, side in (("hand_1", -1.0), ("hand_2", 1.0)):
         chosen = [p for p in arms if np.sign(p.center[0] - sc[0]) == side]
         if chosen:
@@ -186,7 +206,9 @@ def select_entries(entries: list[CatalogEntry], category: str) -> list[CatalogEn
     """The catalog entries that are chairs (chairs, armchairs, stools) or tables, by name."""
     pattern = CHAIR_NAMES if category == "chair" else TABLE_NAMES
     other = TABLE_NAMES if category == "chair" else CHAIR_NAMES
-    return [e for e in entries if pattern.search(e.name) and not other.search(e.name) and not NOT_FURNITURE.search(e.name)]
+    return [
+        e for e in entries if pattern.search(e.name) and not other.search(e.name) and not NOT_FURNITURE.search(e.name)
+    ]
 
 
 def _rotated(mesh: TexturedMesh, rotation: str) -> TexturedMesh:
@@ -195,7 +217,15 @@ def _rotated(mesh: TexturedMesh, rotation: str) -> TexturedMesh:
     if len(values) != 9:
         raise TmnetError(f"modelRotation must hold 9 numbers, got {rotation!r}")
     matrix = np.array(values).reshape(3, 3)
-    return TexturedMesh(mesh.vertices @ matrix.T, mesh.faces, mesh.materials, mesh.face_material, mesh.uv, mesh.vertex_colors, mesh.source)
+    return TexturedMesh(
+        mesh.vertices @ matrix.T,
+        mesh.faces,
+        mesh.materials,
+        mesh.face_material,
+        mesh.uv,
+        mesh.vertex_colors,
+        mesh.source,
+    )
 
 
 def to_metric_frame(meshes: list[TexturedMesh], height_m: float) -> list[TexturedMesh]:
@@ -206,8 +236,12 @@ def to_metric_frame(meshes: list[TexturedMesh], height_m: float) -> list[Texture
         raise LabelError("the model has no height (all vertices at one y)")
     scale = height_m / (hi[1] - lo[1])
     origin = np.array([0.5 * (lo[0] + hi[0]), lo[1], 0.5 * (lo[2] + hi[2])])
-    return [TexturedMesh((m.vertices - origin) * scale, m.faces, m.materials, m.face_material, m.uv, m.vertex_colors, m.source)
-            for m in meshes]
+    return [
+        TexturedMesh(
+            (m.vertices - origin) * scale, m.faces, m.materials, m.face_material, m.uv, m.vertex_colors, m.source
+        )
+        for m in meshes
+    ]
 
 
 def import_model(archive: zipfile.ZipFile, entry: CatalogEntry, category: str, out: Path, library_name: str) -> Path:
@@ -217,7 +251,9 @@ def import_model(archive: zipfile.ZipFile, entry: CatalogEntry, category: str, o
         model_dir = Path(scratch) / "model"
         extract_folder(archive, entry.folder, model_dir)
         model_file = model_dir / Path(entry.model).name
-        pieces_meshes = list(load_textured_shape(model_file if model_file.exists() else model_dir, SplitConfig(max_parts=24)).values())
+        pieces_meshes = list(
+            load_textured_shape(model_file if model_file.exists() else model_dir, SplitConfig(max_parts=24)).values()
+        )
         if entry.model_rotation:
             pieces_meshes = [_rotated(m, entry.model_rotation) for m in pieces_meshes]
         height_m = entry.height / 100.0 if entry.height else DEFAULT_HEIGHT_M[category]
@@ -228,12 +264,23 @@ def import_model(archive: zipfile.ZipFile, entry: CatalogEntry, category: str, o
         with atomic_folder(final) as shape_dir:
             for part, indices in labels.items():
                 group = [pieces_meshes[i] for i in indices]
-                export_obj({part: concatenate(group, source=part) if len(group) > 1 else group[0]}, shape_dir, stem=part)
-            atomic_write_json(shape_dir / "source.json", {
-                "library": library_name, "index": entry.index, "id": entry.id, "name": entry.name,
-                "catalog_category": entry.category, "model": entry.model, "creator": entry.creator,
-                "license": entry.license, "tags": entry.tags,
-            })
+                export_obj(
+                    {part: concatenate(group, source=part) if len(group) > 1 else group[0]}, shape_dir, stem=part
+                )
+            atomic_write_json(
+                shape_dir / "source.json",
+                {
+                    "library": library_name,
+                    "index": entry.index,
+                    "id": entry.id,
+                    "name": entry.name,
+                    "catalog_category": entry.category,
+                    "model": entry.model,
+                    "creator": entry.creator,
+                    "license": entry.license,
+                    "tags": entry.tags,
+                },
+            )
             atomic_write_json(shape_dir / "labels.json", {"category": category, "pieces": len(pieces), "parts": labels})
     return final
 

@@ -12,6 +12,7 @@ from tmnet_jax.geometry.parts import SplitConfig, split_into_parts
 from tmnet_jax.geometry.textured import TexturedMesh, concatenate
 from tmnet_jax.geometry.textured_io import load_textured
 
+
 def mesh_files(folder: Path) -> list[Path]:
     """Mesh files directly inside a folder, sorted by name."""
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)

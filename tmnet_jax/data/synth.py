@@ -34,7 +34,9 @@ from tmnet_jax.geometry.export import export_obj
 from tmnet_jax.geometry.textured import Material, TexturedMesh
 
 SYNTH_CATEGORIES = ("chair", "table")
-CHAIR_ROLES = {"back": "back", "seat": "seat", "hand_1": "arm", "hand_2": "arm"} | {f"leg_ver_{i}": "leg" for i in range(1, 5)}
+CHAIR_ROLES = {"back": "back", "seat": "seat", "hand_1": "arm", "hand_2": "arm"} | {
+    f"leg_ver_{i}": "leg" for i in range(1, 5)
+}
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,10 @@ def _back_panel(p: ChairParams) -> U.MeshUV:
         panel = U.merge(*pieces)
     else:  # a frame with p.holes rectangular holes side by side
         border = 0.16 * min(w, h)
-        pieces = [U.box((w, border, t), center=(0, h - 0.5 * border, 0)), U.box((w, border, t), center=(0, 0.5 * border, 0))]
+        pieces = [
+            U.box((w, border, t), center=(0, h - 0.5 * border, 0)),
+            U.box((w, border, t), center=(0, 0.5 * border, 0)),
+        ]
         inner = h - 2 * border
         hole_w = (w - (p.holes + 1) * border) / p.holes
         for k in range(p.holes + 1):
@@ -243,11 +248,19 @@ def write_shape(shape: SynthShape, out: Path, seed: int, index: int) -> Path:
     with atomic_folder(final) as tmp:
         for name, part in shape.parts.items():
             export_obj({name: part}, tmp, stem=name)
-        atomic_write_json(tmp / "shape.json", {
-            "name": shape.name, "category": shape.category, "seed": seed, "index": index,
-            "style": shape.style, "materials": shape.materials, "params": shape.params,
-            "parts": list(shape.parts),
-        })
+        atomic_write_json(
+            tmp / "shape.json",
+            {
+                "name": shape.name,
+                "category": shape.category,
+                "seed": seed,
+                "index": index,
+                "style": shape.style,
+                "materials": shape.materials,
+                "params": shape.params,
+                "parts": list(shape.parts),
+            },
+        )
     return final
 
 

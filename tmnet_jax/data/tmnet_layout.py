@@ -29,8 +29,8 @@ from tmnet_jax.fileio import atomic_folder, atomic_write_bytes, atomic_write_jso
 from tmnet_jax.geometry.acap import ROTATION_CHANNELS, SCALE_CHANNELS, reconstruct_vertices
 from tmnet_jax.geometry.box import TemplateBox, atlas_to_patches, patches_to_atlas, template_box
 from tmnet_jax.geometry.categories import get_category
-from tmnet_jax.geometry.png import encode_png
 from tmnet_jax.geometry.mesh_io import Mesh
+from tmnet_jax.geometry.png import encode_png
 from tmnet_jax.geometry.structure import StructureLayout, structure_codes
 
 
@@ -54,7 +54,9 @@ def vertex_map(their_vertices: np.ndarray, box: TemplateBox) -> np.ndarray:
     found = (pos < len(ours)) & (ours[order][np.minimum(pos, len(ours) - 1)] == theirs)
     mapping = order[np.minimum(pos, len(ours) - 1)]
     if not found.all() or len(np.unique(mapping)) != len(mapping):
-        raise LayoutError("the authors' template does not lie on this category's box grid (no one-to-one position match)")
+        raise LayoutError(
+            "the authors' template does not lie on this category's box grid (no one-to-one position match)"
+        )
     return mapping
 
 
@@ -146,19 +148,30 @@ def import_shape(folder: Path, category: str, mapping: np.ndarray, out_shapes: P
     if not exists.any():
         raise LayoutError(f"{folder}: no <id>_<part>.mat file of a {cat.name} part")
     if code is None:
-        boxes = {cat.parts[i]: Mesh(vertices[i].astype(np.float64), np.asarray(box.faces), cat.parts[i]) for i in np.flatnonzero(exists)}
+        boxes = {
+            cat.parts[i]: Mesh(vertices[i].astype(np.float64), np.asarray(box.faces), cat.parts[i])
+            for i in np.flatnonzero(exists)
+        }
         code = structure_codes(boxes, cat)
     present = features[exists == 1].reshape(-1, 9)
     summary = {
-        "name": shape_id, "parts": [cat.parts[i] for i in np.flatnonzero(exists)],
+        "name": shape_id,
+        "parts": [cat.parts[i] for i in np.flatnonzero(exists)],
         "rot_range": [float(present[:, ROTATION_CHANNELS].min()), float(present[:, ROTATION_CHANNELS].max())],
         "scale_range": [float(present[:, SCALE_CHANNELS].min()), float(present[:, SCALE_CHANNELS].max())],
-        "source": str(folder), "imported_from": "tmnet-layout",
+        "source": str(folder),
+        "imported_from": "tmnet-layout",
     }
     with atomic_folder(out_shapes / shape_id) as tmp:
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, part_names=np.array(cat.parts), exists=exists, vertices=vertices, features=features,
-                            structure=code.astype(np.float32))
+        np.savez_compressed(
+            buffer,
+            part_names=np.array(cat.parts),
+            exists=exists,
+            vertices=vertices,
+            features=features,
+            structure=code.astype(np.float32),
+        )
         atomic_write_bytes(tmp / "geometry.npz", buffer.getvalue())
         for part, atlas in atlases.items():
             atomic_write_bytes(tmp / f"atlas_{part}.png", encode_png(atlas))

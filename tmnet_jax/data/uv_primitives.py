@@ -47,7 +47,13 @@ def box(extents, center=(0.0, 0.0, 0.0), tile: float = 0.3, cell: float = 0.03) 
 
 
 def tapered_cylinder(
-    radius_bottom: float, radius_top: float, height: float, center=(0.0, 0.0, 0.0), sections: int = 24, rings: int = 12, tile: float = 0.3
+    radius_bottom: float,
+    radius_top: float,
+    height: float,
+    center=(0.0, 0.0, 0.0),
+    sections: int = 24,
+    rings: int = 12,
+    tile: float = 0.3,
 ) -> MeshUV:
     """A closed cylinder along y (a round leg), radius changing linearly from bottom to top."""
     c = np.asarray(center, dtype=np.float64)

@@ -298,7 +298,12 @@ class FeatureNormalizer:
         return (np.asarray(normalized) + 0.95) / 1.9 * span + lo
 
     def to_dict(self) -> dict[str, float]:
-        return {"rot_min": self.rot_min, "rot_max": self.rot_max, "scale_min": self.scale_min, "scale_max": self.scale_max}
+        return {
+            "rot_min": self.rot_min,
+            "rot_max": self.rot_max,
+            "scale_min": self.scale_min,
+            "scale_max": self.scale_max,
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> "FeatureNormalizer":

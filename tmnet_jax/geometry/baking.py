@@ -93,7 +93,10 @@ class _SurfaceQuery(SurfaceDistance):
 
         tri = self.v[self.f[face]]
         bary = igl.barycentric_coordinates(
-            np.ascontiguousarray(points), np.ascontiguousarray(tri[:, 0]), np.ascontiguousarray(tri[:, 1]), np.ascontiguousarray(tri[:, 2])
+            np.ascontiguousarray(points),
+            np.ascontiguousarray(tri[:, 0]),
+            np.ascontiguousarray(tri[:, 1]),
+            np.ascontiguousarray(tri[:, 2]),
         )
         bary = np.clip(np.nan_to_num(bary, nan=1.0 / 3.0), 0.0, 1.0)
         bary /= np.maximum(bary.sum(1, keepdims=True), 1e-300)
@@ -146,6 +149,12 @@ def bake_patches(
     return patches
 
 
-def bake_atlas(box_vertices, box: TemplateBox, part: TexturedMesh, shape: TexturedMesh | None = None, config: BakeConfig = BakeConfig()) -> np.ndarray:
+def bake_atlas(
+    box_vertices,
+    box: TemplateBox,
+    part: TexturedMesh,
+    shape: TexturedMesh | None = None,
+    config: BakeConfig = BakeConfig(),
+) -> np.ndarray:
     """Bake a part into a full atlas (3l, 4l, 4) uint8 (unused blocks transparent black)."""
     return patches_to_atlas(bake_patches(box_vertices, box, part, shape, config), fill=0)

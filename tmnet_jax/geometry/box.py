@@ -312,7 +312,12 @@ class Seam:
 
 def _blocks_touch(a: BorderRun, b: BorderRun) -> bool:
     (ra, ca), (rb, cb) = _PATCH_BLOCKS[a.patch], _PATCH_BLOCKS[b.patch]
-    pairs = {("right", "left"): (0, 1), ("left", "right"): (0, -1), ("bottom", "top"): (1, 0), ("top", "bottom"): (-1, 0)}
+    pairs = {
+        ("right", "left"): (0, 1),
+        ("left", "right"): (0, -1),
+        ("bottom", "top"): (1, 0),
+        ("top", "bottom"): (-1, 0),
+    }
     delta = pairs.get((a.side, b.side))
     return delta is not None and (rb - ra, cb - ca) == delta
 

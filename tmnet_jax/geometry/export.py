@@ -12,16 +12,24 @@ from typing import Mapping
 import numpy as np
 
 from tmnet_jax.fileio import atomic_write_bytes, atomic_write_text
-from tmnet_jax.geometry.png import encode_png
 from tmnet_jax.geometry.box import TemplateBox
+from tmnet_jax.geometry.png import encode_png
 from tmnet_jax.geometry.textured import Material, TexturedMesh
 
 
 def box_part_mesh(box_vertices: np.ndarray, atlas: np.ndarray, box: TemplateBox, name: str) -> TexturedMesh:
-    """A registered box (N, 3) with its RGBA atlas (3l, 4l, 4) uint8 as a TexturedMesh (vertices split along the atlas cuts)."""
+    """A registered box (N, 3) with its RGBA atlas (3l, 4l, 4) uint8 as a TexturedMesh (vertices split along the
+    atlas cuts)."""
     vertex_index, uv, faces = box.uv_split()
     material = Material(name, np.ones(4), np.ascontiguousarray(atlas, dtype=np.uint8))
-    return TexturedMesh(np.asarray(box_vertices, dtype=np.float64)[vertex_index], faces, (material,), np.zeros(len(faces), np.int64), uv=uv, source=name)
+    return TexturedMesh(
+        np.asarray(box_vertices, dtype=np.float64)[vertex_index],
+        faces,
+        (material,),
+        np.zeros(len(faces), np.int64),
+        uv=uv,
+        source=name,
+    )
 
 
 def _safe_name(name: str) -> str:
@@ -29,7 +37,9 @@ def _safe_name(name: str) -> str:
 
 
 def _single_material(part: TexturedMesh) -> Material:
-    return part.materials[0] if len(part.materials) == 1 else part.materials[int(np.bincount(part.face_material).argmax())]
+    return (
+        part.materials[0] if len(part.materials) == 1 else part.materials[int(np.bincount(part.face_material).argmax())]
+    )
 
 
 def export_glb(parts: Mapping[str, TexturedMesh], path: str | os.PathLike) -> None:
@@ -42,7 +52,9 @@ def export_glb(parts: Mapping[str, TexturedMesh], path: str | os.PathLike) -> No
     for name, part in parts.items():
         material = _single_material(part)
         factor = np.round(np.asarray(material.color) * 255).astype(np.uint8)
-        kwargs = dict(name=_safe_name(name), baseColorFactor=factor, metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True)
+        kwargs = dict(
+            name=_safe_name(name), baseColorFactor=factor, metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True
+        )
         if material.image is not None and part.uv is not None:
             pbr = trimesh.visual.material.PBRMaterial(
                 baseColorTexture=Image.fromarray(material.image, "RGBA"), alphaMode="MASK", alphaCutoff=0.5, **kwargs
@@ -72,7 +84,10 @@ def export_obj(parts: Mapping[str, TexturedMesh], folder: str | os.PathLike, ste
         obj_lines.append(f"usemtl {safe}")
         f = part.faces
         if textured:
-            obj_lines.extend(f"f {a + v_offset}/{a + vt_offset} {b + v_offset}/{b + vt_offset} {c + v_offset}/{c + vt_offset}" for a, b, c in f)
+            obj_lines.extend(
+                f"f {a + v_offset}/{a + vt_offset} {b + v_offset}/{b + vt_offset} {c + v_offset}/{c + vt_offset}"
+                for a, b, c in f
+            )
             vt_offset += len(part.uv)
         else:
             obj_lines.extend(f"f {a + v_offset} {b + v_offset} {c + v_offset}" for a, b, c in f)

@@ -80,7 +80,9 @@ def _merge_small(pieces: list[TexturedMesh], config: SplitConfig) -> list[Textur
     return pieces
 
 
-def split_into_parts(named_pieces: list[tuple[str, TexturedMesh]], config: SplitConfig = SplitConfig()) -> dict[str, TexturedMesh]:
+def split_into_parts(
+    named_pieces: list[tuple[str, TexturedMesh]], config: SplitConfig = SplitConfig()
+) -> dict[str, TexturedMesh]:
     """Parts {part_00: mesh, ...} of a shape read as [(name, piece)], largest part first."""
     if not named_pieces:
         raise ShapeError("no geometry to split into parts")

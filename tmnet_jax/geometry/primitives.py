@@ -52,7 +52,9 @@ def cylinder(radius: float = 0.2, height: float = 1.0, center=(0, 0, 0), section
     return _mesh(m, "cylinder")
 
 
-def curved_slab(width: float = 1.0, height: float = 1.0, thickness: float = 0.08, sag: float = 0.15, center=(0, 0, 0)) -> Mesh:
+def curved_slab(
+    width: float = 1.0, height: float = 1.0, thickness: float = 0.08, sag: float = 0.15, center=(0, 0, 0)
+) -> Mesh:
     """A thin slab in the xy plane bent backwards in z along x (like a curved chair back)."""
     m = _subdivided_box((width, height, thickness), 4)
     v = m.vertices.copy()
@@ -62,7 +64,9 @@ def curved_slab(width: float = 1.0, height: float = 1.0, thickness: float = 0.08
     return _mesh(m, "curved_slab")
 
 
-def thick_ring(outer: float = 0.5, inner: float = 0.25, height: float = 0.4, center=(0, 0, 0), sections: int = 48) -> Mesh:
+def thick_ring(
+    outer: float = 0.5, inner: float = 0.25, height: float = 0.4, center=(0, 0, 0), sections: int = 48
+) -> Mesh:
     """An annulus (a thick ring with a through-hole along y)."""
     m = trimesh.creation.annulus(r_min=inner, r_max=outer, height=height, sections=sections)
     rot = trimesh.geometry.align_vectors([0, 0, 1], [0, 1, 0])

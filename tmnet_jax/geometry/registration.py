@@ -108,7 +108,10 @@ class _Problem:
         n, eye = self.n, np.eye(3)
         m = w_rigid * self.count
         e_skew = skew(rest_edges)  # (E, 3, 3) = [e]_x
-        zz_v = w_plane * normals[:, :, None] * normals[:, None, :] + (w_point + w_rigid * self.edge_degree)[:, None, None] * eye
+        zz_v = (
+            w_plane * normals[:, :, None] * normals[:, None, :]
+            + (w_point + w_rigid * self.edge_degree)[:, None, None] * eye
+        )
         if coverage is not None:
             zz_v = zz_v + coverage[0][:, None, None] * eye
         ete = (rest_edges**2).sum(1)[:, None, None] * eye - rest_edges[:, :, None] * rest_edges[:, None, :]
@@ -116,9 +119,7 @@ class _Problem:
         zw_v = -_sum_blocks(m[:, None, None] * e_skew, self.dst, n)
         zz_e = (-2.0 * m)[:, None, None] * eye
         zw_e = m[:, None, None] * e_skew
-        blocks = np.concatenate(
-            [zz_v, ww_v, zw_v, zw_v.transpose(0, 2, 1), zz_e, zw_e, zw_e.transpose(0, 2, 1)]
-        )
+        blocks = np.concatenate([zz_v, ww_v, zw_v, zw_v.transpose(0, 2, 1), zz_e, zw_e, zw_e.transpose(0, 2, 1)])
         rhs_z = w_plane * normals * (normals * targets).sum(1, keepdims=True) + w_point * targets
         me = m[:, None] * rest_edges
         rhs_z += _sum_rows(me, self.src, n) - _sum_rows(me, self.dst, n)

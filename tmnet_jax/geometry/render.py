@@ -113,7 +113,9 @@ class Camera:
         return origins, _unit(directions)
 
 
-def view_cameras(count: int = 12, elevation_deg: float = 20.0, distance: float = 3.0, fov_deg: float = 35.0) -> list[Camera]:
+def view_cameras(
+    count: int = 12, elevation_deg: float = 20.0, distance: float = 3.0, fov_deg: float = 35.0
+) -> list[Camera]:
     """`count` cameras on a circle around the origin, looking at it.
 
     Azimuths are 360/count degrees apart, the first in front of the shape (eye
@@ -216,7 +218,9 @@ class _Scene:
         self.vertices = (np.asarray(self.textured.vertices, dtype=np.float64) - center) * float(scale)
         self.faces = np.asarray(self.textured.faces, dtype=np.int64)
         self.triangles = self.vertices[self.faces]  # (F, 3, 3)
-        self.normals = _unit(np.cross(self.triangles[:, 1] - self.triangles[:, 0], self.triangles[:, 2] - self.triangles[:, 0]))
+        self.normals = _unit(
+            np.cross(self.triangles[:, 1] - self.triangles[:, 0], self.triangles[:, 2] - self.triangles[:, 0])
+        )
         geometry = trimesh.Trimesh(self.vertices, self.faces, process=False, validate=False)
         self.intersector = RayMeshIntersector(geometry)
         self.epsilon = RECAST_EPSILON * max(float(np.linalg.norm(np.ptp(self.vertices, axis=0))), 1e-12)
@@ -244,7 +248,9 @@ class _Scene:
         for _ in range(max_layers):
             if alive.size == 0:
                 break
-            face = self.intersector.intersects_first(origins[alive] + start[alive, None] * directions[alive], directions[alive])
+            face = self.intersector.intersects_first(
+                origins[alive] + start[alive, None] * directions[alive], directions[alive]
+            )
             hit = face >= 0
             rays, face = alive[hit], face[hit]
             t = self._hit_distance(face, origins[rays], directions[rays])

@@ -110,7 +110,9 @@ def _min_distance(a: Mesh, b: Mesh, dist_a: SurfaceDistance, dist_b: SurfaceDist
 
 def _mirror_error(a: Mesh, b: Mesh, dist_a: SurfaceDistance, dist_b: SurfaceDistance, plane: np.ndarray) -> float:
     """Mean distance between part a mirrored in `plane` and part b (both directions)."""
-    return float(0.5 * (dist_b(reflect_points(a.vertices, plane)).mean() + dist_a(reflect_points(b.vertices, plane)).mean()))
+    return float(
+        0.5 * (dist_b(reflect_points(a.vertices, plane)).mean() + dist_a(reflect_points(b.vertices, plane)).mean())
+    )
 
 
 def structure_codes(
@@ -136,7 +138,7 @@ def structure_codes(
     centers = {i: m.vertices.mean(0) for i, m in present}
     surfaces = {i: SurfaceDistance(m.vertices, m.faces) for i, m in present}
     codes = np.zeros((cat.num_parts, layout.size))
-    for i, mesh in present:
+    for i, _ in present:
         codes[i, layout.exists] = 1.0
         codes[i, layout.center] = centers[i]
     for a_pos, (i, mi) in enumerate(present):

@@ -63,7 +63,13 @@ class TexturedMesh:
     @classmethod
     def plain(cls, mesh: Mesh, color=(0.8, 0.8, 0.8, 1.0)) -> "TexturedMesh":
         """An untextured mesh with one material color."""
-        return cls(mesh.vertices, mesh.faces, (Material("plain", np.asarray(color, float)),), np.zeros(len(mesh.faces), np.int64), source=mesh.source)
+        return cls(
+            mesh.vertices,
+            mesh.faces,
+            (Material("plain", np.asarray(color, float)),),
+            np.zeros(len(mesh.faces), np.int64),
+            source=mesh.source,
+        )
 
     def color_at(self, face_index: np.ndarray, barycentric: np.ndarray) -> np.ndarray:
         """RGBA (M, 4) in [0, 1] at points given by face indices (M,) and barycentric coordinates (M, 3)."""

@@ -31,7 +31,20 @@ def _texture_name(argument: str) -> str:
     """The file name of an MTL `map_Kd` statement, without its options (-s 1 1 1 ...)."""
     tokens = argument.split()
     i = 0
-    arity = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1, "-clamp": 1, "-imfchan": 1, "-mm": 2, "-o": 3, "-s": 3, "-t": 3, "-texres": 1}
+    arity = {
+        "-blendu": 1,
+        "-blendv": 1,
+        "-bm": 1,
+        "-boost": 1,
+        "-cc": 1,
+        "-clamp": 1,
+        "-imfchan": 1,
+        "-mm": 2,
+        "-o": 3,
+        "-s": 3,
+        "-t": 3,
+        "-texres": 1,
+    }
     while i < len(tokens) and tokens[i].startswith("-") and tokens[i].lower() in arity:
         i += 1 + arity[tokens[i].lower()]
     return " ".join(tokens[i:])
@@ -109,7 +122,11 @@ def _material_of(visual, source: str) -> tuple[Material, np.ndarray | None]:
         if image is not None:
             color = np.array([1.0, 1.0, 1.0, color[3]])
     if image is not None and uv is None:
-        warnings.warn(f"{source}: material {name!r} has a texture but the mesh has no UVs; using its color", TextureWarning, stacklevel=3)
+        warnings.warn(
+            f"{source}: material {name!r} has a texture but the mesh has no UVs; using its color",
+            TextureWarning,
+            stacklevel=3,
+        )
         image = None
     return Material(name, color, image), uv
 
@@ -132,10 +149,19 @@ def _convert(geometry, name: str, source: str) -> TexturedMesh:
         return TexturedMesh(mesh.vertices, faces, (material,), np.zeros(f, np.int64), uv=uv, source=mesh.source)
     if kind == "vertex":
         colors = _to_float_colors(visual.vertex_colors)
-        return TexturedMesh(mesh.vertices, faces, (Material(name or "vertex_colors", np.ones(4)),), np.zeros(f, np.int64), vertex_colors=colors, source=mesh.source)
+        return TexturedMesh(
+            mesh.vertices,
+            faces,
+            (Material(name or "vertex_colors", np.ones(4)),),
+            np.zeros(f, np.int64),
+            vertex_colors=colors,
+            source=mesh.source,
+        )
     if kind == "face":
         colors, index = np.unique(np.asarray(visual.face_colors), axis=0, return_inverse=True)
-        materials = tuple(Material(f"face_color_{k}", _to_float_color(c.astype(np.uint8))) for k, c in enumerate(colors))
+        materials = tuple(
+            Material(f"face_color_{k}", _to_float_color(c.astype(np.uint8))) for k, c in enumerate(colors)
+        )
         return TexturedMesh(mesh.vertices, faces, materials, index.reshape(-1).astype(np.int64), source=mesh.source)
     return TexturedMesh(mesh.vertices, faces, (Material(name or "default"),), np.zeros(f, np.int64), source=mesh.source)
 
@@ -167,8 +193,12 @@ def load_textured(path: str | os.PathLike, split_objects: bool = False) -> list[
     source = str(path)
     if path.suffix.lower() == ".obj":
         for mtl, name, problem in unusable_obj_textures(path):
-            warnings.warn(f"{mtl}: texture image {name!r} {problem}; using the material color", TextureWarning, stacklevel=2)
-    kwargs = {"split_object": True, "group_material": False} if (split_objects and path.suffix.lower() == ".obj") else {}
+            warnings.warn(
+                f"{mtl}: texture image {name!r} {problem}; using the material color", TextureWarning, stacklevel=2
+            )
+    kwargs = (
+        {"split_object": True, "group_material": False} if (split_objects and path.suffix.lower() == ".obj") else {}
+    )
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # trimesh's own warnings are replaced by ours

@@ -110,15 +110,21 @@ class PartVAE(nnx.Module):
         mean = jnp.zeros((n, NUM_FEATURES)) if mean_features is None else jnp.asarray(mean_features, jnp.float32)
         self.vertex_bias = nnx.Param(jnp.arctanh(jnp.clip(mean, -0.99, 0.99)))
         widths = (NUM_FEATURES,) + tuple(config.channels)
-        self.encoder_convs = nnx.List([MeshConv(category, a, b, config.conv, rngs) for a, b in zip(widths[:-1], widths[1:])])
+        self.encoder_convs = nnx.List(
+            [MeshConv(category, a, b, config.conv, rngs) for a, b in zip(widths[:-1], widths[1:])]
+        )
         flat = n * widths[-1]
         self.to_mu = nnx.Linear(flat, config.latent, rngs=rngs)
         self.to_logvar = nnx.Linear(flat, config.latent, kernel_init=nnx.initializers.zeros_init(), rngs=rngs)
         self.from_latent = nnx.Linear(config.latent, flat, rngs=rngs)
         back = widths[::-1]
         last = len(back) - 2
-        self.decoder_convs = nnx.List([MeshConv(category, a, b, config.conv, rngs, zero=k == last)
-                                       for k, (a, b) in enumerate(zip(back[:-1], back[1:]))])
+        self.decoder_convs = nnx.List(
+            [
+                MeshConv(category, a, b, config.conv, rngs, zero=k == last)
+                for k, (a, b) in enumerate(zip(back[:-1], back[1:]))
+            ]
+        )
 
     def encode(self, features):
         """features (B, N, 9) -> (mu (B, L), logvar (B, L))."""
@@ -160,4 +166,9 @@ def part_vae_losses(recon, target, mu, logvar, config: PartVAEConfig, step) -> d
     squared = jnp.sum((recon - target) ** 2, axis=(1, 2))
     kl = gaussian_kl(mu, logvar)
     loss = config.recon_weight * squared + kl_scale(config.kl_weight, config.kl_anneal_steps, step) * kl
-    return {"loss": loss.mean(), "reconstruction": squared.mean(), "mse": squared.mean() / target[0].size, "kl": kl.mean()}
+    return {
+        "loss": loss.mean(),
+        "reconstruction": squared.mean(),
+        "mse": squared.mean() / target[0].size,
+        "kl": kl.mean(),
+    }

@@ -39,7 +39,9 @@ class PartVAEs:
         for part in np.flatnonzero(exists):
             group = self.part_group.get(int(part))
             if group is not None:
-                out[part] = np.asarray(_encode(*split_model(self.models[group]), jnp.asarray(part_features[part][None])))[0]
+                out[part] = np.asarray(
+                    _encode(*split_model(self.models[group]), jnp.asarray(part_features[part][None]))
+                )[0]
         return out
 
     def decode(self, latents: np.ndarray, exists: np.ndarray) -> np.ndarray:

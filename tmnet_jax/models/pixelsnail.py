@@ -98,17 +98,23 @@ class PixelSNAILConfig:
         if not 0.0 <= self.dropout < 1.0:
             bad(f"dropout must be in [0, 1), got {self.dropout}")
         if self.attention and (self.channel // 2 < 1 or (self.channel // 2) % self.n_head):
-            bad(f"attention width channel // 2 = {self.channel // 2} must be a positive multiple of n_head = {self.n_head}")
+            bad(
+                f"attention width channel // 2 = {self.channel // 2} must be a positive multiple of n_head = "
+                f"{self.n_head}"
+            )
         if self.cond_kind not in COND_KINDS:
             bad(f"cond_kind must be one of {', '.join(COND_KINDS)}, got {self.cond_kind!r}")
         if self.cond_kind == "vector" and (self.cond_dim < 1 or not self.cond_hidden or min(self.cond_hidden) < 1):
-            bad(f"a vector condition needs cond_dim >= 1 and non-empty cond_hidden, got {self.cond_dim}, {self.cond_hidden}")
+            bad(
+                f"a vector condition needs cond_dim >= 1 and non-empty cond_hidden, got {self.cond_dim}, "
+                f"{self.cond_hidden}"
+            )
         if self.cond_kind == "top_map":
             if (2 * self.top_height, 2 * self.top_width) != (self.height, self.width):
                 top, grid = f"{self.top_height}x{self.top_width}", f"{self.height}x{self.width}"
                 bad(f"the top map must be half the grid: top {top}, grid {grid}")
             if self.cond_res_channel < 1 or self.cond_res_kernel % 2 == 0:
-                bad(f"a top_map condition needs cond_res_channel >= 1 and an odd cond_res_kernel")
+                bad("a top_map condition needs cond_res_channel >= 1 and an odd cond_res_kernel")
 
     @property
     def cond_channels(self) -> int:
@@ -120,25 +126,79 @@ class PixelSNAILConfig:
 
 PRESETS: dict[str, PixelSNAILConfig] = {
     "tiny": PixelSNAILConfig(
-        height=8, width=4, n_codes=16, channel=16, kernel_size=3, n_block=1, n_res_block=1, res_channel=16,
-        attention=True, n_head=2, dropout=0.1, cond_kind="vector", cond_dim=8, cond_hidden=(16, 16, 8),
+        height=8,
+        width=4,
+        n_codes=16,
+        channel=16,
+        kernel_size=3,
+        n_block=1,
+        n_res_block=1,
+        res_channel=16,
+        attention=True,
+        n_head=2,
+        dropout=0.1,
+        cond_kind="vector",
+        cond_dim=8,
+        cond_hidden=(16, 16, 8),
     ),
     # TM-NET's priors over the six stacked patch maps (docs/models.md#pixelsnail-priors); the defaults are the top one.
     "tmnet-top": PixelSNAILConfig(),
     "tmnet-bottom": PixelSNAILConfig(
-        height=192, width=32, n_codes=256, channel=256, kernel_size=5, n_block=4, n_res_block=4, res_channel=256,
-        attention=False, n_head=8, dropout=0.1, cond_kind="top_map", cond_dim=0, cond_hidden=(),
-        top_height=96, top_width=16, n_cond_res_block=3, cond_res_channel=256,
+        height=192,
+        width=32,
+        n_codes=256,
+        channel=256,
+        kernel_size=5,
+        n_block=4,
+        n_res_block=4,
+        res_channel=256,
+        attention=False,
+        n_head=8,
+        dropout=0.1,
+        cond_kind="top_map",
+        cond_dim=0,
+        cond_hidden=(),
+        top_height=96,
+        top_width=16,
+        n_cond_res_block=3,
+        cond_res_channel=256,
     ),
     # rosinality's defaults for VQ-VAE-2 on 256 x 256 images.
     "rosinality-top": PixelSNAILConfig(
-        height=32, width=32, n_codes=512, channel=256, kernel_size=5, n_block=4, n_res_block=4, res_channel=256,
-        attention=True, n_head=8, dropout=0.1, cond_kind="none", cond_dim=0, cond_hidden=(),
+        height=32,
+        width=32,
+        n_codes=512,
+        channel=256,
+        kernel_size=5,
+        n_block=4,
+        n_res_block=4,
+        res_channel=256,
+        attention=True,
+        n_head=8,
+        dropout=0.1,
+        cond_kind="none",
+        cond_dim=0,
+        cond_hidden=(),
     ),
     "rosinality-bottom": PixelSNAILConfig(
-        height=64, width=64, n_codes=512, channel=256, kernel_size=5, n_block=4, n_res_block=4, res_channel=256,
-        attention=False, n_head=8, dropout=0.1, cond_kind="top_map", cond_dim=0, cond_hidden=(),
-        top_height=32, top_width=32, n_cond_res_block=3, cond_res_channel=256,
+        height=64,
+        width=64,
+        n_codes=512,
+        channel=256,
+        kernel_size=5,
+        n_block=4,
+        n_res_block=4,
+        res_channel=256,
+        attention=False,
+        n_head=8,
+        dropout=0.1,
+        cond_kind="top_map",
+        cond_dim=0,
+        cond_hidden=(),
+        top_height=32,
+        top_width=32,
+        n_cond_res_block=3,
+        cond_res_channel=256,
     ),
 }
 
@@ -187,7 +247,9 @@ class WNConv(nnx.Module):
     linear layers) are applied per position with `point`.
     """
 
-    def __init__(self, in_ch: int, out_ch: int, kernel: tuple[int, int], rngs: nnx.Rngs, bias: bool = True, causal: int = 0):
+    def __init__(
+        self, in_ch: int, out_ch: int, kernel: tuple[int, int], rngs: nnx.Rngs, bias: bool = True, causal: int = 0
+    ):
         kh, kw = kernel
         self.causal = causal
         # PyTorch's default init, U(+-1/sqrt(fan_in)) for kernel and bias, which the reference
@@ -230,8 +292,19 @@ class GatedResBlock(nnx.Module):
     same row strictly left); otherwise same-padded (the conditioning ResNet).
     """
 
-    def __init__(self, in_ch: int, ch: int, kernel: int, *, causal: bool, dropout: float, rngs: nnx.Rngs,
-                 aux_ch: int = 0, cond_ch: int = 0, inplace_elu: bool = False):
+    def __init__(
+        self,
+        in_ch: int,
+        ch: int,
+        kernel: int,
+        *,
+        causal: bool,
+        dropout: float,
+        rngs: nnx.Rngs,
+        aux_ch: int = 0,
+        cond_ch: int = 0,
+        inplace_elu: bool = False,
+    ):
         self.kernel_size = kernel
         self.is_causal = causal and kernel > 1
         mask = kernel // 2 if self.is_causal else 0
@@ -323,11 +396,21 @@ class PixelBlock(nnx.Module):
 
     def __init__(self, c: PixelSNAILConfig, rngs: nnx.Rngs):
         ch = c.channel
-        self.res = nnx.List([
-            GatedResBlock(ch, c.res_channel, c.kernel_size, causal=True, dropout=c.dropout, rngs=rngs,
-                          cond_ch=c.cond_channels, inplace_elu=c.torch_inplace_elu)
-            for _ in range(c.n_res_block)
-        ])
+        self.res = nnx.List(
+            [
+                GatedResBlock(
+                    ch,
+                    c.res_channel,
+                    c.kernel_size,
+                    causal=True,
+                    dropout=c.dropout,
+                    rngs=rngs,
+                    cond_ch=c.cond_channels,
+                    inplace_elu=c.torch_inplace_elu,
+                )
+                for _ in range(c.n_res_block)
+            ]
+        )
         self.attention = c.attention
         # The in-place ELU of the first residual block overwrites this block's input.
         self.elu_key_input = c.torch_inplace_elu and c.n_res_block > 0
@@ -361,11 +444,20 @@ class CondResNet(nnx.Module):
     def __init__(self, c: PixelSNAILConfig, rngs: nnx.Rngs):
         k = self.kernel_size = c.cond_res_kernel
         self.conv = WNConv(c.n_codes, c.cond_res_channel, (k, k), rngs)
-        self.res = nnx.List([
-            GatedResBlock(c.cond_res_channel, c.cond_res_channel, k, causal=False, dropout=c.dropout, rngs=rngs,
-                          inplace_elu=c.torch_inplace_elu)
-            for _ in range(c.n_cond_res_block)
-        ])
+        self.res = nnx.List(
+            [
+                GatedResBlock(
+                    c.cond_res_channel,
+                    c.cond_res_channel,
+                    k,
+                    causal=False,
+                    dropout=c.dropout,
+                    rngs=rngs,
+                    inplace_elu=c.torch_inplace_elu,
+                )
+                for _ in range(c.n_cond_res_block)
+            ]
+        )
 
     def __call__(self, x, deterministic: bool = True, rngs: nnx.Rngs | None = None):
         k = self.kernel_size
@@ -380,7 +472,9 @@ class CondMLP(nnx.Module):
 
     def __init__(self, cond_dim: int, hidden: tuple[int, ...], rngs: nnx.Rngs):
         dims = (cond_dim,) + tuple(hidden)
-        self.layers = nnx.List([nnx.Linear(a, b, kernel_init=_he_uniform, rngs=rngs) for a, b in zip(dims[:-1], dims[1:])])
+        self.layers = nnx.List(
+            [nnx.Linear(a, b, kernel_init=_he_uniform, rngs=rngs) for a, b in zip(dims[:-1], dims[1:])]
+        )
 
     def __call__(self, x):
         for layer in self.layers:
@@ -402,11 +496,20 @@ class PixelSNAIL(nnx.Module):
         self.blocks = nnx.List([PixelBlock(c, rngs) for _ in range(c.n_block)])
         self.cond_mlp = CondMLP(c.cond_dim, c.cond_hidden, rngs) if c.cond_kind == "vector" else None
         self.cond_net = CondResNet(c, rngs) if c.cond_kind == "top_map" else None
-        self.out_res = nnx.List([
-            GatedResBlock(c.channel, c.res_channel, 1, causal=False, dropout=c.dropout, rngs=rngs,
-                          inplace_elu=c.torch_inplace_elu)
-            for _ in range(c.n_out_res_block)
-        ])
+        self.out_res = nnx.List(
+            [
+                GatedResBlock(
+                    c.channel,
+                    c.res_channel,
+                    1,
+                    causal=False,
+                    dropout=c.dropout,
+                    rngs=rngs,
+                    inplace_elu=c.torch_inplace_elu,
+                )
+                for _ in range(c.n_out_res_block)
+            ]
+        )
         self.out = WNConv(c.channel, c.n_codes, (1, 1), rngs)
 
     def check_cond(self, cond, batch: int | None = None):
@@ -426,7 +529,9 @@ class PixelSNAIL(nnx.Module):
         shape = tuple(jnp.shape(cond))
         if len(shape) != len(want) + 1 or shape[1:] != want or (batch is not None and shape[0] != batch):
             lead = "B" if batch is None else str(batch)
-            raise ShapeError(f"cond must have shape ({lead}, {', '.join(map(str, want))}) ({what} per sample), got {shape}")
+            raise ShapeError(
+                f"cond must have shape ({lead}, {', '.join(map(str, want))}) ({what} per sample), got {shape}"
+            )
         if c.cond_kind == "top_map" and not jnp.issubdtype(jnp.asarray(cond).dtype, jnp.integer):
             raise ShapeError(f"the top index map must be integer, got dtype {jnp.asarray(cond).dtype}")
 

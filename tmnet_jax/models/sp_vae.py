@@ -181,11 +181,17 @@ def sp_vae_losses(model: SPVAE, output, latents, structure, mu, logvar, step) ->
     ce = sigmoid_cross_entropy(logits, labels)  # (B, n, nb); column 0 is existence
     ce_exists = ce[..., 0].sum(-1)
     ce_flags = jnp.where(exists[..., None], ce[..., 1:], 0.0).sum((-1, -2))
-    cont_err = jnp.where(exists[..., None], (output[..., d:][..., ~binary] - target[..., d:][..., ~binary]) ** 2, 0.0).sum((-1, -2))
+    cont_err = jnp.where(
+        exists[..., None], (output[..., d:][..., ~binary] - target[..., d:][..., ~binary]) ** 2, 0.0
+    ).sum((-1, -2))
     latent_err = jnp.where(exists[..., None], (output[..., :d] - target[..., :d]) ** 2, 0.0).sum((-1, -2))
     kl = gaussian_kl(mu, logvar)
-    loss = (config.binary_weight * (ce_exists + ce_flags) + config.continuous_weight * cont_err
-            + config.latent_weight * latent_err + kl_scale(config.kl_weight, config.kl_anneal_steps, step) * kl)
+    loss = (
+        config.binary_weight * (ce_exists + ce_flags)
+        + config.continuous_weight * cont_err
+        + config.latent_weight * latent_err
+        + kl_scale(config.kl_weight, config.kl_anneal_steps, step) * kl
+    )
     predicted = output[..., d] > 0.0
     return {
         "loss": loss.mean(),
@@ -209,7 +215,9 @@ def _decode(graphdef, params, extra, z):
 
 def encode_shapes(model: SPVAE, latents: np.ndarray, structure: np.ndarray) -> np.ndarray:
     """Part latents (B, n, d) and structure codes (B, n, 2n+9) -> posterior means (B, L)."""
-    return np.asarray(_encode(*split_model(model), jnp.asarray(latents, jnp.float32), jnp.asarray(structure, jnp.float32)))
+    return np.asarray(
+        _encode(*split_model(model), jnp.asarray(latents, jnp.float32), jnp.asarray(structure, jnp.float32))
+    )
 
 
 def decode_shapes(model: SPVAE, z: np.ndarray) -> ShapeCode:

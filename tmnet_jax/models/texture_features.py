@@ -52,7 +52,9 @@ def premultiplied_rgb(patches) -> jax.Array:
     (..., l, l, 3) in [0, 1], clipped, times the binary alpha (alpha > 0 in [-1, 1]).
     Three-channel patches have no alpha and are only mapped to [0, 1]."""
     if patches.shape[-1] not in (3, 4):
-        raise ShapeError(f"seed texture: expected RGBA or RGB patches (last axis 4 or 3), got shape {tuple(patches.shape)}")
+        raise ShapeError(
+            f"seed texture: expected RGBA or RGB patches (last axis 4 or 3), got shape {tuple(patches.shape)}"
+        )
     rgb = jnp.clip((patches[..., :3] + 1.0) * 0.5, 0.0, 1.0)
     if patches.shape[-1] == 4:
         rgb = rgb * (patches[..., 3:] > 0).astype(rgb.dtype)
@@ -68,12 +70,16 @@ def seed_texture_features(patches, extractor: ImageFeatureExtractor, resize: boo
     single = patches.ndim == 4
     batch = patches[None] if single else patches
     if batch.ndim != 5 or batch.shape[1] != 6:
-        raise ShapeError(f"seed texture: expected patches (6, l, l, C) or (B, 6, l, l, C), got shape {tuple(patches.shape)}")
+        raise ShapeError(
+            f"seed texture: expected patches (6, l, l, C) or (B, 6, l, l, C), got shape {tuple(patches.shape)}"
+        )
     b = batch.shape[0]
     rgb = premultiplied_rgb(batch).reshape((b * 6,) + batch.shape[2:4] + (3,))
     feats = extractor(rgb, resize=resize)
     if feats.ndim != 2 or feats.shape[0] != b * 6:
-        raise ShapeError(f"seed texture: extractor returned shape {tuple(feats.shape)} for {b * 6} patches, expected ({b * 6}, K)")
+        raise ShapeError(
+            f"seed texture: extractor returned shape {tuple(feats.shape)} for {b * 6} patches, expected ({b * 6}, K)"
+        )
     flat = feats.reshape(b, 6 * feats.shape[1])
     return flat[0] if single else flat
 

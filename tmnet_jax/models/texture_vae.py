@@ -122,7 +122,9 @@ class Encoder(nnx.Module):
 class Decoder(nnx.Module):
     """3x3 conv, residual blocks, then stride-2 transposed convolutions up to `out_ch`."""
 
-    def __init__(self, in_ch: int, width: int, out_ch: int, ups: int, res_channels: int, res_blocks: int, rngs: nnx.Rngs):
+    def __init__(
+        self, in_ch: int, width: int, out_ch: int, ups: int, res_channels: int, res_blocks: int, rngs: nnx.Rngs
+    ):
         self.conv = _conv(in_ch, width, 3, rngs)
         self.res = nnx.List([ResBlock(width, res_channels, rngs) for _ in range(res_blocks)])
         widths = [max(width // 2**k, 8) for k in range(ups)] + [out_ch]
@@ -264,7 +266,10 @@ class TextureVAE(nnx.Module):
         q_t, i_t, c_t, n_t, s_t = self.quant_t(z_t)
         z_b = self.pre_b(jnp.concatenate([h_b, self.dec_t(q_t)], axis=-1))
         q_b, i_b, c_b, n_b, s_b = self.quant_b(z_b)
-        stats = (LevelStats(n_t, s_t, z_t.reshape(-1, z_t.shape[-1])), LevelStats(n_b, s_b, z_b.reshape(-1, z_b.shape[-1])))
+        stats = (
+            LevelStats(n_t, s_t, z_t.reshape(-1, z_t.shape[-1])),
+            LevelStats(n_b, s_b, z_b.reshape(-1, z_b.shape[-1])),
+        )
         return q_t, q_b, Encoded(i_t, i_b, z_t, z_b), c_t + c_b, stats
 
     def decode(self, q_top, q_bottom):
@@ -361,6 +366,7 @@ def _reconstruct(graphdef, params, extra, patches):
 
 
 def reconstruct(model: TextureVAE, patches: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """patches (B, 6, l, l, C) in [-1, 1] -> (decoded patches clipped to [-1, 1], top (B*6, Ht, Wt), bottom (B*6, Hb, Wb))."""
+    """patches (B, 6, l, l, C) in [-1, 1] -> (decoded patches clipped to [-1, 1], top (B*6, Ht, Wt),
+    bottom (B*6, Hb, Wb))."""
     out = _reconstruct(*split_model(model), jnp.asarray(patches))
     return tuple(np.asarray(x) for x in out)

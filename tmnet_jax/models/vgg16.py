@@ -119,7 +119,10 @@ class VGG16(nnx.Module):
         )
         dims = (config.flat, config.hidden, config.hidden, config.classes)
         self.classifier = nnx.List(
-            [nnx.Linear(a, b, kernel_init=_LINEAR_INIT, bias_init=_ZEROS, rngs=rngs) for a, b in zip(dims[:-1], dims[1:])]
+            [
+                nnx.Linear(a, b, kernel_init=_LINEAR_INIT, bias_init=_ZEROS, rngs=rngs)
+                for a, b in zip(dims[:-1], dims[1:])
+            ]
         )
 
     def __call__(self, images, resize: bool = False, features: bool = False):
@@ -134,7 +137,8 @@ class VGG16(nnx.Module):
             x = jax.image.resize(x, (x.shape[0], INPUT_SIZE, INPUT_SIZE, 3), method="bilinear")
         if min(x.shape[1], x.shape[2]) < c.min_size:
             raise ShapeError(
-                f"VGG16: images of {x.shape[1]} x {x.shape[2]} are smaller than {c.min_size} x {c.min_size} (pass resize=True)"
+                f"VGG16: images of {x.shape[1]} x {x.shape[2]} are smaller than {c.min_size} x {c.min_size} (pass "
+                "resize=True)"
             )
         x = (x - jnp.asarray(IMAGENET_MEAN)) / jnp.asarray(IMAGENET_STD)
         convs = iter(self.features)
@@ -175,16 +179,22 @@ def torchvision_keys(config: VGG16Config = VGG16Config()) -> dict[str, tuple[int
 def _read_npz(path: Path, expected: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray]:
     """The arrays of `expected` from an .npz, checked for presence, shape and numeric dtype."""
     if not path.is_file():
-        raise WeightsError(f"{path}: no such weights file (convert torchvision's weights; see tmnet_jax/models/vgg16.py)")
+        raise WeightsError(
+            f"{path}: no such weights file (convert torchvision's weights; see tmnet_jax/models/vgg16.py)"
+        )
     try:
         with np.load(path, allow_pickle=False) as data:
             names = set(data.files)
             for key in expected:
                 if key not in names:
-                    raise WeightsError(f"{path}: missing key {key!r} (not a torchvision vgg16 state_dict of this config?)")
+                    raise WeightsError(
+                        f"{path}: missing key {key!r} (not a torchvision vgg16 state_dict of this config?)"
+                    )
             extra = sorted(names - set(expected))
             if extra:
-                raise WeightsError(f"{path}: unexpected key {extra[0]!r} ({len(extra)} in all; not a torchvision vgg16 state_dict?)")
+                raise WeightsError(
+                    f"{path}: unexpected key {extra[0]!r} ({len(extra)} in all; not a torchvision vgg16 state_dict?)"
+                )
             arrays = {}
             for key, shape in expected.items():
                 a = data[key]

@@ -53,15 +53,26 @@ def most_holes(dataset, names: list[str], part: str) -> str:
     return names[int(np.argmax(scores))]
 
 
-def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, overrides: tuple[str, ...] = DEMO_OVERRIDES,
-             num_shapes: int = 40, workers: int = 2, generate_num: int = 8, texture_num: int = 4, steps: int = 5,
-             views: int = 12, size: int = 256, progress: bool = True) -> dict[str, Any]:
+def run_demo(
+    out_dir: str | Path,
+    *,
+    config_path: str | Path | None = None,
+    overrides: tuple[str, ...] = DEMO_OVERRIDES,
+    num_shapes: int = 40,
+    workers: int = 2,
+    generate_num: int = 8,
+    texture_num: int = 4,
+    steps: int = 5,
+    views: int = 12,
+    size: int = 256,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Run the demo (see the module docstring) under out_dir; returns the summary (also OUT/summary.json)."""
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.data.prepare import PrepareConfig, prepare
     from tmnet_jax.data.synth import synthesize
-    from tmnet_jax.geometry.categories import get_category
     from tmnet_jax.geometry.baking import BakeConfig
+    from tmnet_jax.geometry.categories import get_category
     from tmnet_jax.pipeline.evaluate import evaluate_run
     from tmnet_jax.pipeline.generate import generate
     from tmnet_jax.pipeline.interpolate import interpolate_shapes
@@ -81,8 +92,13 @@ def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, over
 
     synthesize(config.category, num_shapes, 0, out / "raw")
     bar = Progress(num_shapes, "prepare", enabled=progress)
-    prepare(out / "raw", out / "dataset", PrepareConfig(config.category, test_fraction=0.15, bake=BakeConfig(l=config.l)),
-            workers=workers, progress=lambda name, reason: bar.update(shape=name))
+    prepare(
+        out / "raw",
+        out / "dataset",
+        PrepareConfig(config.category, test_fraction=0.15, bake=BakeConfig(l=config.l)),
+        workers=workers,
+        progress=lambda name, reason: bar.update(shape=name),
+    )
     bar.close()
     dataset = Dataset.open(out / "dataset")
     train, test = dataset.split("train"), dataset.split("test")
@@ -95,32 +111,57 @@ def run_demo(out_dir: str | Path, *, config_path: str | Path | None = None, over
     lap("generate")
     seed = get_category(config.category).seed
     held_out = most_holes(dataset, test, seed)
-    textured = texture_shape(out / "run", out / "raw" / held_out, texture_num, out / "textured", views=views, size=size,
-                             progress=progress)
+    textured = texture_shape(
+        out / "run", out / "raw" / held_out, texture_num, out / "textured", views=views, size=size, progress=progress
+    )
     lap("texture")
     a, b = train[0], train[-1]
-    interpolated = interpolate_shapes(out / "run", dataset.shape_dir(a), dataset.shape_dir(b), steps,
-                                      out / "interpolated", views=views, size=size, progress=progress)
+    interpolated = interpolate_shapes(
+        out / "run",
+        dataset.shape_dir(a),
+        dataset.shape_dir(b),
+        steps,
+        out / "interpolated",
+        views=views,
+        size=size,
+        progress=progress,
+    )
     lap("interpolate")
     report = evaluate_run(out / "run", dataset, out / "eval.json", views=views, size=size, progress=progress)
     lap("evaluate")
     seed_holes = generated["holes"].get(seed, {"with_holes": 0, "of": 0})
-    items = ([gallery_item(n, "generated", "generated") for n in generated["shapes"]]
-             + [gallery_item(n, f"texture of held-out {held_out}", "textured") for n in textured["results"]]
-             + [gallery_item(n, f"{a} -> {b}", "interpolated") for n in interpolated["results"]])
-    notes = [f"{len(train)} training / {len(test)} test procedural chairs, tiny config with {', '.join(overrides)}.",
-             f"Autoencoding SSIM {report['autoencoding']['ssim']:.3f}, texture PSNR {report['texture']['psnr']:.2f} dB, "
-             f"texturing diversity (1 - SSIM) {report['diversity']['mean_1_minus_ssim']:.3f}; all numbers in eval.json.",
-             f"Generated shapes whose {seed} has holes (transparent texels): {seed_holes['with_holes']} of {seed_holes['of']}; "
-             f"the textured held-out chair is the test chair with the most holes in its {seed} atlas."]
+    items = (
+        [gallery_item(n, "generated", "generated") for n in generated["shapes"]]
+        + [gallery_item(n, f"texture of held-out {held_out}", "textured") for n in textured["results"]]
+        + [gallery_item(n, f"{a} -> {b}", "interpolated") for n in interpolated["results"]]
+    )
+    notes = [
+        f"{len(train)} training / {len(test)} test procedural chairs, tiny config with {', '.join(overrides)}.",
+        f"Autoencoding SSIM {report['autoencoding']['ssim']:.3f}, texture PSNR {report['texture']['psnr']:.2f} dB, "
+        f"texturing diversity (1 - SSIM) {report['diversity']['mean_1_minus_ssim']:.3f}; all numbers in eval.json.",
+        f"Generated shapes whose {seed} has holes (transparent texels): {seed_holes['with_holes']} of "
+        f"{seed_holes['of']}; "
+        f"the textured held-out chair is the test chair with the most holes in its {seed} atlas.",
+    ]
     write_gallery(out, "tmnet demo", items, notes)
-    summary = {"out": str(out), "config": str(config_path or DEFAULT_CONFIG), "overrides": list(overrides),
-               "shapes": {"train": len(train), "test": len(test)}, "seconds": seconds,
-               "total_seconds": round(time.perf_counter() - t0, 1), "eval": str(out / "eval.json"),
-               "gallery": str(out / "index.html"), "generated": generated["shapes"], "generated_holes": generated["holes"],
-               "textured": textured["results"], "textured_shape": held_out, "textured_holes": textured["holes"],
-               "interpolated": {"a": a, "b": b, "steps": interpolated["results"]},
-               "autoencoding_ssim": report["autoencoding"]["ssim"], "texture_psnr": report["texture"]["psnr"],
-               "diversity": report["diversity"]["mean_1_minus_ssim"]}
+    summary = {
+        "out": str(out),
+        "config": str(config_path or DEFAULT_CONFIG),
+        "overrides": list(overrides),
+        "shapes": {"train": len(train), "test": len(test)},
+        "seconds": seconds,
+        "total_seconds": round(time.perf_counter() - t0, 1),
+        "eval": str(out / "eval.json"),
+        "gallery": str(out / "index.html"),
+        "generated": generated["shapes"],
+        "generated_holes": generated["holes"],
+        "textured": textured["results"],
+        "textured_shape": held_out,
+        "textured_holes": textured["holes"],
+        "interpolated": {"a": a, "b": b, "steps": interpolated["results"]},
+        "autoencoding_ssim": report["autoencoding"]["ssim"],
+        "texture_psnr": report["texture"]["psnr"],
+        "diversity": report["diversity"]["mean_1_minus_ssim"],
+    }
     write_summary(out, summary)
     return summary

@@ -42,8 +42,16 @@ from tmnet_jax.sampling.geometry import GeometryModel
 from tmnet_jax.sampling.textures import TextureModel, geometry_vectors, textured_parts
 
 
-def autoencoding(geometry: GeometryModel, textures: TextureModel, dataset: Dataset, workdir, names: list[str],
-                 views: int = 12, size: int = 256, progress: bool = True) -> dict[str, Any]:
+def autoencoding(
+    geometry: GeometryModel,
+    textures: TextureModel,
+    dataset: Dataset,
+    workdir,
+    names: list[str],
+    views: int = 12,
+    size: int = 256,
+    progress: bool = True,
+) -> dict[str, Any]:
     """12-view SSIM between input textured boxes and their reconstruction, per shape and overall."""
     latents = RunLayout(workdir).read_part_latents()
     box = template_box(dataset.category, dataset.l)
@@ -68,8 +76,18 @@ def autoencoding(geometry: GeometryModel, textures: TextureModel, dataset: Datas
     return {"shapes": len(rows), "ssim": float(np.mean([r["ssim"] for r in rows])), "per_shape": rows}
 
 
-def texturing_diversity(textures: TextureModel, geometry: GeometryModel, dataset: Dataset, workdir, names: list[str],
-                        k: int = 4, seed: int = 0, views: int = 12, size: int = 128, progress: bool = True) -> dict[str, Any]:
+def texturing_diversity(
+    textures: TextureModel,
+    geometry: GeometryModel,
+    dataset: Dataset,
+    workdir,
+    names: list[str],
+    k: int = 4,
+    seed: int = 0,
+    views: int = 12,
+    size: int = 128,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Mean pairwise 1 - SSIM of k textures sampled for each shape's own boxes and geometry."""
     latents = RunLayout(workdir).read_part_latents()
     kind = textures.config.prior_geometry
@@ -89,14 +107,31 @@ def texturing_diversity(textures: TextureModel, geometry: GeometryModel, dataset
         values.append(pairwise_diversity(renders))
         bar.update(1)
     bar.close()
-    return {"shapes": len(values), "textures_per_shape": k, "mean_1_minus_ssim": float(np.mean(values)),
-            "per_shape": dict(zip(names, values)), "lpips": None,
-            "lpips_note": "LPIPS needs pretrained network weights; none are bundled or downloaded"}
+    return {
+        "shapes": len(values),
+        "textures_per_shape": k,
+        "mean_1_minus_ssim": float(np.mean(values)),
+        "per_shape": dict(zip(names, values)),
+        "lpips": None,
+        "lpips_note": "LPIPS needs pretrained network weights; none are bundled or downloaded",
+    }
 
 
-def evaluate_run(workdir: str | Path, dataset: Dataset, json_path: str | Path | None = None, *, views: int = 12,
-                 size: int = 256, max_shapes: int | None = None, diversity_shapes: int = 4, diversity_k: int = 4,
-                 generated: int = 32, seed: int = 0, vgg16=None, progress: bool = True) -> dict[str, Any]:
+def evaluate_run(
+    workdir: str | Path,
+    dataset: Dataset,
+    json_path: str | Path | None = None,
+    *,
+    views: int = 12,
+    size: int = 256,
+    max_shapes: int | None = None,
+    diversity_shapes: int = 4,
+    diversity_k: int = 4,
+    generated: int = 32,
+    seed: int = 0,
+    vgg16=None,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Every metric of the module docstring on the data set's test split; written to json_path when given."""
     t0 = time.perf_counter()
     geometry = GeometryModel.load(workdir)
@@ -112,8 +147,18 @@ def evaluate_run(workdir: str | Path, dataset: Dataset, json_path: str | Path | 
             _, train, held_out = prior_sources(workdir, dataset, level, part, geometry=config.prior_geometry)
             priors[f"{level}_{part}"] = evaluate_prior(model, train, held_out) if held_out is not None else None
     report["priors"] = priors
-    report["diversity"] = texturing_diversity(textures, geometry, dataset, workdir, test[:diversity_shapes], diversity_k,
-                                              seed, views, min(size, 128), progress)
+    report["diversity"] = texturing_diversity(
+        textures,
+        geometry,
+        dataset,
+        workdir,
+        test[:diversity_shapes],
+        diversity_k,
+        seed,
+        views,
+        min(size, 128),
+        progress,
+    )
     z = geometry.sample_latents(generated, seed=seed)
     samples = [geometry.decode(z[i : i + 1])[0] for i in range(generated)]
     report["novelty"] = novelty(samples, dataset, progress=progress)

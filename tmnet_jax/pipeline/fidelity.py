@@ -23,8 +23,8 @@ from tmnet_jax.geometry.box import TemplateBox, patches_to_atlas, seam_consisten
 from tmnet_jax.geometry.export import box_part_mesh, export_glb, export_obj
 from tmnet_jax.geometry.metrics import chamfer_distance, render_ssim
 from tmnet_jax.geometry.parts import SplitConfig
-from tmnet_jax.geometry.registration import RegistrationConfig, register_to_mesh
 from tmnet_jax.geometry.png import save_png
+from tmnet_jax.geometry.registration import RegistrationConfig, register_to_mesh
 from tmnet_jax.geometry.render import contact_sheet, render_views, unit_cube_normalization
 from tmnet_jax.geometry.textured import TexturedMesh, concatenate
 from tmnet_jax.progress import Progress
@@ -67,7 +67,10 @@ class BoxedPart:
 
 
 def bake_parts(
-    registered: Mapping[str, np.ndarray], parts: Mapping[str, TexturedMesh], box: TemplateBox, bake: BakeConfig = BakeConfig()
+    registered: Mapping[str, np.ndarray],
+    parts: Mapping[str, TexturedMesh],
+    box: TemplateBox,
+    bake: BakeConfig = BakeConfig(),
 ) -> dict[str, np.ndarray]:
     """RGBA patches (6, l, l, 4) uint8 per part, from registered box vertices {name: (N, 3)}."""
     whole = concatenate(list(parts.values()))
@@ -91,7 +94,9 @@ def box_textured_parts(
         patches = bake_patches(vertices, box, part, whole, bake)
         t2 = time.perf_counter()
         diag = float(np.linalg.norm(part.vertices.max(0) - part.vertices.min(0)))
-        chamfer = chamfer_distance(vertices, box.faces, part.vertices, part.faces, samples=4000).relative(diag).symmetric
+        chamfer = (
+            chamfer_distance(vertices, box.faces, part.vertices, part.faces, samples=4000).relative(diag).symmetric
+        )
         out[name] = BoxedPart(name, vertices, patches, chamfer, {"registration": t1 - t0, "bake": t2 - t1})
         if progress is not None:
             progress(name)
@@ -114,14 +119,17 @@ def write_textured_boxes(meshes: Mapping[str, TexturedMesh], folder: Path, rende
 
 
 def compare_renders(original: list[TexturedMesh], boxes: list[TexturedMesh], views: int, size: int):
-    """Per-view SSIM of two renderings under one normalisation (the original's); returns (ssims, renders_a, renders_b)."""
+    """Per-view SSIM of two renderings under one normalisation (the original's); returns (ssims, renders_a,
+    renders_b)."""
     norm = unit_cube_normalization(np.concatenate([m.vertices for m in original]))
     renders_a = render_views(original, views=views, size=size, normalization=norm)
     renders_b = render_views(boxes, views=views, size=size, normalization=norm)
     return [render_ssim(a, b) for a, b in zip(renders_a, renders_b)], renders_a, renders_b
 
 
-def evaluate_shape(path: Path, config: RepresentationConfig, out_dir: Path | None = None, progress: bool = False) -> dict:
+def evaluate_shape(
+    path: Path, config: RepresentationConfig, out_dir: Path | None = None, progress: bool = False
+) -> dict:
     """Fidelity numbers of one shape; with `out_dir`, also its box GLB / OBJ and contact sheets."""
     start = time.perf_counter()
     parts = load_textured_shape(path, config.split)
@@ -130,7 +138,9 @@ def evaluate_shape(path: Path, config: RepresentationConfig, out_dir: Path | Non
     boxed = box_textured_parts(parts, box, config.registration, config.bake, progress=lambda p: bar.update(part=p))
     bar.close()
     meshes = box_meshes(boxed, box)
-    ssims, renders_in, renders_box = compare_renders(list(parts.values()), list(meshes.values()), config.views, config.size)
+    ssims, renders_in, renders_box = compare_renders(
+        list(parts.values()), list(meshes.values()), config.views, config.size
+    )
     result = {
         "name": path.name if path.is_dir() else path.stem,
         "path": str(path),
@@ -147,8 +157,11 @@ def evaluate_shape(path: Path, config: RepresentationConfig, out_dir: Path | Non
 
 
 def evaluate_representation(
-    path: str | Path, config: RepresentationConfig = RepresentationConfig(), json_out: str | Path | None = None,
-    out_dir: str | Path | None = None, progress: bool = True,
+    path: str | Path,
+    config: RepresentationConfig = RepresentationConfig(),
+    json_out: str | Path | None = None,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
 ) -> dict:
     """Fidelity of every shape a path names (a shape, or a folder of shapes); bad shapes are skipped and listed.
 

@@ -22,14 +22,31 @@ from tmnet_jax.geometry.render import contact_sheet
 from tmnet_jax.inference import load_run, structure_record
 from tmnet_jax.pipeline.geometry_eval import novelty, sample_checks
 from tmnet_jax.pipeline.labels import caption
-from tmnet_jax.pipeline.results import (gallery_item, holes_summary, sample_name, write_gallery, write_geometry,
-                                        write_summary, write_textured)
+from tmnet_jax.pipeline.results import (
+    gallery_item,
+    holes_summary,
+    sample_name,
+    write_gallery,
+    write_geometry,
+    write_summary,
+    write_textured,
+)
 from tmnet_jax.progress import Progress
 
 
-def generate_geometry(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, temperature: float = 1.0,
-                      mirror: bool = True, floor: bool = True, dataset=None, sheet: int = 16,
-                      progress: bool = True) -> dict[str, Any]:
+def generate_geometry(
+    workdir: str | Path,
+    num: int,
+    out: str | Path,
+    *,
+    seed: int = 0,
+    temperature: float = 1.0,
+    mirror: bool = True,
+    floor: bool = True,
+    dataset=None,
+    sheet: int = 16,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Sample `num` untextured shapes and write them under `out` (see the module docstring); returns the summary."""
     run = load_run(workdir)
     parts = run.part_names
@@ -47,17 +64,35 @@ def generate_geometry(workdir: str | Path, num: int, out: str | Path, *, seed: i
     bar.close()
     if tiles:
         save_png(out / "contact_sheet.png", contact_sheet(tiles, columns=min(4, len(tiles))))
-    summary = {"workdir": str(workdir), "num": num, "seed": seed, "temperature": temperature, "mirror": mirror,
-               "floor": floor, "shapes": [sample_name(seed, k) for k in range(num)], "checks": sample_checks(samples, parts)}
+    summary = {
+        "workdir": str(workdir),
+        "num": num,
+        "seed": seed,
+        "temperature": temperature,
+        "mirror": mirror,
+        "floor": floor,
+        "shapes": [sample_name(seed, k) for k in range(num)],
+        "checks": sample_checks(samples, parts),
+    }
     if dataset is not None:
         summary["novelty"] = novelty(samples, dataset, progress=progress)
     write_summary(out, summary)
     return summary
 
 
-def generate(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, temperature: float = 1.0,
-             vgg16: str | Path | None = None, views: int = 12, size: int = 256, share_mirrored: bool = True,
-             progress: bool = True) -> dict[str, Any]:
+def generate(
+    workdir: str | Path,
+    num: int,
+    out: str | Path,
+    *,
+    seed: int = 0,
+    temperature: float = 1.0,
+    vgg16: str | Path | None = None,
+    views: int = 12,
+    size: int = 256,
+    share_mirrored: bool = True,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Sample `num` textured shapes from scratch into `out` (see `Run.generate_one`); returns the summary."""
     run = load_run(workdir, vgg16=vgg16)
     out = Path(out)
@@ -75,8 +110,15 @@ def generate(workdir: str | Path, num: int, out: str | Path, *, seed: int = 0, t
         bar.update(1)
     bar.close()
     write_gallery(out, f"tmnet generate: {num} shapes from {workdir} (seed {seed}, temperature {temperature})", items)
-    summary = {"workdir": str(workdir), "num": num, "seed": seed, "temperature": temperature,
-               "shapes": [sample_name(seed, k) for k in range(num)], "checks": sample_checks(samples, run.part_names),
-               "holes": holes_summary(transparent), "seconds_per_shape": seconds}
+    summary = {
+        "workdir": str(workdir),
+        "num": num,
+        "seed": seed,
+        "temperature": temperature,
+        "shapes": [sample_name(seed, k) for k in range(num)],
+        "checks": sample_checks(samples, run.part_names),
+        "holes": holes_summary(transparent),
+        "seconds_per_shape": seconds,
+    }
     write_summary(out, summary)
     return summary

@@ -27,8 +27,8 @@ from tmnet_jax.geometry.box import template_box
 from tmnet_jax.geometry.metrics import chamfer_distance, sample_surface
 from tmnet_jax.geometry.render import unit_cube_normalization
 from tmnet_jax.progress import Progress
-from tmnet_jax.sampling.geometry import GeneratedGeometry, GeometryModel
 from tmnet_jax.runs.layout import RunLayout
+from tmnet_jax.sampling.geometry import GeneratedGeometry, GeometryModel
 
 NOVELTY_POINTS = 1024
 
@@ -38,8 +38,15 @@ def _stats(values: Sequence[float]) -> dict[str, float]:
     if a.size == 0:
         return {"count": 0}
     q = np.percentile(a, [0, 10, 50, 90, 100])
-    return {"count": int(a.size), "mean": float(a.mean()), "min": float(q[0]), "p10": float(q[1]),
-            "median": float(q[2]), "p90": float(q[3]), "max": float(q[4])}
+    return {
+        "count": int(a.size),
+        "mean": float(a.mean()),
+        "min": float(q[0]),
+        "p10": float(q[1]),
+        "median": float(q[2]),
+        "p90": float(q[3]),
+        "max": float(q[4]),
+    }
 
 
 def true_shape(dataset: Dataset, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -50,8 +57,9 @@ def true_shape(dataset: Dataset, name: str) -> tuple[np.ndarray, np.ndarray, np.
     return v, f, exists, g["structure"]
 
 
-def evaluate_reconstruction(model: GeometryModel, dataset: Dataset, workdir, split: str = "test",
-                            progress: bool = True) -> dict[str, Any]:
+def evaluate_reconstruction(
+    model: GeometryModel, dataset: Dataset, workdir, split: str = "test", progress: bool = True
+) -> dict[str, Any]:
     """SP-VAE + PartVAE reconstruction of `split` (see the module docstring); chamfer is symmetric and relative."""
     latents = RunLayout(workdir).read_part_latents()
     names = dataset.split(split)
@@ -70,8 +78,14 @@ def evaluate_reconstruction(model: GeometryModel, dataset: Dataset, workdir, spl
         rows.append({"shape": name, "chamfer": chamfer, "exists_errors": int((decoded.exists != exists).sum())})
         bar.update(1)
     bar.close()
-    return {"split": split, "shapes": len(names), "chamfer": float(np.mean(chamfers)), "chamfer_stats": _stats(chamfers),
-            "exists_accuracy": exists_ok / max(parts, 1), "per_shape": rows}
+    return {
+        "split": split,
+        "shapes": len(names),
+        "chamfer": float(np.mean(chamfers)),
+        "chamfer_stats": _stats(chamfers),
+        "exists_accuracy": exists_ok / max(parts, 1),
+        "per_shape": rows,
+    }
 
 
 def _leg_gaps(vertices: np.ndarray, exists: np.ndarray, leg_parts: list[int]) -> list[float]:
@@ -112,19 +126,32 @@ def sample_checks(samples: list[GeneratedGeometry], part_names: Sequence[str]) -
             key = f"{part_names[pair.source]}/{part_names[pair.target]}"
             pair_counts[key] = pair_counts.get(key, 0) + 1
             mirror.append(mirror_error(v[pair.source], v[pair.target], pair.plane, s.shape.box, pair.axis) / diag)
-            raw_mirror.append(mirror_error(s.raw_vertices[pair.source], s.raw_vertices[pair.target], pair.plane,
-                                           s.shape.box, pair.axis) / diag)
+            raw_mirror.append(
+                mirror_error(
+                    s.raw_vertices[pair.source], s.raw_vertices[pair.target], pair.plane, s.shape.box, pair.axis
+                )
+                / diag
+            )
         floor_part_gaps += list(floor_gaps(v, s.exists, s.structure).values())
     n = len(samples)
     return {
-        "samples": n, "finite": finite, "in_unit_cube": cube, "legs_on_floor": floor_ok,
-        "leg_gap": _stats(gaps), "leg_gap_raw": _stats(raw_gaps), "floor_part_gap": _stats(floor_part_gaps),
-        "mirror_error": _stats(mirror), "mirror_error_raw": _stats(raw_mirror), "pairs": pair_counts,
+        "samples": n,
+        "finite": finite,
+        "in_unit_cube": cube,
+        "legs_on_floor": floor_ok,
+        "leg_gap": _stats(gaps),
+        "leg_gap_raw": _stats(raw_gaps),
+        "floor_part_gap": _stats(floor_part_gaps),
+        "mirror_error": _stats(mirror),
+        "mirror_error_raw": _stats(raw_mirror),
+        "pairs": pair_counts,
         "parts_per_sample": _stats([int(s.exists.sum()) for s in samples]),
     }
 
 
-def normalised_points(vertices: np.ndarray, faces: np.ndarray, count: int = NOVELTY_POINTS, seed: int = 0) -> np.ndarray:
+def normalised_points(
+    vertices: np.ndarray, faces: np.ndarray, count: int = NOVELTY_POINTS, seed: int = 0
+) -> np.ndarray:
     """`count` surface points (count, 3) of a mesh normalised into the unit cube (centred, longest side 1)."""
     center, scale = unit_cube_normalization(vertices)
     return (sample_surface(vertices, faces, count, seed) - center) * scale
@@ -135,8 +162,13 @@ def point_chamfer(a_tree: cKDTree, a: np.ndarray, b_tree: cKDTree, b: np.ndarray
     return 0.5 * (float(b_tree.query(a)[0].mean()) + float(a_tree.query(b)[0].mean()))
 
 
-def novelty(samples: list[GeneratedGeometry], dataset: Dataset, split: str = "train", progress: bool = True,
-            points: int = NOVELTY_POINTS) -> dict[str, Any]:
+def novelty(
+    samples: list[GeneratedGeometry],
+    dataset: Dataset,
+    split: str = "train",
+    progress: bool = True,
+    points: int = NOVELTY_POINTS,
+) -> dict[str, Any]:
     """Nearest-training-shape Chamfer distance per sample and, for reference, of every training
     shape to its nearest other training shape (unit-cube units, `points` surface points, the paper's 1,024)."""
     train = [normalised_points(*true_shape(dataset, name)[:2], count=points) for name in dataset.split(split)]
@@ -153,11 +185,17 @@ def novelty(samples: list[GeneratedGeometry], dataset: Dataset, split: str = "tr
         bar.update(1)
     reference, copy = [], []
     for i, (t, q) in enumerate(zip(train_trees, train)):
-        reference.append(min(point_chamfer(t, q, t2, q2) for j, (t2, q2) in enumerate(zip(train_trees, train)) if j != i))
+        reference.append(
+            min(point_chamfer(t, q, t2, q2) for j, (t2, q2) in enumerate(zip(train_trees, train)) if j != i)
+        )
         resampled = normalised_points(*true_shape(dataset, dataset.split(split)[i])[:2], count=points, seed=1)
         copy.append(point_chamfer(cKDTree(resampled), resampled, t, q))
         bar.update(1)
     bar.close()
-    return {"points": points, "nearest_training": _stats(nearest), "training_to_training": _stats(reference),
-            "copy_floor": _stats(copy),
-            "per_sample": [{"nearest": n, "distance": d} for n, d in zip(nearest_name, nearest)]}
+    return {
+        "points": points,
+        "nearest_training": _stats(nearest),
+        "training_to_training": _stats(reference),
+        "copy_floor": _stats(copy),
+        "per_sample": [{"nearest": n, "distance": d} for n, d in zip(nearest_name, nearest)],
+    }

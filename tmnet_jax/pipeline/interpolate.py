@@ -22,8 +22,17 @@ from tmnet_jax.pipeline.results import gallery_item, preview_index, write_galler
 from tmnet_jax.progress import Progress
 
 
-def interpolate_shapes(workdir: str | Path, a: str | Path, b: str | Path, steps: int, out: str | Path, *,
-                       views: int = 12, size: int = 256, progress: bool = True) -> dict[str, Any]:
+def interpolate_shapes(
+    workdir: str | Path,
+    a: str | Path,
+    b: str | Path,
+    steps: int,
+    out: str | Path,
+    *,
+    views: int = 12,
+    size: int = 256,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Write `steps` shapes from a (t = 0) to b (t = 1) into `out` (see the module docstring); returns the summary."""
     if steps < 2:
         raise ShapeError(f"--steps must be at least 2 (the two ends), got {steps}")
@@ -42,7 +51,13 @@ def interpolate_shapes(workdir: str | Path, a: str | Path, b: str | Path, steps:
     bar.close()
     save_png(out / "strip.png", contact_sheet(previews, columns=len(previews)))
     write_gallery(out, f"tmnet interpolate: {ends.ends[0]['name']} -> {ends.ends[1]['name']} ({steps} steps)", items)
-    summary = {"workdir": str(workdir), "a": str(a), "b": str(b), "steps": steps, "results": names,
-               "latent_distance": ends.latent_distance}
+    summary = {
+        "workdir": str(workdir),
+        "a": str(a),
+        "b": str(b),
+        "steps": steps,
+        "results": names,
+        "latent_distance": ends.latent_distance,
+    }
     write_summary(out, summary)
     return summary

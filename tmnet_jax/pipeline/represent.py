@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tmnet_jax.data.raw import load_raw_shape
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_bytes, atomic_write_json
 from tmnet_jax.geometry.categories import get_category
@@ -24,7 +25,6 @@ from tmnet_jax.geometry.mesh_io import save_mesh
 from tmnet_jax.geometry.registration import RegistrationConfig
 from tmnet_jax.geometry.shape import BoxShape, build_box_shape
 from tmnet_jax.geometry.structure import StructureLayout
-from tmnet_jax.data.raw import load_raw_shape
 from tmnet_jax.progress import Progress
 
 
@@ -107,7 +107,11 @@ class BatchReport:
 
 
 def represent_folders(
-    folders: list[Path], category: str, out_dir: Path, registration: RegistrationConfig = RegistrationConfig(), progress: bool = True
+    folders: list[Path],
+    category: str,
+    out_dir: Path,
+    registration: RegistrationConfig = RegistrationConfig(),
+    progress: bool = True,
 ) -> BatchReport:
     """Box representation of raw shape folders; a shape that fails is skipped and reported."""
     report = BatchReport()
@@ -130,4 +134,3 @@ def load_geometry(path: str | Path) -> dict[str, np.ndarray]:
     """Read a geometry.npz written by `write_box_shape` (no pickle)."""
     with np.load(Path(path), allow_pickle=False) as data:
         return {k: data[k] for k in data.files}
-

@@ -70,9 +70,12 @@ def preview_index(views: int) -> int:
 def part_meshes(sample, part_names: tuple[str, ...]) -> dict[str, TexturedMesh]:
     """Every present part of a GeneratedGeometry as a flat mesh in its label colour."""
     faces = sample.shape.box.faces
-    return {part_names[i]: TexturedMesh.plain(Mesh(sample.shape.vertices[i], faces, part_names[i]),
-                                              LABEL_COLORS.get(part_names[i], (0.6, 0.6, 0.6, 1)))
-            for i in np.flatnonzero(sample.exists)}
+    return {
+        part_names[i]: TexturedMesh.plain(
+            Mesh(sample.shape.vertices[i], faces, part_names[i]), LABEL_COLORS.get(part_names[i], (0.6, 0.6, 0.6, 1))
+        )
+        for i in np.flatnonzero(sample.exists)
+    }
 
 
 def preview(sample, part_names: tuple[str, ...], size: int = 192, text: str = "") -> np.ndarray:
@@ -83,8 +86,9 @@ def preview(sample, part_names: tuple[str, ...], size: int = 192, text: str = ""
     return caption(image, text) if text else image
 
 
-def write_geometry(folder: str | Path, sample, record: dict[str, Any], part_names: tuple[str, ...],
-                   size: int = 192) -> np.ndarray:
+def write_geometry(
+    folder: str | Path, sample, record: dict[str, Any], part_names: tuple[str, ...], size: int = 192
+) -> np.ndarray:
     """One geometry-only result's folder (a GeneratedGeometry and its structure record), written
     atomically; returns its preview."""
     with atomic_folder(folder) as tmp:
@@ -102,8 +106,14 @@ def write_geometry(folder: str | Path, sample, record: dict[str, Any], part_name
 def holes_summary(fractions: list[dict[str, float]]) -> dict[str, dict[str, float]]:
     """Over results' "transparent" records: per part, how many results have any hole and the largest fraction."""
     parts = sorted({p for f in fractions for p in f})
-    return {p: {"with_holes": sum(f.get(p, 0.0) > 0 for f in fractions), "of": sum(p in f for f in fractions),
-                "max_fraction": max(f.get(p, 0.0) for f in fractions)} for p in parts}
+    return {
+        p: {
+            "with_holes": sum(f.get(p, 0.0) > 0 for f in fractions),
+            "of": sum(p in f for f in fractions),
+            "max_fraction": max(f.get(p, 0.0) for f in fractions),
+        }
+        for p in parts
+    }
 
 
 def write_summary(out: str | Path, summary: dict[str, Any]) -> Path:
@@ -116,9 +126,16 @@ def write_summary(out: str | Path, summary: dict[str, Any]) -> Path:
 def gallery_item(name: str, text: str = "", section: str = "") -> dict:
     """The gallery card of a textured result folder OUT/[<section>/]<name>/."""
     prefix = f"{section}/" if section else ""
-    return {"name": name, "image": f"{prefix}{name}/preview.png", "caption": text,
-            "links": {"12 views": f"{prefix}{name}/views.png", "GLB": f"{prefix}{name}/shape.glb",
-                      "OBJ": f"{prefix}{name}/shape.obj"}}
+    return {
+        "name": name,
+        "image": f"{prefix}{name}/preview.png",
+        "caption": text,
+        "links": {
+            "12 views": f"{prefix}{name}/views.png",
+            "GLB": f"{prefix}{name}/shape.glb",
+            "OBJ": f"{prefix}{name}/shape.obj",
+        },
+    }
 
 
 _STYLE = """
@@ -137,15 +154,21 @@ def write_gallery(out: str | Path, title: str, items: Sequence[dict], notes: Seq
     out = Path(out)
     cards = []
     for item in items:
-        links = " ".join(f'<a href="{html.escape(path)}">{html.escape(label)}</a>' for label, path in item.get("links", {}).items())
+        links = " ".join(
+            f'<a href="{html.escape(path)}">{html.escape(label)}</a>' for label, path in item.get("links", {}).items()
+        )
         text = html.escape(item.get("caption", ""))
-        cards.append(f'<figure><a href="{html.escape(item["image"])}"><img src="{html.escape(item["image"])}" '
-                     f'alt="{html.escape(item["name"])}"></a><figcaption><b>{html.escape(item["name"])}</b> {text}<br>'
-                     f"{links}</figcaption></figure>")
+        cards.append(
+            f'<figure><a href="{html.escape(item["image"])}"><img src="{html.escape(item["image"])}" '
+            f'alt="{html.escape(item["name"])}"></a><figcaption><b>{html.escape(item["name"])}</b> {text}<br>'
+            f"{links}</figcaption></figure>"
+        )
     paragraphs = "".join(f"<p>{html.escape(n)}</p>" for n in notes)
-    page = (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
-            f"<style>{_STYLE}</style></head><body><h1>{html.escape(title)}</h1>{paragraphs}"
-            f"<div class=\"grid\">{''.join(cards)}</div></body></html>\n")
+    page = (
+        f'<!DOCTYPE html>\n<html><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
+        f"<style>{_STYLE}</style></head><body><h1>{html.escape(title)}</h1>{paragraphs}"
+        f'<div class="grid">{"".join(cards)}</div></body></html>\n'
+    )
     path = out / "index.html"
     atomic_write_text(path, page)
     return path

@@ -55,20 +55,31 @@ def evaluate_part_vaes(vaes: PartVAEs, dataset: Dataset, split: str = "test") ->
             diag = float(np.linalg.norm(truth.max(0) - truth.min(0)))
             rebuilt = reconstruct_vertices(vaes.normalizer.denormalize(decoded[part]), center=center, box=box)
             floor = reconstruct_vertices(g["features"][part], center=center, box=box)
-            rows.setdefault(group, []).append((
-                float(np.linalg.norm(rebuilt - truth, axis=1).mean()) / diag,
-                float(np.linalg.norm(floor - truth, axis=1).mean()) / diag,
-                float(np.mean((decoded[part] - features[part]) ** 2))))
+            rows.setdefault(group, []).append(
+                (
+                    float(np.linalg.norm(rebuilt - truth, axis=1).mean()) / diag,
+                    float(np.linalg.norm(floor - truth, axis=1).mean()) / diag,
+                    float(np.mean((decoded[part] - features[part]) ** 2)),
+                )
+            )
     if not rows:
         raise ConfigError(f"{dataset.root}: split {split!r} has no parts the PartVAEs model")
 
     def summary(values):
         a = np.asarray(values)
-        return {"parts": len(a), "vertex_error": float(a[:, 0].mean()), "vertex_error_max": float(a[:, 0].max()),
-                "roundtrip_error": float(a[:, 1].mean()), "feature_mse": float(a[:, 2].mean())}
+        return {
+            "parts": len(a),
+            "vertex_error": float(a[:, 0].mean()),
+            "vertex_error_max": float(a[:, 0].max()),
+            "roundtrip_error": float(a[:, 1].mean()),
+            "feature_mse": float(a[:, 2].mean()),
+        }
 
-    return {"split": split, **summary([r for v in rows.values() for r in v]),
-            "groups": {g: summary(v) for g, v in rows.items()}}
+    return {
+        "split": split,
+        **summary([r for v in rows.values() for r in v]),
+        "groups": {g: summary(v) for g, v in rows.items()},
+    }
 
 
 def evaluate_sp_vae(model: SPVAE, source: StructureSource) -> dict[str, Any]:
@@ -100,7 +111,9 @@ def evaluate_sp_vae(model: SPVAE, source: StructureSource) -> dict[str, Any]:
     }
 
 
-def evaluate_texture_vae(model: TextureVAE, dataset: Dataset, split: str = "test", batch_size: int = 8) -> dict[str, Any]:
+def evaluate_texture_vae(
+    model: TextureVAE, dataset: Dataset, split: str = "test", batch_size: int = 8
+) -> dict[str, Any]:
     """Held-out reconstruction quality of the parts of `split`.
 
     psnr: dB over RGB of texels whose input alpha is 1 (values in [0, 1], pooled MSE);
@@ -187,5 +200,10 @@ def evaluate_prior(model: PixelSNAIL, train, test, batch_size: int = 8) -> dict[
         tokens += int(codes.size)
     nll = total / max(tokens, 1) / math.log(2.0)
     baseline = unigram_bits(train, test, model.config.n_codes)
-    return {"examples": len(test), "tokens": tokens, "nll_bits_per_token": nll,
-            "unigram_bits_per_token": baseline, "reduction_vs_unigram": 1.0 - nll / baseline}
+    return {
+        "examples": len(test),
+        "tokens": tokens,
+        "nll_bits_per_token": nll,
+        "unigram_bits_per_token": baseline,
+        "reduction_vs_unigram": 1.0 - nll / baseline,
+    }

@@ -46,8 +46,8 @@ class StageContext:
 @dataclass(frozen=True)
 class StageSpec:
     """One stage. name: its folder under RUN (or the encoded maps' folder); writes: what it leaves there;
-    train(ctx) -> summary; evaluate(ctx, summary) -> held-out report (or None) (written to RUN/<name>/eval.json), None for
-    stages without one; eval_line(report) -> one line for the terminal."""
+    train(ctx) -> summary; evaluate(ctx, summary) -> its held-out report, written to RUN/<name>/eval.json (None:
+    nothing to evaluate; evaluate None: a stage without evaluation); eval_line(report) -> one line for the terminal."""
 
     name: str
     writes: str
@@ -64,8 +64,9 @@ def _percent(value: float | None) -> str:
 def _train_part_vaes(ctx: StageContext) -> dict[str, Any]:
     from tmnet_jax.train.part_vae import train_part_vaes
 
-    return train_part_vaes(ctx.config, ctx.dataset, ctx.workdir, groups=ctx.options.get("groups"), mesh=ctx.mesh,
-                           progress=ctx.progress)
+    return train_part_vaes(
+        ctx.config, ctx.dataset, ctx.workdir, groups=ctx.options.get("groups"), mesh=ctx.mesh, progress=ctx.progress
+    )
 
 
 def _eval_part_vaes(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any] | None:
@@ -76,8 +77,10 @@ def _eval_part_vaes(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any
 
 def _part_vae_line(ev: dict) -> str:
     groups = ", ".join(f"{g} {v['vertex_error']:.2%}" for g, v in ev["groups"].items())
-    return (f"held-out {ev['parts']} parts: mean vertex error {ev['vertex_error']:.2%} of the part diagonal ({groups}); "
-            f"features -> vertices alone {ev['roundtrip_error']:.2%}")
+    return (
+        f"held-out {ev['parts']} parts: mean vertex error {ev['vertex_error']:.2%} of the part diagonal ({groups}); "
+        f"features -> vertices alone {ev['roundtrip_error']:.2%}"
+    )
 
 
 # -- SP-VAE ------------------------------------------------------------------------------------------
@@ -90,16 +93,21 @@ def _train_sp_vae(ctx: StageContext) -> dict[str, Any]:
 def _eval_sp_vae(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any]:
     from tmnet_jax.data.loaders import StructureSource
 
-    codes = evaluate_sp_vae(load_sp_vae(ctx.workdir)[0],
-                            StructureSource(ctx.dataset, "test", latents=RunLayout(ctx.workdir).latents_path))
-    shapes = evaluate_reconstruction(GeometryModel.load(ctx.workdir), ctx.dataset, ctx.workdir, "test", progress=ctx.progress)
+    codes = evaluate_sp_vae(
+        load_sp_vae(ctx.workdir)[0], StructureSource(ctx.dataset, "test", latents=RunLayout(ctx.workdir).latents_path)
+    )
+    shapes = evaluate_reconstruction(
+        GeometryModel.load(ctx.workdir), ctx.dataset, ctx.workdir, "test", progress=ctx.progress
+    )
     return {"codes": codes, "shapes": shapes}
 
 
 def _sp_vae_line(ev: dict) -> str:
     codes, shapes = ev["codes"], ev["shapes"]
-    return (f"held-out {shapes['shapes']} shapes: Chamfer {shapes['chamfer']:.2%} of the diagonal, part existence "
-            f"accuracy {codes['exists_accuracy']:.1%}, relations {codes['relation_accuracy']:.1%}")
+    return (
+        f"held-out {shapes['shapes']} shapes: Chamfer {shapes['chamfer']:.2%} of the diagonal, part existence "
+        f"accuracy {codes['exists_accuracy']:.1%}, relations {codes['relation_accuracy']:.1%}"
+    )
 
 
 # -- TextureVAE and encoding ---------------------------------------------------------------------------
@@ -116,18 +124,21 @@ def _eval_texture_vae(ctx: StageContext, summary: dict[str, Any]) -> dict[str, A
 
 def texture_vae_line(result: dict) -> str:
     """One line of a TextureVAE evaluation (also `tmnet eval texture-vae`)."""
-    return (f"held-out {result['split']} ({result['parts']} parts): PSNR {result['psnr']:.2f} dB, "
-            f"alpha accuracy {result['alpha_accuracy']:.2%}, holes kept {_percent(result['hole_recall'])} "
-            f"(precision {_percent(result['hole_precision'])}), perplexity top {result['perplexity_top']:.1f} "
-            f"({result['perplexity_top_fraction']:.0%} of codes), bottom {result['perplexity_bottom']:.1f} "
-            f"({result['perplexity_bottom_fraction']:.0%}), seam {result['seam']:.4f} (input {result['seam_input']:.4f})")
+    return (
+        f"held-out {result['split']} ({result['parts']} parts): PSNR {result['psnr']:.2f} dB, "
+        f"alpha accuracy {result['alpha_accuracy']:.2%}, holes kept {_percent(result['hole_recall'])} "
+        f"(precision {_percent(result['hole_precision'])}), perplexity top {result['perplexity_top']:.1f} "
+        f"({result['perplexity_top_fraction']:.0%} of codes), bottom {result['perplexity_bottom']:.1f} "
+        f"({result['perplexity_bottom_fraction']:.0%}), seam {result['seam']:.4f} (input {result['seam_input']:.4f})"
+    )
 
 
 def _encode(ctx: StageContext) -> dict[str, Any]:
     from tmnet_jax.train.encode import encode_dataset
 
-    return encode_dataset(ctx.workdir, ctx.dataset, ctx.options.get("encoded"), vgg16=ctx.options.get("vgg16"),
-                          progress=ctx.progress)
+    return encode_dataset(
+        ctx.workdir, ctx.dataset, ctx.options.get("encoded"), vgg16=ctx.options.get("vgg16"), progress=ctx.progress
+    )
 
 
 # -- priors ---------------------------------------------------------------------------------------------
@@ -135,38 +146,74 @@ def _prior_spec(level: str, part: str) -> StageSpec:
     def train(ctx: StageContext) -> dict[str, Any]:
         from tmnet_jax.train.pixelsnail import train_prior
 
-        return train_prior(ctx.config, ctx.dataset, ctx.workdir, level, part, encoded=ctx.options.get("encoded"),
-                           mesh=ctx.mesh, progress=ctx.progress)
+        return train_prior(
+            ctx.config,
+            ctx.dataset,
+            ctx.workdir,
+            level,
+            part,
+            encoded=ctx.options.get("encoded"),
+            mesh=ctx.mesh,
+            progress=ctx.progress,
+        )
 
     def evaluate(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any] | None:
         model, config, step = load_prior(ctx.workdir, level, part)
-        _, train_source, test = prior_sources(ctx.workdir, ctx.dataset, level, part, ctx.options.get("encoded"),
-                                              config.prior_geometry)
+        _, train_source, test = prior_sources(
+            ctx.workdir, ctx.dataset, level, part, ctx.options.get("encoded"), config.prior_geometry
+        )
         return None if test is None else evaluate_prior(model, train_source, test) | {"checkpoint_step": step}
 
-    return StageSpec(prior_stage(level, part), "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json",
-                     train, evaluate, prior_line)
+    return StageSpec(
+        prior_stage(level, part),
+        "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json",
+        train,
+        evaluate,
+        prior_line,
+    )
 
 
 def prior_line(result: dict) -> str:
     """One line of a prior's held-out evaluation."""
-    return (f"held-out NLL {result['nll_bits_per_token']:.3f} bits/token over {result['tokens']} tokens; unigram "
-            f"{result['unigram_bits_per_token']:.3f} ({result['reduction_vs_unigram']:.1%} lower)")
+    return (
+        f"held-out NLL {result['nll_bits_per_token']:.3f} bits/token over {result['tokens']} tokens; unigram "
+        f"{result['unigram_bits_per_token']:.3f} ({result['reduction_vs_unigram']:.1%} lower)"
+    )
 
 
-PART_VAES = StageSpec(PART_VAE, "<group>/ per part group (like every stage), groups.json, normalizer.json, latents.npz, "
-                      "eval.json", _train_part_vaes, _eval_part_vaes, _part_vae_line)
-SP_VAES = StageSpec(SP_VAE, "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json", _train_sp_vae,
-                    _eval_sp_vae, _sp_vae_line)
-TEXTURE_VAES = StageSpec(TEXTURE_VAE, "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json",
-                         _train_texture_vae, _eval_texture_vae, texture_vae_line)
+PART_VAES = StageSpec(
+    PART_VAE,
+    "<group>/ per part group (like every stage), groups.json, normalizer.json, latents.npz, eval.json",
+    _train_part_vaes,
+    _eval_part_vaes,
+    _part_vae_line,
+)
+SP_VAES = StageSpec(
+    SP_VAE,
+    "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json",
+    _train_sp_vae,
+    _eval_sp_vae,
+    _sp_vae_line,
+)
+TEXTURE_VAES = StageSpec(
+    TEXTURE_VAE,
+    "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json",
+    _train_texture_vae,
+    _eval_texture_vae,
+    texture_vae_line,
+)
 ENCODE = StageSpec("encoded", "<shape>.npz per shape, index.json", _encode)
 PRIORS = {prior_stage(level, part): _prior_spec(level, part) for level, part in PRIOR_ORDER}
 ALL: tuple[StageSpec, ...] = (PART_VAES, SP_VAES, TEXTURE_VAES, ENCODE, *PRIORS.values())
 
 
-def run_stages(specs: tuple[StageSpec, ...] | list[StageSpec], ctx: StageContext, *, evaluate: bool = True,
-               report: Callable[[StageSpec, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+def run_stages(
+    specs: tuple[StageSpec, ...] | list[StageSpec],
+    ctx: StageContext,
+    *,
+    evaluate: bool = True,
+    report: Callable[[StageSpec, dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
     """Train `specs` in order (see the module docstring). After each: its evaluation (when `evaluate`, the data
     set has a test split and this is a single-process run: summary["eval"] and RUN/<stage>/eval.json), then
     report(spec, summary). Returns {stage: summary} with each stage's `wall_seconds`, and `seconds` in all."""

@@ -31,12 +31,25 @@ def pairwise_diversity(renders: list[list[np.ndarray]]) -> float:
     pairs = list(itertools.combinations(range(len(renders)), 2))
     if not pairs:
         return 0.0
-    return float(np.mean([1.0 - render_ssim(renders[a][v], renders[b][v]) for a, b in pairs for v in range(len(renders[a]))]))
+    return float(
+        np.mean([1.0 - render_ssim(renders[a][v], renders[b][v]) for a, b in pairs for v in range(len(renders[a]))])
+    )
 
 
-def texture_shape(workdir: str | Path, shape_dir: str | Path, num: int, out: str | Path, *, seed: int = 0,
-                  temperature: float = 1.0, vgg16: str | Path | None = None, views: int = 12, size: int = 256,
-                  share_mirrored: bool = True, progress: bool = True) -> dict[str, Any]:
+def texture_shape(
+    workdir: str | Path,
+    shape_dir: str | Path,
+    num: int,
+    out: str | Path,
+    *,
+    seed: int = 0,
+    temperature: float = 1.0,
+    vgg16: str | Path | None = None,
+    views: int = 12,
+    size: int = 256,
+    share_mirrored: bool = True,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Sample `num` textures for the shape in `shape_dir` into `out` (see the module docstring); returns the summary.
     share_mirrored: the second part of each mirror pair (from the shape's structure codes) takes its partner's
     texture, as in `generate`."""
@@ -59,9 +72,18 @@ def texture_shape(workdir: str | Path, shape_dir: str | Path, num: int, out: str
         bar.update(1)
     bar.close()
     write_gallery(out, f"tmnet texture: {num} textures of {shape.name} ({workdir}, seed {seed})", items)
-    summary = {"workdir": str(workdir), "shape": str(shape_dir), "num": num, "seed": seed, "temperature": temperature,
-               "results": names, "parts": [run.part_names[i] for i in np.flatnonzero(shape.exists)],
-               "registration_seconds": shape.registration_seconds, "seconds_per_texture": seconds,
-               "diversity_1_minus_ssim": pairwise_diversity(renders), "holes": holes_summary(transparent)}
+    summary = {
+        "workdir": str(workdir),
+        "shape": str(shape_dir),
+        "num": num,
+        "seed": seed,
+        "temperature": temperature,
+        "results": names,
+        "parts": [run.part_names[i] for i in np.flatnonzero(shape.exists)],
+        "registration_seconds": shape.registration_seconds,
+        "seconds_per_texture": seconds,
+        "diversity_1_minus_ssim": pairwise_diversity(renders),
+        "holes": holes_summary(transparent),
+    }
     write_summary(out, summary)
     return summary

@@ -70,17 +70,21 @@ class Checkpoints:
             raise CheckpointError(f"{self.directory}: no checkpoint" + ("" if step is None else f" at step {step}"))
         return step
 
-    def restore(self, model_target: dict[str, Any], train_target: dict[str, Any], step: int | None = None
-                ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any], int]:
+    def restore(
+        self, model_target: dict[str, Any], train_target: dict[str, Any], step: int | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any], int]:
         """(model, train, loader state, step) of checkpoint `step` (default: latest) into the abstract
         targets (ShapeDtypeStructs with shardings, laid out like `save`'s items)."""
         step = self._step(step)
         try:
-            out = self._manager.restore(step, args=ocp.args.Composite(
-                model=ocp.args.StandardRestore(model_target),
-                train=ocp.args.StandardRestore(train_target),
-                loader=ocp.args.JsonRestore(),
-            ))
+            out = self._manager.restore(
+                step,
+                args=ocp.args.Composite(
+                    model=ocp.args.StandardRestore(model_target),
+                    train=ocp.args.StandardRestore(train_target),
+                    loader=ocp.args.JsonRestore(),
+                ),
+            )
         except (ValueError, KeyError, FileNotFoundError) as exc:
             raise CheckpointError(f"{self.directory / str(step)}: cannot restore ({exc})") from None
         return out["model"], out["train"], dict(out["loader"]), step
@@ -89,8 +93,12 @@ class Checkpoints:
         """(params, extra, step) only: for inference, without reading the optimizer state."""
         step = self._step(step)
         try:
-            out = self._manager.restore(step, args=ocp.args.Composite(
-                model=ocp.args.StandardRestore({"params": params_target, "extra": extra_target})))
+            out = self._manager.restore(
+                step,
+                args=ocp.args.Composite(
+                    model=ocp.args.StandardRestore({"params": params_target, "extra": extra_target})
+                ),
+            )
         except (ValueError, KeyError, FileNotFoundError) as exc:
             raise CheckpointError(f"{self.directory / str(step)}: cannot restore ({exc})") from None
         return out["model"]["params"], out["model"]["extra"], step

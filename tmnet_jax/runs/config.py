@@ -3,7 +3,8 @@
 A config file is a Python file whose `get_config()` returns a `RunConfig`
 (like the Flax examples and big_vision, but with typed, frozen dataclasses).
 The package ships five (`tmnet_jax/configs/`: tiny, chair, table, car, plane);
-`load_config` takes one of those names or the path of any config file. `override(config, ["texture_vae.n_codes=128", "texture_train.steps=50"])`
+`load_config` takes one of those names or the path of any config file.
+`override(config, ["texture_vae.n_codes=128", "texture_train.steps=50"])`
 changes fields from the command line: values are parsed by the field's type,
 unknown keys are errors that list the valid ones. `to_dict` / `from_dict`
 give the resolved config as JSON (written to RUN/<stage>/config.json).
@@ -13,11 +14,11 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
-from importlib import resources
 import json
 import types
 import typing
 from dataclasses import dataclass, field, fields, is_dataclass, replace
+from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -128,7 +129,9 @@ def paper_config(category: str, channels: int = 4) -> RunConfig:
         sp_vae_train=StageConfig(batch_size=128, steps=120_000, log_every=100, checkpoint_every=5000),
         sp_vae_optimizer=OptimizerConfig(learning_rate=1e-3),
         texture_vae=TextureVAEConfig(channels=channels),
-        texture_train=StageConfig(batch_size=120, steps=400_000, log_every=100, checkpoint_every=5000, keep_checkpoints=3),
+        texture_train=StageConfig(
+            batch_size=120, steps=400_000, log_every=100, checkpoint_every=5000, keep_checkpoints=3
+        ),
         texture_optimizer=OptimizerConfig(learning_rate=3e-4),
         prior_top_train=StageConfig(batch_size=6, steps=200_000, log_every=100, checkpoint_every=5000),
         prior_bottom_train=StageConfig(batch_size=6, steps=300_000, log_every=100, checkpoint_every=5000),
@@ -139,7 +142,9 @@ def paper_config(category: str, channels: int = 4) -> RunConfig:
 def packaged_configs() -> list[str]:
     """Names of the configs that ship with the package (tmnet_jax/configs/<name>.py)."""
     folder = resources.files("tmnet_jax.configs")
-    return sorted(entry.name[:-3] for entry in folder.iterdir() if entry.name.endswith(".py") and entry.name != "__init__.py")
+    return sorted(
+        entry.name[:-3] for entry in folder.iterdir() if entry.name.endswith(".py") and entry.name != "__init__.py"
+    )
 
 
 def config_source(name_or_path: str | Path) -> Path:
@@ -151,17 +156,22 @@ def config_source(name_or_path: str | Path) -> Path:
         packaged = resources.files("tmnet_jax.configs") / f"{name_or_path}.py"
         if packaged.is_file():
             return Path(str(packaged))
-        raise ConfigError(f"{name_or_path}: neither a config file nor a packaged config "
-                          f"(packaged: {', '.join(packaged_configs())})")
+        raise ConfigError(
+            f"{name_or_path}: neither a config file nor a packaged config (packaged: {', '.join(packaged_configs())})"
+        )
     raise ConfigError(f"{path}: config file does not exist")
 
 
 def check_dataset(config: RunConfig, dataset: Dataset, patches: bool = True) -> None:
     """ConfigError when a data set's category (or, with `patches`, its patch size l) differs from the config's."""
     if patches and dataset.l != config.l:
-        raise ConfigError(f"{dataset.root}: patches are {dataset.l} px but the config says l = {config.l} (set l={dataset.l})")
+        raise ConfigError(
+            f"{dataset.root}: patches are {dataset.l} px but the config says l = {config.l} (set l={dataset.l})"
+        )
     if dataset.category != config.category:
-        raise ConfigError(f"{dataset.root}: a {dataset.category} data set but the config's category is {config.category}")
+        raise ConfigError(
+            f"{dataset.root}: a {dataset.category} data set but the config's category is {config.category}"
+        )
 
 
 def load_config(name_or_path: str | Path) -> RunConfig:
@@ -217,7 +227,10 @@ def _set(obj, path: list[str], text: str, full_key: str):
         raise ConfigError(f"unknown config key {full_key!r}: {type(obj).__name__} has {', '.join(types_)}")
     if len(path) == 1:
         if is_dataclass(getattr(obj, name)):
-            raise ConfigError(f"{full_key} is a group; set one of its fields, e.g. {full_key}.{fields(getattr(obj, name))[0].name}=...")
+            raise ConfigError(
+                f"{full_key} is a group; set one of its fields, e.g. "
+                f"{full_key}.{fields(getattr(obj, name))[0].name}=..."
+            )
         return replace(obj, **{name: _parse(text, types_[name], full_key)})
     child = getattr(obj, name)
     if not is_dataclass(child):

@@ -14,14 +14,12 @@ RUN/encoded/index.json: {"format", "checkpoint_step", "top_shape", "bottom_shape
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from tmnet_jax.data.dataset import DatasetError
-from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json, atomic_write_npz, read_json, read_npz
 
 FORMAT = 1
@@ -45,15 +43,26 @@ def shape_path(encoded: str | Path, shape: str) -> Path:
     return Path(encoded) / f"{shape}.npz"
 
 
-def write_encoded_shape(encoded: str | Path, shape: str, parts: np.ndarray, top: np.ndarray, bottom: np.ndarray,
-                        texture_features: np.ndarray, checkpoint_step: int) -> Path:
+def write_encoded_shape(
+    encoded: str | Path,
+    shape: str,
+    parts: np.ndarray,
+    top: np.ndarray,
+    bottom: np.ndarray,
+    texture_features: np.ndarray,
+    checkpoint_step: int,
+) -> Path:
     """Write one shape's maps: parts (P,), top (6P, Ht, Wt) and bottom (6P, Hb, Wb) per-patch maps, texture_features
     (P, F)."""
     path = shape_path(encoded, shape)
-    atomic_write_npz(path, parts=np.asarray(parts).astype(np.int32), top=stack_patch_maps(np.asarray(top)).astype(np.int16),
-                     bottom=stack_patch_maps(np.asarray(bottom)).astype(np.int16),
-                     texture_features=np.asarray(texture_features).astype(np.float32),
-                     checkpoint_step=np.int64(checkpoint_step))
+    atomic_write_npz(
+        path,
+        parts=np.asarray(parts).astype(np.int32),
+        top=stack_patch_maps(np.asarray(top)).astype(np.int16),
+        bottom=stack_patch_maps(np.asarray(bottom)).astype(np.int16),
+        texture_features=np.asarray(texture_features).astype(np.float32),
+        checkpoint_step=np.int64(checkpoint_step),
+    )
     return path
 
 

@@ -49,7 +49,9 @@ def group_stage(group: str) -> str:
 def prior_stage(level: str, part: str) -> str:
     """pixelsnail_<level>_<part>, e.g. pixelsnail_top_seed."""
     if level not in PRIOR_LEVELS or part not in PRIOR_PARTS:
-        raise TmnetError(f"prior level must be one of {', '.join(PRIOR_LEVELS)} and part one of {', '.join(PRIOR_PARTS)}")
+        raise TmnetError(
+            f"prior level must be one of {', '.join(PRIOR_LEVELS)} and part one of {', '.join(PRIOR_PARTS)}"
+        )
     return f"pixelsnail_{level}_{part}"
 
 
@@ -112,8 +114,10 @@ class RunLayout:
             old = _with_defaults(json.loads(path.read_text()), to_dict(RunConfig()))
             changed = _differences(old, new)
             if changed:
-                raise ConfigError(f"{path}: this stage was started with a different config ({'; '.join(changed[:4])}); "
-                                  "use the same config to resume, or a new --workdir")
+                raise ConfigError(
+                    f"{path}: this stage was started with a different config ({'; '.join(changed[:4])}); "
+                    "use the same config to resume, or a new --workdir"
+                )
         atomic_write_json(path, new)
 
     def write_eval(self, stage: str, report: dict) -> Path:
@@ -140,8 +144,10 @@ class RunLayout:
         return read_json(self.groups_path, "missing; train the PartVAEs first (tmnet train part-vae)")
 
     def write_groups(self, share: bool, groups: dict[str, list[str]], trained: list[str]) -> None:
-        atomic_write_json(self.groups_path, {"share": share, "groups": groups, "trained": trained,
-                                             "skipped": [g for g in groups if g not in trained]})
+        atomic_write_json(
+            self.groups_path,
+            {"share": share, "groups": groups, "trained": trained, "skipped": [g for g in groups if g not in trained]},
+        )
 
     def read_normalizer(self) -> FeatureNormalizer:
         return FeatureNormalizer.from_dict(read_json(self.normalizer_path, "missing; train the PartVAEs first"))

@@ -55,11 +55,19 @@ def resolve_prior(config: RunConfig, index: dict, level: str, cond_dim: int) -> 
     """The run config with the level's PixelSNAILConfig fitted to the encoded maps (RUN/encoded/index.json)."""
     (th, tw), (bh, bw) = index["top_shape"], index["bottom_shape"]
     if level == "top":
-        prior = dataclasses.replace(config.prior_top, height=th, width=tw, n_codes=index["n_codes"],
-                                    cond_kind="vector", cond_dim=cond_dim)
+        prior = dataclasses.replace(
+            config.prior_top, height=th, width=tw, n_codes=index["n_codes"], cond_kind="vector", cond_dim=cond_dim
+        )
         return dataclasses.replace(config, prior_top=prior)
-    prior = dataclasses.replace(config.prior_bottom, height=bh, width=bw, n_codes=index["n_codes"],
-                                cond_kind="top_map", top_height=th, top_width=tw)
+    prior = dataclasses.replace(
+        config.prior_bottom,
+        height=bh,
+        width=bw,
+        n_codes=index["n_codes"],
+        cond_kind="top_map",
+        top_height=th,
+        top_width=tw,
+    )
     return dataclasses.replace(config, prior_bottom=prior)
 
 
@@ -68,8 +76,13 @@ def build_prior(config: RunConfig, level: str, rngs: nnx.Rngs) -> PixelSNAIL:
     return PixelSNAIL(prior_config(config, level), rngs)
 
 
-def load_stage_model(workdir: str | Path, stage: str, build: Callable[[RunConfig], nnx.Module], step: int | None = None,
-                     hint: str = "train this stage first") -> tuple[nnx.Module, RunConfig, int]:
+def load_stage_model(
+    workdir: str | Path,
+    stage: str,
+    build: Callable[[RunConfig], nnx.Module],
+    step: int | None = None,
+    hint: str = "train this stage first",
+) -> tuple[nnx.Module, RunConfig, int]:
     """(model, run config, checkpoint step) of RUN/<stage>: the resolved config.json, a model built
     abstractly by `build(config)` and the checkpoint's `model` item (newest, or `step`), on the first
     local device."""
@@ -79,7 +92,9 @@ def load_stage_model(workdir: str | Path, stage: str, build: Callable[[RunConfig
     device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     checkpoints = Checkpoints(layout.checkpoints_dir(stage), read_only=True)
     try:
-        params, extra, step = checkpoints.restore_model(abstract_like(params, device), abstract_like(extra, device), step)
+        params, extra, step = checkpoints.restore_model(
+            abstract_like(params, device), abstract_like(extra, device), step
+        )
     finally:
         checkpoints.close()
     return model_of(graphdef, params, extra), config, step
@@ -92,8 +107,11 @@ def load_part_vaes(workdir: str | Path) -> PartVAEs:
     models, config = {}, None
     for group in info["trained"]:
         models[group], config, _ = load_stage_model(
-            workdir, group_stage(group), lambda c: build_part_vae(c, nnx.Rngs(0)),
-            hint="train the PartVAEs first (tmnet train part-vae)")
+            workdir,
+            group_stage(group),
+            lambda c: build_part_vae(c, nnx.Rngs(0)),
+            hint="train the PartVAEs first (tmnet train part-vae)",
+        )
     if not models:
         raise TmnetError(f"{layout.groups_path.parent}: no trained PartVAE")
     parts = get_category(config.category).parts
@@ -103,17 +121,34 @@ def load_part_vaes(workdir: str | Path) -> PartVAEs:
 
 def load_sp_vae(workdir: str | Path, step: int | None = None) -> tuple[SPVAE, RunConfig, int]:
     """(model with its statistics, run config, checkpoint step) of RUN/sp_vae."""
-    return load_stage_model(workdir, SP_VAE, lambda c: build_sp_vae(c, nnx.Rngs(0)), step,
-                            hint="train the SP-VAE first (tmnet train sp-vae)")
+    return load_stage_model(
+        workdir,
+        SP_VAE,
+        lambda c: build_sp_vae(c, nnx.Rngs(0)),
+        step,
+        hint="train the SP-VAE first (tmnet train sp-vae)",
+    )
 
 
 def load_texture_vae(workdir: str | Path, step: int | None = None) -> tuple[TextureVAE, RunConfig, int]:
     """(model, run config, checkpoint step) of RUN/texture_vae."""
-    return load_stage_model(workdir, TEXTURE_VAE, lambda c: build_texture_vae(c, nnx.Rngs(0)), step,
-                            hint="train the TextureVAE first (tmnet train texture-vae)")
+    return load_stage_model(
+        workdir,
+        TEXTURE_VAE,
+        lambda c: build_texture_vae(c, nnx.Rngs(0)),
+        step,
+        hint="train the TextureVAE first (tmnet train texture-vae)",
+    )
 
 
-def load_prior(workdir: str | Path, level: str, part: str, step: int | None = None) -> tuple[PixelSNAIL, RunConfig, int]:
+def load_prior(
+    workdir: str | Path, level: str, part: str, step: int | None = None
+) -> tuple[PixelSNAIL, RunConfig, int]:
     """(model, resolved run config, checkpoint step) of RUN/pixelsnail_<level>_<part>."""
-    return load_stage_model(workdir, prior_stage(level, part), lambda c: build_prior(c, level, nnx.Rngs(0)), step,
-                            hint=f"train it first (tmnet train pixelsnail --level {level} --part {part})")
+    return load_stage_model(
+        workdir,
+        prior_stage(level, part),
+        lambda c: build_prior(c, level, nnx.Rngs(0)),
+        step,
+        hint=f"train it first (tmnet train pixelsnail --level {level} --part {part})",
+    )

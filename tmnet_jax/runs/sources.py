@@ -47,8 +47,11 @@ class IndexMapSource:
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
         name, k = self.items[index]
         data = read_encoded_shape(self.root, name)
-        return {"top": data["top"][k].astype(np.int32), "bottom": data["bottom"][k].astype(np.int32),
-                "part": np.int32(data["parts"][k])}
+        return {
+            "top": data["top"][k].astype(np.int32),
+            "bottom": data["bottom"][k].astype(np.int32),
+            "part": np.int32(data["parts"][k]),
+        }
 
 
 class PriorSource:
@@ -64,10 +67,20 @@ class PriorSource:
     PartVAE stage's latents.npz; "descriptor" needs nothing more).
     """
 
-    def __init__(self, encoded: str | Path, dataset: Dataset, shapes: list[str], level: str, part: str,
-                 geometry: str = "descriptor", latents: str | Path | None = None):
+    def __init__(
+        self,
+        encoded: str | Path,
+        dataset: Dataset,
+        shapes: list[str],
+        level: str,
+        part: str,
+        geometry: str = "descriptor",
+        latents: str | Path | None = None,
+    ):
         if level not in PRIOR_LEVELS or part not in PRIOR_PARTS:
-            raise DatasetError(f"prior level must be one of {PRIOR_LEVELS} and part one of {PRIOR_PARTS}, got {level!r}, {part!r}")
+            raise DatasetError(
+                f"prior level must be one of {PRIOR_LEVELS} and part one of {PRIOR_PARTS}, got {level!r}, {part!r}"
+            )
         if geometry not in GEOMETRY_CONDITIONS:
             raise DatasetError(f"geometry condition must be one of {GEOMETRY_CONDITIONS}, got {geometry!r}")
         self.root, self.dataset, self.level, self.part, self.geometry = Path(encoded), dataset, level, part, geometry
@@ -76,8 +89,10 @@ class PriorSource:
         self._latents = None
         if level == "top" and geometry == "part_latent":
             if latents is None or not Path(latents).exists():
-                raise DatasetError(f"{latents}: no PartVAE latents; train the PartVAEs first (tmnet train part-vae) "
-                                   "or condition on the descriptor (prior_geometry=descriptor)")
+                raise DatasetError(
+                    f"{latents}: no PartVAE latents; train the PartVAEs first (tmnet train part-vae) "
+                    "or condition on the descriptor (prior_geometry=descriptor)"
+                )
             self._latents = np.load(Path(latents), allow_pickle=False)
         self.items: list[tuple[str, int]] = []
         for name in shapes:
@@ -110,13 +125,21 @@ class PriorSource:
         if self.level == "bottom":
             return {"codes": data["bottom"][k].astype(np.int32), "cond": data["top"][k].astype(np.int32)}
         codes = data["top"][k].astype(np.int32)
-        seed_texture = data["texture_features"][int(np.flatnonzero(part_ids == 0)[0])] if self.part == "others" else None
+        seed_texture = (
+            data["texture_features"][int(np.flatnonzero(part_ids == 0)[0])] if self.part == "others" else None
+        )
         cond = prior_condition(self._part_geometry(name, int(part_ids[k])), seed_texture)
         return {"codes": codes, "cond": cond.astype(np.float32)}
 
 
-def prior_sources(workdir: str | Path, dataset: Dataset, level: str, part: str, encoded: str | Path | None = None,
-                  geometry: str = "part_latent") -> tuple[dict, PriorSource, PriorSource | None]:
+def prior_sources(
+    workdir: str | Path,
+    dataset: Dataset,
+    level: str,
+    part: str,
+    encoded: str | Path | None = None,
+    geometry: str = "part_latent",
+) -> tuple[dict, PriorSource, PriorSource | None]:
     """(index, train source, test source or None) of one prior from RUN/encoded (or `encoded`) and, for
     "part_latent" conditions, RUN/part_vae/latents.npz."""
     layout = RunLayout(workdir)
@@ -125,7 +148,11 @@ def prior_sources(workdir: str | Path, dataset: Dataset, level: str, part: str, 
     train = PriorSource(encoded, dataset, index["splits"]["train"], level, part, geometry, layout.latents_path)
     test_shapes = index["splits"].get("test", [])
     try:
-        test = PriorSource(encoded, dataset, test_shapes, level, part, geometry, layout.latents_path) if test_shapes else None
+        test = (
+            PriorSource(encoded, dataset, test_shapes, level, part, geometry, layout.latents_path)
+            if test_shapes
+            else None
+        )
     except TmnetError:
         test = None  # no such parts among the held-out shapes
     return index, train, test

@@ -18,8 +18,8 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 from flax import nnx
+from jax import lax
 
 from tmnet_jax.models.pixelsnail import GatedResBlock, PixelSNAIL, WNConv, background_at, glu_residual
 
@@ -59,9 +59,14 @@ def freeze(model: PixelSNAIL) -> dict:
     for blk in model.blocks:
         w = {"res": [_block_weights(r) for r in blk.res]}
         if blk.attention:
-            w.update(key=_block_weights(blk.key_res), query=_block_weights(blk.query_res),
-                     out_res=_block_weights(blk.out_res),
-                     q=_point(blk.attn.query), k=_point(blk.attn.key), v=_point(blk.attn.value))
+            w.update(
+                key=_block_weights(blk.key_res),
+                query=_block_weights(blk.query_res),
+                out_res=_block_weights(blk.out_res),
+                q=_point(blk.attn.query),
+                k=_point(blk.attn.key),
+                v=_point(blk.attn.value),
+            )
         else:
             w["out"] = _point(blk.out)
         blocks.append(w)
@@ -94,8 +99,9 @@ def init_cache(model: PixelSNAIL, batch: int) -> dict:
     wp = c.width + 2 * pad
     above, rows, attn = [], [], []
     for blk in model.blocks:
-        above.append([(jnp.zeros((batch, wp, k - 1, c.channel)), jnp.zeros((batch, wp, k - 1, c.res_channel)))
-                      for _ in blk.res])
+        above.append(
+            [(jnp.zeros((batch, wp, k - 1, c.channel)), jnp.zeros((batch, wp, k - 1, c.res_channel))) for _ in blk.res]
+        )
         rows.append([(jnp.zeros((batch, wp, c.channel)), jnp.zeros((batch, wp, c.res_channel))) for _ in blk.res])
         if blk.attention:
             n, dh = c.height * c.width, (c.channel // 2) // c.n_head
@@ -160,8 +166,13 @@ def row_start(w: dict, above, width: int, i) -> list:
     kr = above[0][0][0].shape[2] if above and above[0] else 0
 
     def part(rows):
-        return lambda above: [[tuple(_above_conv(a, rw[name], width, rows) for a, name in zip(pair, ("conv1", "conv2")))
-                               for rw, pair in zip(bw["res"], bab)] for bw, bab in zip(w["blocks"], above)]
+        return lambda above: [
+            [
+                tuple(_above_conv(a, rw[name], width, rows) for a, name in zip(pair, ("conv1", "conv2")))
+                for rw, pair in zip(bw["res"], bab)
+            ]
+            for bw, bab in zip(w["blocks"], above)
+        ]
 
     if kr == 0:
         return part(0)(above)

@@ -79,12 +79,22 @@ class TextureModel:
         extractor = None
         if kind == "vgg16":
             if vgg16 is None:
-                raise TmnetError(f"{workdir}: the priors were trained on VGG16 texture features; pass the same weights (--vgg16)")
+                raise TmnetError(
+                    f"{workdir}: the priors were trained on VGG16 texture features; pass the same weights (--vgg16)"
+                )
             from tmnet_jax.models.vgg16 import VGG16Config, load_vgg16
 
             extractor = load_vgg16(vgg16, VGG16Config())
-        return cls(texture_vae, priors["top", "seed"], priors["bottom", "seed"], priors["top", "others"],
-                   priors["bottom", "others"], config, kind, extractor)
+        return cls(
+            texture_vae,
+            priors["top", "seed"],
+            priors["bottom", "seed"],
+            priors["top", "others"],
+            priors["bottom", "others"],
+            config,
+            kind,
+            extractor,
+        )
 
     def decode(self, top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
         """Stacked index maps (P, 6 Ht, Wt), (P, 6 Hb, Wb) -> patches (P, 6, l, l, C) in [-1, 1]."""
@@ -94,13 +104,16 @@ class TextureModel:
         """Seed texture features (P, F) of patches (P, 6, l, l, C) in [-1, 1], as the priors were trained on."""
         return seed_features(self.texture_vae, patches, self.vgg16)
 
-    def _draw(self, top_model, bottom_model, cond: np.ndarray, key, temperature: float) -> tuple[np.ndarray, np.ndarray]:
+    def _draw(
+        self, top_model, bottom_model, cond: np.ndarray, key, temperature: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         top = sample(top_model, jnp.asarray(cond), jax.random.fold_in(key, 0), temperature=temperature, batch=len(cond))
         bottom = sample(bottom_model, top, jax.random.fold_in(key, 1), temperature=temperature, batch=len(cond))
         return np.asarray(top), np.asarray(bottom)
 
-    def sample_shape(self, geometry: dict[int, np.ndarray], key, temperature: float = 1.0,
-                     shared: Mapping[int, int] | None = None) -> dict[int, dict]:
+    def sample_shape(
+        self, geometry: dict[int, np.ndarray], key, temperature: float = 1.0, shared: Mapping[int, int] | None = None
+    ) -> dict[int, dict]:
         """Textures of one shape: geometry maps present part index -> geometry vector (G,) (the seed
         part 0 must be present). Returns part -> {"patches" (6, l, l, C) in [-1, 1], "top", "bottom"}.
 
@@ -111,16 +124,21 @@ class TextureModel:
         shared = dict(shared or {})
         for target, source in shared.items():
             if target == 0 or target not in geometry or source not in geometry or source in shared:
-                raise TmnetError(f"part {target} cannot take part {source}'s texture: both must be present, the "
-                                 "seed part samples its own and a part that takes another's cannot pass it on")
-        seed_top, seed_bottom = self._draw(self.top_seed, self.bottom_seed, prior_condition(geometry[0])[None],
-                                           jax.random.fold_in(key, 0), temperature)
+                raise TmnetError(
+                    f"part {target} cannot take part {source}'s texture: both must be present, the "
+                    "seed part samples its own and a part that takes another's cannot pass it on"
+                )
+        seed_top, seed_bottom = self._draw(
+            self.top_seed, self.bottom_seed, prior_condition(geometry[0])[None], jax.random.fold_in(key, 0), temperature
+        )
         seed_patches = self.decode(seed_top, seed_bottom)
         out = {0: {"patches": seed_patches[0], "top": seed_top[0], "bottom": seed_bottom[0]}}
         others = sorted(p for p in geometry if p != 0 and p not in shared)
         if others:
             feature = self.seed_features(seed_patches)[0]
-            cond = prior_condition(np.stack([geometry[p] for p in others]), np.broadcast_to(feature, (len(others),) + feature.shape))
+            cond = prior_condition(
+                np.stack([geometry[p] for p in others]), np.broadcast_to(feature, (len(others),) + feature.shape)
+            )
             top, bottom = self._draw(self.top_others, self.bottom_others, cond, jax.random.fold_in(key, 1), temperature)
             patches = self.decode(top, bottom)
             for k, p in enumerate(others):
@@ -130,8 +148,13 @@ class TextureModel:
         return out
 
 
-def geometry_vectors(kind: str, exists: np.ndarray, part_latents: np.ndarray | None = None,
-                     features: np.ndarray | None = None, structure: np.ndarray | None = None) -> dict[int, np.ndarray]:
+def geometry_vectors(
+    kind: str,
+    exists: np.ndarray,
+    part_latents: np.ndarray | None = None,
+    features: np.ndarray | None = None,
+    structure: np.ndarray | None = None,
+) -> dict[int, np.ndarray]:
     """Present part index -> geometry vector (`part_geometry` of `kind`) of one shape: exists (n,),
     part_latents (n, d) for "part_latent"; normalised features (n, N, 9) and structure (n, 2n+9) for "descriptor"."""
     from tmnet_jax.data.conditions import part_geometry
@@ -151,12 +174,16 @@ def textured_parts(vertices: np.ndarray, textures: dict[int, dict], category: st
     """Every textured part (part index -> {"patches" (6, l, l, C) in [-1, 1]}) as its box, vertices (n, N, 3),
     with the RGBA atlas (3l, 4l) of its patches (alpha thresholded)."""
     box, part_names = template_box(category, l), get_category(category).parts
-    return {part_names[p]: box_part_mesh(vertices[p], patches_to_atlas(texels_to_uint8(t["patches"])), box, part_names[p])
-            for p, t in sorted(textures.items())}
+    return {
+        part_names[p]: box_part_mesh(vertices[p], patches_to_atlas(texels_to_uint8(t["patches"])), box, part_names[p])
+        for p, t in sorted(textures.items())
+    }
 
 
 def transparent_fractions(textures: dict[int, dict], category: str) -> dict[str, float]:
     """Per textured part (part index -> {"patches"}): the fraction of its six patches' texels that are
     transparent (decoded alpha <= 0), i.e. how much of the part shows holes."""
     names = get_category(category).parts
-    return {names[p]: round(transparent_fraction(texels_to_uint8(t["patches"])), 5) for p, t in sorted(textures.items())}
+    return {
+        names[p]: round(transparent_fraction(texels_to_uint8(t["patches"])), 5) for p, t in sorted(textures.items())
+    }

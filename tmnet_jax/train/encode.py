@@ -34,8 +34,15 @@ def _index_maps(graphdef, params, extra, patches):
     return codes.top, codes.bottom
 
 
-def encode_dataset(workdir: str | Path, dataset: Dataset, out: str | Path | None = None, *, vgg16: str | Path | None = None,
-                   vgg16_config=None, progress: bool = True) -> dict[str, Any]:
+def encode_dataset(
+    workdir: str | Path,
+    dataset: Dataset,
+    out: str | Path | None = None,
+    *,
+    vgg16: str | Path | None = None,
+    vgg16_config=None,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Encode every shape of the data set (all splits) with RUN/texture_vae's newest checkpoint.
 
     vgg16: a local VGG16 weights file (.npz of torchvision's state_dict, see
@@ -60,11 +67,18 @@ def encode_dataset(workdir: str | Path, dataset: Dataset, out: str | Path | None
     hb, ht = config.texture_vae.grid(dataset.l)
     splits = {name: dataset.split(name) for name in ("train", "test")}
     index: dict[str, Any] = {
-        "format": FORMAT, "checkpoint_step": step, "top_shape": [6 * ht, ht], "bottom_shape": [6 * hb, hb],
+        "format": FORMAT,
+        "checkpoint_step": step,
+        "top_shape": [6 * ht, ht],
+        "bottom_shape": [6 * hb, hb],
         "n_codes": config.texture_vae.n_codes,
         "feature_dim": 6 * extractor.config.classes if extractor else 12 * config.texture_vae.code_dim,
         "texture_features": "vgg16" if extractor else "texture_vae",
-        "parts": dataset.parts, "splits": splits, "encoded": 0, "skipped": 0, "failed": [],
+        "parts": dataset.parts,
+        "splits": splits,
+        "encoded": 0,
+        "skipped": 0,
+        "failed": [],
     }
     shapes = [s for names in splits.values() for s in names]
     bar = Progress(len(shapes), "encode", enabled=progress)
@@ -76,12 +90,16 @@ def encode_dataset(workdir: str | Path, dataset: Dataset, out: str | Path | None
         try:
             exists = dataset.geometry(shape)["exists"]
             part_ids = np.flatnonzero(exists)
-            patches = np.stack([texels_to_unit(atlas_to_patches(dataset.atlas(shape, dataset.parts[i]))) for i in part_ids])
+            patches = np.stack(
+                [texels_to_unit(atlas_to_patches(dataset.atlas(shape, dataset.parts[i]))) for i in part_ids]
+            )
         except Exception as exc:  # a bad shape is reported and skipped; the rest goes on
             index["failed"].append({"shape": shape, "reason": f"{type(exc).__name__}: {exc}"})
             bar.update(1)
             continue
-        top, bottom = (np.asarray(x) for x in _index_maps(graphdef, params, extra, patches.reshape((-1,) + patches.shape[2:])))
+        top, bottom = (
+            np.asarray(x) for x in _index_maps(graphdef, params, extra, patches.reshape((-1,) + patches.shape[2:]))
+        )
         write_encoded_shape(out, shape, part_ids, top, bottom, seed_features(model, patches, extractor), step)
         index["encoded"] += 1
         bar.update(1)

@@ -37,6 +37,7 @@ from tmnet_jax.train.state import TrainState, create_train_state
 
 StepFn = Callable[[TrainState, dict[str, jax.Array]], tuple[TrainState, dict[str, jax.Array]]]
 
+
 class TrainingDiverged(TmnetError):
     """A non-finite loss or gradient: training stopped, the last good checkpoint is kept."""
 
@@ -62,8 +63,9 @@ class Stage:
     unit: str = "examples"
 
 
-def run_stage(stage: Stage, config: RunConfig, source: Source, workdir: str | Path, *, mesh=None,
-              progress: bool = True) -> dict[str, Any]:
+def run_stage(
+    stage: Stage, config: RunConfig, source: Source, workdir: str | Path, *, mesh=None, progress: bool = True
+) -> dict[str, Any]:
     """Train `stage` on `source` (a map-style source of examples) under workdir/<stage.name>/.
 
     Returns {"stage", "steps", "resumed_from", "trained_steps", "seconds", "final": last logged metrics,
@@ -91,8 +93,15 @@ def run_stage(stage: Stage, config: RunConfig, source: Source, workdir: str | Pa
         model, train, loader_state, start = checkpoints.restore(target.model_item(), target.train_item())
         state = TrainState.from_items(model, train)
         loader.restore(loader_state)
-    summary = {"stage": stage.name, "steps": cfg.steps, "resumed_from": start, "trained_steps": 0, "seconds": 0.0,
-               "final": {}, "checkpoint": checkpoints.latest_step()}
+    summary = {
+        "stage": stage.name,
+        "steps": cfg.steps,
+        "resumed_from": start,
+        "trained_steps": 0,
+        "seconds": 0.0,
+        "final": {},
+        "checkpoint": checkpoints.latest_step(),
+    }
     if start >= cfg.steps:
         checkpoints.close()
         summary["final"] = _last_logged(layout.metrics_path(stage.name))
@@ -114,9 +123,14 @@ def run_stage(stage: Stage, config: RunConfig, source: Source, workdir: str | Pa
                 checkpoints.wait()
                 last = checkpoints.latest_step()
                 raise TrainingDiverged(
-                    f"{stage.name}: non-finite loss ({metrics['loss']}) or gradient at step {step + 1}; training stopped. "
-                    + (f"The last good checkpoint (step {last}) in {checkpoints.directory} is kept."
-                       if last is not None else "No checkpoint had been written yet."))
+                    f"{stage.name}: non-finite loss ({metrics['loss']}) or gradient at step {step + 1}; training "
+                    "stopped. "
+                    + (
+                        f"The last good checkpoint (step {last}) in {checkpoints.directory} is kept."
+                        if last is not None
+                        else "No checkpoint had been written yet."
+                    )
+                )
             step += 1
             window.append(metrics)
             if step % cfg.log_every == 0 or step == cfg.steps:
@@ -135,7 +149,9 @@ def run_stage(stage: Stage, config: RunConfig, source: Source, workdir: str | Pa
         if step > start and step != checkpoints.latest_step():
             checkpoints.save(state.model_item(), state.train_item(), loader.state(), step)
         checkpoints.wait()
-        raise TmnetError(f"{stage.name}: interrupted at step {step}; checkpoint saved, run the same command to resume") from None
+        raise TmnetError(
+            f"{stage.name}: interrupted at step {step}; checkpoint saved, run the same command to resume"
+        ) from None
     finally:
         checkpoints.wait()
         checkpoints.close()

@@ -12,7 +12,8 @@ from __future__ import annotations
 import os
 
 import jax
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from tmnet_jax.errors import TmnetError
 
@@ -63,7 +64,9 @@ def initialize_distributed() -> bool:
         try:
             count, index = int(os.environ["TMNET_NUM_PROCESSES"]), int(os.environ["TMNET_PROCESS_ID"])
         except (KeyError, ValueError):
-            raise TmnetError("TMNET_COORDINATOR is set: TMNET_NUM_PROCESSES and TMNET_PROCESS_ID must be integers too") from None
+            raise TmnetError(
+                "TMNET_COORDINATOR is set: TMNET_NUM_PROCESSES and TMNET_PROCESS_ID must be integers too"
+            ) from None
         jax.distributed.initialize(coordinator_address=coordinator, num_processes=count, process_id=index)
         return count > 1
     if os.environ.get("TMNET_DISTRIBUTED") == "auto":

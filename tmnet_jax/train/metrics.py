@@ -53,7 +53,9 @@ class MetricsWriter:
         if tensorboard:
             from tensorboardX import SummaryWriter
 
-            self._tb = SummaryWriter(str(self.dir / "tensorboard"), purge_step=resume_step + 1 if resume_step is not None else None)
+            self._tb = SummaryWriter(
+                str(self.dir / "tensorboard"), purge_step=resume_step + 1 if resume_step is not None else None
+            )
 
     def write(self, step: int, metrics: dict[str, float]) -> None:
         """Log scalars for one step (must include "loss")."""

@@ -75,8 +75,15 @@ def part_stage(config: RunConfig, group: str, mean: np.ndarray | None = None) ->
     )
 
 
-def train_part_vaes(config: RunConfig, dataset: Dataset, workdir: str | Path, *, groups: list[str] | None = None,
-                    mesh=None, progress: bool = True) -> dict[str, Any]:
+def train_part_vaes(
+    config: RunConfig,
+    dataset: Dataset,
+    workdir: str | Path,
+    *,
+    groups: list[str] | None = None,
+    mesh=None,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Train (or resume) every group's PartVAE (or only `groups`), then write RUN/part_vae/latents.npz.
 
     Returns {"groups": {group: run_stage summary}, "skipped": groups without training parts, "latents": path}.
@@ -98,8 +105,9 @@ def train_part_vaes(config: RunConfig, dataset: Dataset, workdir: str | Path, *,
         if len(source) == 0:
             skipped.append(group)
             continue
-        summaries[group] = run_stage(part_stage(config, group, mean_features(source)), config, source, workdir,
-                                     mesh=mesh, progress=progress)
+        summaries[group] = run_stage(
+            part_stage(config, group, mean_features(source)), config, source, workdir, mesh=mesh, progress=progress
+        )
     trained = [g for g in all_groups if layout.has_stage(group_stage(g))]
     if lead:
         layout.write_groups(config.part_vae_share, all_groups, trained)
@@ -115,7 +123,9 @@ def part_latents(vaes: PartVAEs, dataset: Dataset, progress: bool = True) -> dic
     bar = Progress(len(dataset.shapes), label="part latents", enabled=progress)
     for shape in dataset.shapes:
         g = dataset.geometry(shape)
-        out[shape] = vaes.encode(dataset.normalizer.normalize(g["features"]).astype(np.float32), g["exists"].astype(bool))
+        out[shape] = vaes.encode(
+            dataset.normalizer.normalize(g["features"]).astype(np.float32), g["exists"].astype(bool)
+        )
         bar.update(1)
     bar.close()
     return out

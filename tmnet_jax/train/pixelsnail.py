@@ -69,8 +69,17 @@ def prior_stage(config: RunConfig, level: str, part: str) -> Stage:
     )
 
 
-def train_prior(config: RunConfig, dataset: Dataset, workdir: str | Path, level: str, part: str, *, encoded=None,
-                mesh=None, progress: bool = True) -> dict:
+def train_prior(
+    config: RunConfig,
+    dataset: Dataset,
+    workdir: str | Path,
+    level: str,
+    part: str,
+    *,
+    encoded=None,
+    mesh=None,
+    progress: bool = True,
+) -> dict:
     """Train (or resume) one prior on the encoded training maps; see `run_stage` for what it returns."""
     index, train, _ = prior_sources(workdir, dataset, level, part, encoded, config.prior_geometry)
     cond_dim = int(train[0]["cond"].shape[-1]) if level == "top" else 0

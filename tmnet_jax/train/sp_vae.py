@@ -51,8 +51,14 @@ def make_sp_vae_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, m
 
 def sp_stage(config: RunConfig, stats: dict[str, np.ndarray]) -> Stage:
     """The shared loop's description of the SP-VAE stage."""
-    return Stage(name=SP_VAE, train=config.sp_vae_train, optimizer=config.sp_vae_optimizer,
-                 init_model=lambda rngs: build_sp_vae(config, rngs, stats), make_step=make_sp_vae_step, unit="shapes")
+    return Stage(
+        name=SP_VAE,
+        train=config.sp_vae_train,
+        optimizer=config.sp_vae_optimizer,
+        init_model=lambda rngs: build_sp_vae(config, rngs, stats),
+        make_step=make_sp_vae_step,
+        unit="shapes",
+    )
 
 
 def structure_source(dataset: Dataset, workdir: str | Path, split: str = "train") -> StructureSource:
@@ -75,6 +81,10 @@ def train_sp_vae(config: RunConfig, dataset: Dataset, workdir: str | Path, *, me
     source = structure_source(dataset, workdir, "train")
     latent = int(source[0]["latents"].shape[-1])
     if latent != config.part_vae.latent:
-        raise ConfigError(f"{RunLayout(workdir).latents_path}: part latents have {latent} values but "
-                          f"part_vae.latent is {config.part_vae.latent}; use the PartVAEs' config")
-    return run_stage(sp_stage(config, training_statistics(source)), config, source, workdir, mesh=mesh, progress=progress)
+        raise ConfigError(
+            f"{RunLayout(workdir).latents_path}: part latents have {latent} values but "
+            f"part_vae.latent is {config.part_vae.latent}; use the PartVAEs' config"
+        )
+    return run_stage(
+        sp_stage(config, training_statistics(source)), config, source, workdir, mesh=mesh, progress=progress
+    )

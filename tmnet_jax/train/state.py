@@ -47,10 +47,14 @@ class TrainState:
         return cls(train["step"], model["params"], model["extra"], train["opt_state"], train["rng"])
 
 
-jax.tree_util.register_dataclass(TrainState, data_fields=["step", "params", "extra", "opt_state", "rng"], meta_fields=[])
+jax.tree_util.register_dataclass(
+    TrainState, data_fields=["step", "params", "extra", "opt_state", "rng"], meta_fields=[]
+)
 
 
-def create_train_state(model: nnx.Module, tx: optax.GradientTransformation, seed: int) -> tuple[nnx.GraphDef, TrainState]:
+def create_train_state(
+    model: nnx.Module, tx: optax.GradientTransformation, seed: int
+) -> tuple[nnx.GraphDef, TrainState]:
     """(graphdef, TrainState at step 0) of a freshly initialised model."""
     graphdef, params, extra = split_model(model)
     rng = jax.random.key_data(jax.random.fold_in(jax.random.key(seed), 1))

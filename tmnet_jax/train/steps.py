@@ -35,7 +35,9 @@ def finish_step(tx: optax.GradientTransformation, state, grads, losses: dict, rn
     grads = device_mean_gradient(grads)
     losses = jax.lax.pmean(losses, DATA_AXIS)
     params, opt_state = optimizer_update(tx, state.params, state.opt_state, grads)
-    return TrainState(state.step + 1, params, state.extra, opt_state, rng), dict(losses, grad_norm=optax.tree.norm(grads))
+    return TrainState(state.step + 1, params, state.extra, opt_state, rng), dict(
+        losses, grad_norm=optax.tree.norm(grads)
+    )
 
 
 def data_parallel_step(per_device: Callable, mesh, batch_keys: tuple[str, ...]) -> Callable:
@@ -44,6 +46,7 @@ def data_parallel_step(per_device: Callable, mesh, batch_keys: tuple[str, ...]) 
     per_device(state, *arrays) runs on each device's share of the batch (the arrays of `batch_keys`, split on
     their first axis over the mesh's data axis) and returns the replicated (next state, metrics); the state
     is replicated and donated."""
-    sharded = jax.shard_map(per_device, mesh=mesh, in_specs=(P(),) + (P(DATA_AXIS),) * len(batch_keys),
-                            out_specs=(P(), P()))
+    sharded = jax.shard_map(
+        per_device, mesh=mesh, in_specs=(P(),) + (P(DATA_AXIS),) * len(batch_keys), out_specs=(P(), P())
+    )
     return jax.jit(lambda state, batch: sharded(state, *(batch[k] for k in batch_keys)), donate_argnums=0)

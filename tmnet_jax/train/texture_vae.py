@@ -46,14 +46,20 @@ def make_texture_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, 
         grads, (losses, stats) = jax.grad(loss_fn, has_aux=True)(state.params)
         grads = device_mean_gradient(grads)
         losses = jax.lax.pmean(losses, DATA_AXIS)
-        stats = tuple(LevelStats(jax.lax.psum(s.counts, DATA_AXIS), jax.lax.psum(s.sums, DATA_AXIS), s.z) for s in stats)
+        stats = tuple(
+            LevelStats(jax.lax.psum(s.counts, DATA_AXIS), jax.lax.psum(s.sums, DATA_AXIS), s.z) for s in stats
+        )
         params, opt_state = optimizer_update(tx, state.params, state.opt_state, grads)
         key, rng = state.next_key()
         model = model_of(graphdef, params, state.extra)
         apply_codebook_updates(model, stats, key, axis_name=DATA_AXIS)
         _, _, extra = split_model(model)
-        metrics = dict(losses, grad_norm=optax.tree.norm(grads),
-                       perplexity_top=perplexity(stats[0].counts), perplexity_bottom=perplexity(stats[1].counts))
+        metrics = dict(
+            losses,
+            grad_norm=optax.tree.norm(grads),
+            perplexity_top=perplexity(stats[0].counts),
+            perplexity_bottom=perplexity(stats[1].counts),
+        )
         return TrainState(state.step + 1, params, extra, opt_state, rng), metrics
 
     return data_parallel_step(per_device, mesh, ("patches",))
@@ -72,7 +78,11 @@ def texture_stage(config: RunConfig) -> Stage:
     )
 
 
-def train_texture_vae(config: RunConfig, dataset: Dataset, workdir: str | Path, *, mesh=None, progress: bool = True) -> dict:
+def train_texture_vae(
+    config: RunConfig, dataset: Dataset, workdir: str | Path, *, mesh=None, progress: bool = True
+) -> dict:
     """Train (or resume) the TextureVAE on the data set's training parts; see `run_stage` for what it returns."""
     check_dataset(config, dataset)
-    return run_stage(texture_stage(config), config, TexturePatchSource(dataset, "train"), workdir, mesh=mesh, progress=progress)
+    return run_stage(
+        texture_stage(config), config, TexturePatchSource(dataset, "train"), workdir, mesh=mesh, progress=progress
+    )
