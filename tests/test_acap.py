@@ -49,6 +49,7 @@ def test_uniform_scale_and_affine_deformations(chair_box):
     assert np.linalg.norm(rebuilt - v, axis=1).mean() < 1e-4 * diag
 
 
+@pytest.mark.slow
 def test_round_trip_on_registered_boxes(registered_targets):
     """reconstruct(acap(V)) placed by its center: mean vertex error <= 2e-3 of the diagonal."""
     for label, _, v in registered_targets:

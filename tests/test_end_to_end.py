@@ -16,6 +16,9 @@ from tmnet_jax.cli import main
 from tmnet_jax.data.dataset import read_png_rgba
 from tmnet_jax.geometry.box import atlas_to_patches
 
+# every test here trains a run or loads one and generates from it
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def full_run(prepared_tables, micro_config_file, tmp_path_factory):
@@ -255,6 +258,7 @@ import json, sys
 import flax.nnx  # flax itself imports optax (flax.nnx.training.optimizer): the baseline
 baseline = sorted(m for m in sys.modules if m == "optax" or m.startswith("optax."))
 from tmnet_jax.inference import load_run
+
 run = load_run(sys.argv[1])
 shape = run.generate_one(0, seed=1)
 optax = set(m for m in sys.modules if m == "optax" or m.startswith("optax."))

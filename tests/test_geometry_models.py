@@ -172,6 +172,7 @@ def geometry_run(prepared_tables, micro_config_file, tmp_path_factory):
     return run, common
 
 
+@pytest.mark.slow
 def test_stages_write_groups_latents_and_evaluations(prepared_tables, geometry_run, capsys):
     run, common = geometry_run
     groups = json.loads((run / "part_vae" / "groups.json").read_text())
@@ -191,6 +192,7 @@ def test_stages_write_groups_latents_and_evaluations(prepared_tables, geometry_r
     assert "already trained to step 6" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_unknown_group_and_missing_latents_are_clear_errors(prepared_tables, geometry_run, tmp_path, capsys):
     _, common = geometry_run
     assert main(["train", "part-vae", *common, "--group", "wing"]) == 2
@@ -227,6 +229,7 @@ def _generate(run: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_generate_geometry_in_fresh_processes_is_reproducible(prepared_tables, geometry_run, tmp_path):
     run, _ = geometry_run
     _generate(run, tmp_path / "a", "--num", "3", "--seed", "7", "--data", str(prepared_tables.root))

@@ -15,7 +15,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# the tiny config (the demo's default) at micro size, so that the whole demo takes a minute or two
+# the tiny config (the demo's default) at micro size, so that the whole demo takes a minute or two;
+# 13 chairs: the first number of chairs whose split has a test chair
 MICRO = [
     "texture_vae.hidden=8,16",
     "texture_vae.res_channels=8",
@@ -101,7 +102,7 @@ def test_non_editable_install_runs_the_demo_outside_the_checkout(tmp_path):
             "--out",
             "demo",
             "--shapes",
-            "10",
+            "13",
             "--generate",
             "2",
             "--views",

@@ -41,6 +41,7 @@ def test_sources_read_normalised_examples(prepared_tables):
     assert structure["structure"].shape == (9, 27) and structure["exists"][0] == 1.0
 
 
+@pytest.mark.slow
 def test_seeded_order_changes_per_epoch_and_is_reproducible(prepared_tables):
     source = PartFeatureSource(prepared_tables)
     n = len(source)

@@ -51,7 +51,7 @@ def tiny():
     return {kind: from_preset("tiny", seed=3, **kw) for kind, kw in TINY.items()}
 
 
-@pytest.mark.parametrize("kind", ["vector", "top_map"])
+@pytest.mark.parametrize("kind", [pytest.param("vector", marks=pytest.mark.slow), "top_map"])
 def test_logits_depend_only_on_earlier_positions(tiny, kind):
     model = tiny[kind]
     c = model.config
@@ -98,6 +98,7 @@ def test_cached_logits_equal_full_forward_deeper_tiny_with_torch_quirk():
     _check_teacher_forcing(model)
 
 
+@pytest.mark.slow
 def test_cached_logits_equal_full_forward_realistic_grids():
     # TM-NET's 96 x 16 top grid (kernel 5, attention, vector condition) and 192 x 32
     # bottom grid (conditioned on a 96 x 16 top map), narrow so that the test is fast.
@@ -109,6 +110,7 @@ def test_cached_logits_equal_full_forward_realistic_grids():
     _check_teacher_forcing(bottom, batch=1)
 
 
+@pytest.mark.slow
 def test_row_precompute_path_kernel5_several_blocks():
     # rosinality's top prior shape (kernel 5: k - 1 = 4 rows above, unconditioned, attention)
     # on an 8 x 8 grid with narrow layers: the per-row rows-above matmuls, the skipped rows

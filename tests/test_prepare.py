@@ -27,6 +27,7 @@ def raw_tables(tmp_path_factory):
     return raw
 
 
+@pytest.mark.slow
 def test_prepare_writes_a_complete_dataset(raw_tables, tmp_path):
     result = prepare(raw_tables, tmp_path / "ds", FAST)
     assert result["done"] == 4 and not result["failed"]

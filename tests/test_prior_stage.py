@@ -46,6 +46,7 @@ def encoded_run(prepared_tables, tmp_path_factory):
     return run
 
 
+@pytest.mark.slow
 def test_condition_order_is_geometry_then_seed_texture_as_at_sampling(prepared_tables, encoded_run):
     """The training condition of a non-seed part equals what generation computes from scratch:
     [geometry descriptor, texture features of the seed part's patches encoded by the TextureVAE]."""
@@ -79,6 +80,7 @@ def test_condition_order_is_geometry_then_seed_texture_as_at_sampling(prepared_t
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level", ["top", "bottom"])
 def test_prior_trains_evaluates_restores_and_samples(prepared_tables, encoded_run, level):
     summary = train_prior(micro_run(), prepared_tables, encoded_run, level, "others", mesh=data_mesh(2), progress=False)
@@ -98,6 +100,7 @@ def test_prior_trains_evaluates_restores_and_samples(prepared_tables, encoded_ru
     assert again["trained_steps"] == 0
 
 
+@pytest.mark.slow
 def test_part_latent_condition_is_latent_then_one_hot_then_seed_texture(prepared_tables, encoded_run, tmp_path):
     from tmnet_jax.fileio import atomic_write_npz
 
@@ -140,6 +143,7 @@ def test_prior_without_encoded_maps_is_a_clear_error(prepared_tables, tmp_path):
         train_prior(micro_run(), prepared_tables, tmp_path, "top", "seed", progress=False)
 
 
+@pytest.mark.slow
 def test_encode_with_local_vgg16_weights_writes_its_logits(prepared_tables, encoded_run, tmp_path):
     """`--vgg16 FILE`: texture features are 6 x classes VGG16 logits (a narrow random-weights file here)."""
     from tmnet_jax.models import vgg16 as V

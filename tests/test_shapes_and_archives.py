@@ -136,6 +136,7 @@ def _tmnet(*args):
     return subprocess.run([sys.executable, "-m", "tmnet_jax.cli", *map(str, args)], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_render_and_eval_representation_cli(tmp_path):
     top, legs, _ = _table_pieces()
     shapes = tmp_path / "shapes"

@@ -29,6 +29,7 @@ def _patches(key, b=2, l=32):
     return jax.random.uniform(key, (b, 6, l, l, 4), minval=-1.0, maxval=1.0)
 
 
+@pytest.mark.slow
 def test_shapes_and_index_ranges():
     model = TextureVAE(TINY, nnx.Rngs(0))
     x = _patches(jax.random.key(1))
@@ -102,6 +103,7 @@ def test_hole_loss_counts_only_transparent_texels():
     assert float(texture_losses(opaque[..., :3], target[..., :3], zero, rgb_only)["hole"]) == 0.0
 
 
+@pytest.mark.slow
 def test_straight_through_gradients_reach_the_encoder():
     model = TextureVAE(TINY, nnx.Rngs(0))
     x = _patches(jax.random.key(4))
@@ -145,6 +147,7 @@ def test_candidates_drawn_on_sharded_batch_match_one_device():
     np.testing.assert_array_equal(sharded(z_sharded), pick_candidates(z, key, 10))
 
 
+@pytest.mark.slow
 def test_pure_step_trains_and_updates_codebooks():
     """A jitted step on (graphdef, params, codebooks) pytrees: loss goes down and the codebooks move."""
     model = TextureVAE(TINY, nnx.Rngs(0))

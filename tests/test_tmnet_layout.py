@@ -64,6 +64,7 @@ def test_wrong_shapes_are_reported(prepared_tables, their_order, tmp_path):
     assert result["done"] == len(prepared_tables.shapes) - 1
 
 
+@pytest.mark.slow
 def test_cli_import_with_a_template_obj(prepared_tables, their_order, tmp_path):
     import subprocess
     import sys

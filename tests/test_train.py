@@ -71,6 +71,7 @@ def test_schedule_and_clipping():
         make_optimizer(OptimizerConfig(name="sgd"), 10)
 
 
+@pytest.mark.slow
 def test_four_devices_match_one(prepared_tables, tmp_path):
     """The data-parallel step on 4 simulated devices follows the 1-device run within 1e-4 relative loss
     over 20 steps. (A small learning rate: with large steps, float summation-order differences
@@ -87,6 +88,7 @@ def test_four_devices_match_one(prepared_tables, tmp_path):
     np.testing.assert_allclose(grad_a[0], grad_b[0], rtol=1e-3)  # a mean, not a sum, over devices
 
 
+@pytest.mark.slow
 def test_stage_layout_config_metrics_and_keep_last(prepared_tables, tmp_path):
     config = micro_config(steps=12, checkpoint_every=2, keep_checkpoints=2, log_every=3)
     summary = train_texture_vae(config, prepared_tables, tmp_path, mesh=data_mesh(2), progress=False)
@@ -138,6 +140,7 @@ def test_stage_layout_config_metrics_and_keep_last(prepared_tables, tmp_path):
         )
 
 
+@pytest.mark.slow
 def test_checkpoint_from_four_devices_restores_on_one_and_for_inference(prepared_tables, tmp_path):
     config = micro_config(steps=6, checkpoint_every=3)
     train_texture_vae(config, prepared_tables, tmp_path, mesh=data_mesh(4), progress=False)
@@ -190,6 +193,7 @@ def _first_new_example(source, after_step: int, batch_size: int = 4, seed: int =
     raise AssertionError("no fresh example")
 
 
+@pytest.mark.slow
 def test_nan_stops_training_and_keeps_last_good_checkpoint(prepared_tables, tmp_path):
     config = micro_config(steps=30, checkpoint_every=2)
     clean = TexturePatchSource(prepared_tables, "train")
@@ -244,6 +248,7 @@ def _train_command(data: Path, workdir: Path, steps: int) -> list[str]:
     ]
 
 
+@pytest.mark.slow
 def test_kill_9_then_resume_reproduces_the_uninterrupted_losses(prepared_tables, tmp_path):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     killed = tmp_path / "killed"
@@ -268,6 +273,7 @@ def test_kill_9_then_resume_reproduces_the_uninterrupted_losses(prepared_tables,
     np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_encode_writes_index_maps_for_the_priors(prepared_tables, tmp_path):
     config = micro_config(steps=2, checkpoint_every=2)
     train_texture_vae(config, prepared_tables, tmp_path, progress=False)
@@ -295,6 +301,7 @@ def test_encode_writes_index_maps_for_the_priors(prepared_tables, tmp_path):
     assert again["skipped"] == len(prepared_tables.shapes) and again["encoded"] == 0
 
 
+@pytest.mark.slow
 def test_two_processes_with_two_devices_each(prepared_tables, tmp_path):
     """launch/local.py runs 2 JAX processes x 2 CPU devices on 127.0.0.1: one 4-device data mesh."""
     bin_dir = Path(sys.executable).parent

@@ -157,6 +157,7 @@ def _parts(key, b, l=32, channels=4):
     return jax.random.uniform(key, (b, 6, l, l, channels), minval=-1.0, maxval=1.0)
 
 
+@pytest.mark.slow
 def test_seed_texture_features_shapes_order_and_alpha(imagenet_head):
     trunk = imagenet_head  # default 1000-class head
     patches = _parts(jax.random.key(2), 2)

@@ -19,13 +19,14 @@ from typing import Any
 
 from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import contact_sheet
-from tmnet_jax.inference import load_run, structure_record
+from tmnet_jax.inference import load_run
 from tmnet_jax.pipeline.geometry_eval import novelty, sample_checks
 from tmnet_jax.pipeline.labels import caption
 from tmnet_jax.pipeline.results import (
     gallery_item,
     holes_summary,
     sample_name,
+    structure_record,
     write_gallery,
     write_geometry,
     write_summary,

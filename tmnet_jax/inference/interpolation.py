@@ -1,0 +1,83 @@
+"""Interpolation between two prepared shapes: geometry in the SP-VAE latent space, textures in the
+TextureVAE's continuous z_e maps."""
+
+from __future__ import annotations
+
+from functools import partial
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
+from tmnet_jax.inference.shapes import TexturedShape
+from tmnet_jax.models.pure import model_of, split_model
+from tmnet_jax.pipeline.results import step_name, structure_record
+from tmnet_jax.sampling.textures import textured_parts
+
+if TYPE_CHECKING:
+    from tmnet_jax.inference.run import Run
+
+
+@partial(jax.jit, static_argnums=0)
+def _z_e(graphdef, params, extra, patches):
+    encoded = model_of(graphdef, params, extra).encode(patches)
+    return encoded.z_e_top, encoded.z_e_bottom
+
+
+@partial(jax.jit, static_argnums=0)
+def _decode_z_e(graphdef, params, extra, z_top, z_bottom):
+    return jnp.clip(model_of(graphdef, params, extra).decode_z_e(z_top, z_bottom), -1.0, 1.0)
+
+
+def read_prepared_shape(folder: str | Path, parts: tuple[str, ...]) -> dict[str, Any]:
+    """A prepared shape folder DATASET/shapes/<name> -> {"name", "exists" (n,) bool, "features" (n, N, 9) raw,
+    "structure", "patches": {part index: (6, l, l, 4) float32 in [-1, 1]}}, read through its Dataset."""
+    dataset, name = Dataset.open_shape(folder)
+    g = dataset.geometry(name)
+    exists = g["exists"].astype(bool)
+    patches = {int(i): texels_to_unit(atlas_to_patches(dataset.atlas(name, parts[i]))) for i in np.flatnonzero(exists)}
+    return {"name": name, "exists": exists, "features": g["features"], "structure": g["structure"], "patches": patches}
+
+
+class Interpolation:
+    """Two shapes encoded for interpolation. Geometry is blended in the SP-VAE latent space (posterior means
+    of the shapes' PartVAE latents and structure); each part's texture in the TextureVAE's continuous z_e
+    maps, quantised to the nearest codes and decoded. A part only one shape has keeps that shape's texture;
+    a decoded part neither has takes the blended seed-part texture."""
+
+    def __init__(self, run: Run, ends: list[dict[str, Any]]):
+        self.run, self.ends = run, ends
+        vaes, self._graph = run.geometry.part_vaes, split_model(run.texture_vae)
+        self.z = []
+        for shape in ends:
+            latents = vaes.encode(vaes.normalizer.normalize(shape["features"]).astype(np.float32), shape["exists"])
+            self.z.append(run.geometry.encode(latents[None], shape["structure"][None].astype(np.float32))[0])
+        self.maps = [{p: _z_e(*self._graph, jnp.asarray(x)) for p, x in shape["patches"].items()} for shape in ends]
+
+    @property
+    def latent_distance(self) -> float:
+        """Euclidean distance of the two shapes' SP-VAE latents."""
+        return float(np.linalg.norm(self.z[1] - self.z[0]))
+
+    def at(self, k: int, t: float) -> TexturedShape:
+        """The blend at t in [0, 1] as result step_<k>."""
+        sample = self.run.geometry.decode(((1 - t) * self.z[0] + t * self.z[1])[None])[0]
+        maps, textures = self.maps, {}
+        for p in np.flatnonzero(sample.exists):
+            p = int(p)
+            if p in maps[0] and p in maps[1]:
+                have = (maps[0][p], maps[1][p])
+            elif p in maps[0] or p in maps[1]:
+                one = (maps[0] if p in maps[0] else maps[1])[p]
+                have = (one, one)
+            else:
+                have = (maps[0][0], maps[1][0])  # neither shape has it: the blended seed texture
+            z_top = (1 - t) * have[0][0] + t * have[1][0]
+            z_bottom = (1 - t) * have[0][1] + t * have[1][1]
+            textures[p] = {"patches": np.asarray(_decode_z_e(*self._graph, z_top, z_bottom))}
+        parts = textured_parts(sample.shape.vertices, textures, self.run.category.name, self.run.l)
+        return TexturedShape(step_name(k), parts, structure_record(sample, self.run.part_names), textures, sample)

@@ -1,0 +1,47 @@
+"""The in-memory results of inference: a textured shape, and a given shape in the box representation."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tmnet_jax.geometry.textured import TexturedMesh
+from tmnet_jax.sampling.geometry import GeneratedGeometry
+
+
+@dataclass(frozen=True, eq=False)
+class TexturedShape:
+    """One textured result, in memory.
+
+    name: its result folder name (shape_<seed>_<k>, <shape>_<k>, step_<k>); parts: part name -> the
+    part's box as a TexturedMesh with its RGBA atlas; record: what structure.json holds (structure,
+    "transparent" per part, "texture_from" for mirror partners); textures: part index -> {"patches"
+    (6, l, l, C) in [-1, 1] (and "top", "bottom" index maps when sampled)}; geometry: the decoded
+    shape when it came from the SP-VAE (None for a given shape's own boxes).
+    """
+
+    name: str
+    parts: dict[str, TexturedMesh]
+    record: dict[str, Any]
+    textures: dict[int, dict] = field(repr=False)
+    geometry: GeneratedGeometry | None = field(default=None, repr=False)
+
+
+@dataclass(frozen=True, eq=False)
+class BoxedInput:
+    """A given untextured shape in the box representation, ready for texturing.
+
+    name: the shape's name; exists (n,) bool; vertices (n, N, 3) registered boxes; features (n, N, 9)
+    normalised ACAP features; structure (n, 2n+9); latents (n, d) PartVAE posterior means;
+    registration_seconds: the time the box representation took.
+    """
+
+    name: str
+    exists: np.ndarray
+    vertices: np.ndarray
+    features: np.ndarray
+    structure: np.ndarray
+    latents: np.ndarray
+    registration_seconds: float
