@@ -12,8 +12,9 @@
 Loading reads only the run folder (model parameters, normaliser, statistics,
 the encoded maps' index), never the data set, and imports no training code
 (nothing from `tmnet_jax.train`; optax only as far as `flax.nnx` itself imports
-it): a machine that only generates needs the checkpoints alone. Every result is a function of (run, seed, index, settings),
-so a second process reproduces it exactly.
+it): a machine that only generates needs the checkpoints alone. Every result
+is a function of (run, seed, index, settings), so a second process reproduces
+it exactly.
 """
 
 from tmnet_jax.inference.interpolation import Interpolation
