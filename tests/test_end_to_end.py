@@ -55,10 +55,19 @@ def test_train_all_runs_every_stage_and_resumes(full_run, capsys):
     index = json.loads((run / "encoded" / "index.json").read_text())
     # [PartVAE latent (8), one-hot of the part (9), seed texture features]
     assert top_others["prior_top"]["cond_dim"] == 8 + 9 + index["feature_dim"]
+    # train all evaluates every stage as `tmnet train <stage>` does: RUN/<stage>/eval.json
+    part_eval = json.loads((run / "part_vae" / "eval.json").read_text())
+    assert set(part_eval["groups"]) <= {"surface", "leg"} and part_eval["vertex_error"] > 0
+    assert {"codes", "shapes"} <= set(json.loads((run / "sp_vae" / "eval.json").read_text()))
+    assert json.loads((run / "texture_vae" / "eval.json").read_text())["checkpoint_step"] == 4
+    for prior in ("top_seed", "bottom_seed", "top_others", "bottom_others"):
+        report = json.loads((run / f"pixelsnail_{prior}" / "eval.json").read_text())
+        assert report["tokens"] > 0 and report["nll_bits_per_token"] > 0, prior
     capsys.readouterr()
     assert main(args) == 0  # everything is done: nothing is trained again
     out = capsys.readouterr().out
     assert out.count("already trained") == 8 and "0 shapes encoded" in out
+    assert out.count("held-out NLL") == 4 and "held-out test" in out  # and evaluated again
 
 
 def _generate(run: Path, out: Path, *extra: str) -> None:
