@@ -25,7 +25,7 @@ from tmnet_jax.pipeline.geometry_eval import evaluate_reconstruction
 from tmnet_jax.pipeline.stage_eval import evaluate_part_vaes, evaluate_prior, evaluate_sp_vae, evaluate_texture_vae
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.layout import PART_VAE, PRIOR_ORDER, SP_VAE, TEXTURE_VAE, RunLayout, prior_stage
-from tmnet_jax.runs.restore import load_part_vaes, load_prior, load_sp_vae, load_texture_vae
+from tmnet_jax.runs.restore import load_part_vaes, load_prior, load_texture_vae
 from tmnet_jax.runs.sources import prior_sources
 from tmnet_jax.sampling.geometry import GeometryModel
 
@@ -54,6 +54,10 @@ class StageSpec:
     train: Callable[[StageContext], dict[str, Any]]
     evaluate: Callable[[StageContext, dict[str, Any]], dict[str, Any] | None] | None = None
     eval_line: Callable[[dict[str, Any]], str] | None = None
+
+
+# what every trained stage folder holds (docs/runs.md)
+STAGE_FILES = "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json"
 
 
 def _percent(value: float | None) -> str:
@@ -93,12 +97,11 @@ def _train_sp_vae(ctx: StageContext) -> dict[str, Any]:
 def _eval_sp_vae(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any]:
     from tmnet_jax.data.loaders import StructureSource
 
+    geometry = GeometryModel.load(ctx.workdir)
     codes = evaluate_sp_vae(
-        load_sp_vae(ctx.workdir)[0], StructureSource(ctx.dataset, "test", latents=RunLayout(ctx.workdir).latents_path)
+        geometry.sp_vae, StructureSource(ctx.dataset, "test", latents=RunLayout(ctx.workdir).latents_path)
     )
-    shapes = evaluate_reconstruction(
-        GeometryModel.load(ctx.workdir), ctx.dataset, ctx.workdir, "test", progress=ctx.progress
-    )
+    shapes = evaluate_reconstruction(geometry, ctx.dataset, ctx.workdir, "test", progress=ctx.progress)
     return {"codes": codes, "shapes": shapes}
 
 
@@ -166,7 +169,7 @@ def _prior_spec(level: str, part: str) -> StageSpec:
 
     return StageSpec(
         prior_stage(level, part),
-        "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json",
+        STAGE_FILES,
         train,
         evaluate,
         prior_line,
@@ -190,14 +193,14 @@ PART_VAES = StageSpec(
 )
 SP_VAES = StageSpec(
     SP_VAE,
-    "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json",
+    STAGE_FILES,
     _train_sp_vae,
     _eval_sp_vae,
     _sp_vae_line,
 )
 TEXTURE_VAES = StageSpec(
     TEXTURE_VAE,
-    "config.json, checkpoints/, metrics.jsonl, tensorboard/, eval.json",
+    STAGE_FILES,
     _train_texture_vae,
     _eval_texture_vae,
     texture_vae_line,

@@ -17,7 +17,6 @@ docs/runs.md describes every file.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -72,14 +71,14 @@ def _with_defaults(old: Any, defaults: Any) -> Any:
     return {k: _with_defaults(old[k], defaults.get(k)) if k in old else defaults[k] for k in set(old) | set(defaults)}
 
 
-@dataclass(frozen=True)
 class RunLayout:
-    """Paths and small files of one run folder."""
-
-    root: Path
+    """Paths and small files of one run folder (root: RUN)."""
 
     def __init__(self, root: str | Path):
-        object.__setattr__(self, "root", Path(root))
+        self.root = Path(root)
+
+    def __repr__(self) -> str:
+        return f"RunLayout({str(self.root)!r})"
 
     # -- per stage --------------------------------------------------------------------------------
     def stage_dir(self, stage: str) -> Path:
