@@ -186,16 +186,17 @@ class Run:
         return [ends.at(k, t) for k, t in enumerate(np.linspace(0.0, 1.0, steps))]
 
 
-def load_run(workdir: str | Path, *, vgg16: str | Path | None = None) -> Run:
+def load_run(workdir: str | Path, *, vgg16: str | Path | None = None, priors: bool = True) -> Run:
     """Load a trained run for inference: the PartVAEs and the SP-VAE (required), and the TextureVAE and the
-    four priors when they are trained. vgg16: the local VGG16 weights file the run was encoded with, if it was.
-    TmnetError naming the missing file when the run is incomplete."""
+    four priors when they are trained. vgg16: the local VGG16 weights file the run was encoded with, if it was;
+    priors=False skips the priors (interpolation needs only the TextureVAE). TmnetError naming the missing file
+    when the run is incomplete."""
     layout = RunLayout(workdir)
     if not layout.root.is_dir():
         raise TmnetError(f"{layout.root}: no such run folder")
     geometry = GeometryModel.load(workdir)
     texture_stages = (TEXTURE_VAE, *(prior_stage(*p) for p in PRIOR_ORDER))
-    if all(layout.has_stage(s) for s in texture_stages) and (layout.encoded_dir / INDEX).exists():
+    if priors and all(layout.has_stage(s) for s in texture_stages) and (layout.encoded_dir / INDEX).exists():
         return Run(workdir, geometry, TextureModel.load(workdir, vgg16=vgg16))
     if layout.has_stage(TEXTURE_VAE):
         texture_vae, config, _ = load_texture_vae(workdir)

@@ -36,7 +36,7 @@ def interpolate_shapes(
     """Write `steps` shapes from a (t = 0) to b (t = 1) into `out` (see the module docstring); returns the summary."""
     if steps < 2:
         raise ShapeError(f"--steps must be at least 2 (the two ends), got {steps}")
-    ends = load_run(workdir).interpolation(a, b)
+    ends = load_run(workdir, priors=False).interpolation(a, b)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     previews, items, names = [], [], []
