@@ -1,5 +1,7 @@
 """Run configs: every shipped config loads; typed overrides; unknown keys and bad values are errors."""
 
+from pathlib import Path
+
 import pytest
 
 from tmnet_jax.runs.config import (
@@ -102,3 +104,11 @@ def test_config_files_written_for_the_old_module_still_load(tmp_path):
         "def get_config():\n    return RunConfig(name='old', texture_train=StageConfig(steps=3))\n"
     )
     assert load_config(old).texture_train.steps == 3
+
+
+def test_every_validation_rule_is_documented():
+    from tmnet_jax.runs.config import RULES
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "training.md").read_text()
+    missing = [f"{cls}.{f}" for cls, rules in RULES.items() for f, (d, _) in rules.items() if f"`{f}`: {d}" not in text]
+    assert not missing, f"docs/training.md lacks the valid values of {missing}"

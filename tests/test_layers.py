@@ -13,6 +13,8 @@ LAYERS = {
     "errors": 0,
     "fileio": 0,
     "progress": 0,
+    "resume": 0,
+    "workers": 0,
     "geometry": 1,
     "data": 2,
     "models": 3,

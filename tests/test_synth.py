@@ -69,7 +69,7 @@ def test_synthesize_writes_raw_folders_and_resumes(tmp_path):
     parts = load_textured_shape(out / "table_00001")
     assert set(parts) == set(meta["parts"])
     assert all(p.materials[0].image is not None for p in parts.values())
-    assert not list(out.glob(".*"))  # no temporary folders left
+    assert [p.name for p in out.glob(".*")] == [".tmnet.lock"]  # no temporary folders left, only the lock
     before = (out / "table_00000" / "surface.obj").stat().st_mtime_ns
     synthesize("table", 4, 1, out)  # resumes: existing shapes are kept, one is added
     assert (out / "table_00000" / "surface.obj").stat().st_mtime_ns == before

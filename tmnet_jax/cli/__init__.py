@@ -18,8 +18,16 @@ from tmnet_jax.errors import TmnetError
 GROUPS = (demo, geometry, evaluate, data, train, results)
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line (and exit status 2), like every other tmnet error.
+    Sub-command parsers inherit the class."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tmnet", description="TM-NET textured mesh generation in JAX.")
+    parser = OneLineParser(prog="tmnet", description="TM-NET textured mesh generation in JAX.")
     parser.add_argument("--version", action="version", version=f"tmnet-jax {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for group in GROUPS:
@@ -38,6 +46,11 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except TmnetError as exc:
         print(f"tmnet: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path the user named that cannot be read or written (missing, a file, full disk)
+        where = f"{exc.filename}: " if exc.filename else ""
+        hint = " (a folder was expected there)" if isinstance(exc, (FileExistsError, NotADirectoryError)) else ""
+        print(f"tmnet: error: {where}{exc.strerror or exc}{hint}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("tmnet: interrupted", file=sys.stderr)

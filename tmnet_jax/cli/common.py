@@ -3,6 +3,64 @@
 from __future__ import annotations
 
 import argparse
+import math
+
+# the largest seed NumPy and JAX accept
+MAX_SEED = 2**32 - 1
+
+
+def bounded(kind: type, low: float | None = None, high: float | None = None):
+    """An argparse `type`: a finite number of `kind` (int or float) within [low, high]; anything else is
+    argparse's one-line usage error (exit status 2) instead of a traceback or an absurd allocation later."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if kind is int else 'a number'}, got {text!r}"
+            ) from None
+        if not math.isfinite(value) or (low is not None and value < low) or (high is not None and value > high):
+            span = f"at least {low}" if high is None else f"from {low} to {high}"
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in some messages
+    return parse
+
+
+def output_file(*suffixes: str):
+    """An argparse `type`: the path of a file to write, ending in one of `suffixes`, that is not a folder and
+    whose parent is not a file; checked before any work starts."""
+    from pathlib import Path
+
+    def parse(text: str) -> Path:
+        path = Path(text)
+        if path.suffix.lower() not in suffixes:
+            raise argparse.ArgumentTypeError(f"{text}: the file name must end in {' or '.join(suffixes)}")
+        if path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text} is a folder, not a file name")
+        above = next((p for p in path.parents if p.exists()), None)
+        if above is not None and not above.is_dir():
+            raise argparse.ArgumentTypeError(f"{text}: {above} is a file, not a folder")
+        return path
+
+    parse.__name__ = "path"
+    return parse
+
+
+JSON_FILE = output_file(".json")
+MESH_FILE = output_file(".obj", ".ply", ".glb", ".stl", ".off")
+SEED = bounded(int, 0, MAX_SEED)
+COUNT = bounded(int, 1, 1_000_000)
+VIEWS = bounded(int, 1, 360)
+# 4096 px renders already take ~1 GB of buffers
+SIZE = bounded(int, 16, 4096)
+# patch size: 8 texels is the smallest the TextureVAE's two downsamplings leave a grid for; 2048 makes
+# 8192 x 6144 atlases (200 MB each)
+PATCH = bounded(int, 8, 2048)
+TEMPERATURE = bounded(float, 1e-3, 100.0)
+FRACTION = bounded(float, 0.0, 0.99)
 
 
 def parent(build) -> argparse.ArgumentParser:
@@ -18,7 +76,9 @@ def _quiet(p: argparse.ArgumentParser) -> None:
 
 def _registration(p: argparse.ArgumentParser) -> None:
     p.add_argument("--oriented", action="store_true", help="start from an oriented instead of an axis-aligned box")
-    p.add_argument("--iterations", type=int, default=40, help="registration iterations (default 40)")
+    p.add_argument(
+        "--iterations", type=bounded(int, 1, 100_000), default=40, help="registration iterations (default 40)"
+    )
     p.add_argument(
         "--authors-energy", action="store_true", help="use exactly the authors' energy (no target-to-box coverage term)"
     )
@@ -32,13 +92,16 @@ def _split(p: argparse.ArgumentParser) -> None:
         help="how a single mesh file becomes parts (default: connected components)",
     )
     p.add_argument(
-        "--max-parts", type=int, default=16, help="merge the smallest pieces beyond this many parts (default 16)"
+        "--max-parts",
+        type=bounded(int, 1, 10_000),
+        default=16,
+        help="merge the smallest pieces beyond this many parts (default 16)",
     )
 
 
 def _render(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--views", type=int, default=12, help="rendered views per result (default 12)")
-    p.add_argument("--size", type=int, default=256, help="render size in pixels (default 256)")
+    p.add_argument("--views", type=VIEWS, default=12, help="rendered views per result (default 12)")
+    p.add_argument("--size", type=SIZE, default=256, help="render size in pixels (default 256)")
 
 
 def _vgg16(p: argparse.ArgumentParser) -> None:
@@ -57,7 +120,7 @@ def _pairs(p: argparse.ArgumentParser) -> None:
 
 def _sampling(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="sampling seed (default 0)")
 
 
 QUIET = parent(_quiet)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tmnet_jax.cli.common import RENDER
+from tmnet_jax.cli.common import COUNT, RENDER, bounded
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -46,7 +46,9 @@ def register(sub) -> None:
     p.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="override a config field after the demo's own (repeatable)"
     )
-    p.add_argument("--shapes", type=int, default=40, help="procedural chairs to synthesize (default 40)")
-    p.add_argument("--generate", type=int, default=8, help="shapes to generate (default 8)")
+    p.add_argument(
+        "--shapes", type=bounded(int, 2, 1_000_000), default=40, help="procedural chairs to synthesize (default 40)"
+    )
+    p.add_argument("--generate", type=COUNT, default=8, help="shapes to generate (default 8)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_demo)

@@ -5,7 +5,20 @@ from __future__ import annotations
 import argparse
 import sys
 
-from tmnet_jax.cli.common import QUIET, REGISTRATION, SPLIT, VGG16, registration_config, split_config
+from tmnet_jax.cli.common import (
+    COUNT,
+    JSON_FILE,
+    PATCH,
+    QUIET,
+    REGISTRATION,
+    SIZE,
+    SPLIT,
+    VGG16,
+    VIEWS,
+    bounded,
+    registration_config,
+    split_config,
+)
 from tmnet_jax.errors import TmnetError
 
 
@@ -65,7 +78,7 @@ def _eval_representation(args: argparse.Namespace) -> int:
             f"{shape['num_parts']} parts"
         )
     for item in report["failed"]:
-        print(f"skipped {item['path']}: {item['reason']}", file=sys.stderr)
+        print(f"tmnet: skipped {item['path']}: {item['reason']}", file=sys.stderr)
     print(
         f"mean SSIM {report['mean_ssim']:.4f} over {report['num_shapes']} shapes; {len(report['failed'])} skipped; "
         f"JSON in {args.json}"
@@ -105,13 +118,15 @@ def register(sub) -> None:
     )
     p.add_argument("--workdir", help="run folder with every stage trained")
     p.add_argument("--data", help="prepared data set folder")
-    p.add_argument("--json", help="write the report here")
-    p.add_argument("--views", type=int, default=12, help="rendered views (default 12)")
-    p.add_argument("--size", type=int, default=256, help="render size in pixels (default 256)")
-    p.add_argument("--max-shapes", type=int, help="evaluate at most this many test shapes (default all)")
-    p.add_argument("--generated", type=int, default=32, help="generated shapes for novelty (default 32)")
-    p.add_argument("--diversity-shapes", type=int, default=4, help="test shapes textured for diversity (default 4)")
-    p.add_argument("--diversity-k", type=int, default=4, help="textures per shape for diversity (default 4)")
+    p.add_argument("--json", type=JSON_FILE, help="write the report here")
+    p.add_argument("--views", type=VIEWS, default=12, help="rendered views (default 12)")
+    p.add_argument("--size", type=SIZE, default=256, help="render size in pixels (default 256)")
+    p.add_argument("--max-shapes", type=COUNT, help="evaluate at most this many test shapes (default all)")
+    p.add_argument("--generated", type=COUNT, default=32, help="generated shapes for novelty (default 32)")
+    p.add_argument("--diversity-shapes", type=COUNT, default=4, help="test shapes textured for diversity (default 4)")
+    p.add_argument(
+        "--diversity-k", type=bounded(int, 2, 1000), default=4, help="textures per shape for diversity (default 4)"
+    )
     p.set_defaults(func=_eval_run)
     eval_sub = p.add_subparsers(dest="eval_command", metavar="WHAT", required=False)
 
@@ -126,15 +141,15 @@ def register(sub) -> None:
         ),
     )
     p.add_argument("path", help="shape, or folder of shapes")
-    p.add_argument("--json", required=True, help="write the report here")
+    p.add_argument("--json", required=True, type=JSON_FILE, help="write the report here")
     p.add_argument("--out", help="also write each shape's boxes (GLB, OBJ) and contact sheets here")
     p.add_argument("--category", default="chair", help="whose template box grid to use (default chair)")
-    p.add_argument("--views", type=int, default=12, help="viewpoints (default 12)")
-    p.add_argument("--size", type=int, default=256, help="render size (default 256)")
-    p.add_argument("--l", type=int, default=256, help="atlas patch size in texels (default 256)")
+    p.add_argument("--views", type=VIEWS, default=12, help="viewpoints (default 12)")
+    p.add_argument("--size", type=SIZE, default=256, help="render size (default 256)")
+    p.add_argument("--l", type=PATCH, default=256, help="atlas patch size in texels (default 256)")
     p.add_argument(
         "--alpha-threshold",
-        type=float,
+        type=bounded(float, 0.0, 1.0),
         default=0.02,
         help="texels farther than this fraction of the part diagonal from its surface are transparent",
     )
@@ -151,5 +166,5 @@ def register(sub) -> None:
     p.add_argument("--workdir", required=True, help="run folder with a trained texture_vae stage")
     p.add_argument("--data", required=True, help="prepared data set folder")
     p.add_argument("--split", default="test", help="train or test (default test)")
-    p.add_argument("--json", help="write the numbers to this JSON file")
+    p.add_argument("--json", type=JSON_FILE, help="write the numbers to this JSON file")
     p.set_defaults(func=_eval_texture_vae)

@@ -3,11 +3,20 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from tmnet_jax.cli.common import QUIET, REGISTRATION, SPLIT, registration_config, split_config
+from tmnet_jax.cli.common import (
+    JSON_FILE,
+    MESH_FILE,
+    QUIET,
+    REGISTRATION,
+    SIZE,
+    SPLIT,
+    VIEWS,
+    registration_config,
+    split_config,
+)
 
 
 def _represent(args: argparse.Namespace) -> int:
@@ -25,18 +34,18 @@ def _represent(args: argparse.Namespace) -> int:
     for item in report.done:
         print(f"{item['name']}: {item['num_parts']} parts, mean Chamfer {item['mean_chamfer']:.4%}")
     for item in report.failed:
-        print(f"skipped {item['path']}: {item['reason']}", file=sys.stderr)
+        print(f"tmnet: skipped {item['path']}: {item['reason']}", file=sys.stderr)
     print(
         f"{len(report.done)} shapes written to {args.out}/, {len(report.failed)} skipped; report in "
         f"{Path(args.out) / 'report.json'}"
     )
-    return 0 if report.done or not report.failed else 1
+    return 0 if report.done or not report.failed else 2  # nothing could be read: bad input
 
 
 def _register(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from tmnet_jax.fileio import atomic_write_json
+    from tmnet_jax.fileio import atomic_write_json, dumps_json
     from tmnet_jax.geometry.box import template_box
     from tmnet_jax.geometry.mesh_io import load_mesh, save_mesh
     from tmnet_jax.geometry.shape import register_part
@@ -57,7 +66,7 @@ def _register(args: argparse.Namespace) -> int:
     }
     if args.json:
         atomic_write_json(args.json, stats)
-    print(json.dumps(stats, indent=2))
+    print(dumps_json(stats))
     return 0
 
 
@@ -122,8 +131,10 @@ def register(sub) -> None:
     )
     p.add_argument("mesh", help="part mesh file (OBJ, PLY, GLB, OFF, STL ...)")
     p.add_argument("--category", default="chair", help="chair, table, car or plane (default chair)")
-    p.add_argument("--out", required=True, help="registered box mesh to write (suffix picks the format)")
-    p.add_argument("--json", help="also write the numbers to this JSON file")
+    p.add_argument(
+        "--out", required=True, type=MESH_FILE, help="registered box mesh to write (.obj, .ply, .glb, .stl or .off)"
+    )
+    p.add_argument("--json", type=JSON_FILE, help="also write the numbers to this JSON file")
     p.set_defaults(func=_register)
 
     p = sub.add_parser(
@@ -138,9 +149,9 @@ def register(sub) -> None:
     )
     p.add_argument("path", help="mesh file or shape folder")
     p.add_argument(
-        "--views", type=int, default=12, help="number of viewpoints (12: evaluation protocol; 6: generation figure)"
+        "--views", type=VIEWS, default=12, help="number of viewpoints (12: evaluation protocol; 6: generation figure)"
     )
-    p.add_argument("--size", type=int, default=256, help="image width and height in pixels (default 256)")
+    p.add_argument("--size", type=SIZE, default=256, help="image width and height in pixels (default 256)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
         "--color-parts", action="store_true", help="flat colors by part name instead of textures (label check)"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tmnet_jax.cli.common import PAIRS, QUIET, RENDER, SAMPLING, VGG16
+from tmnet_jax.cli.common import COUNT, PAIRS, QUIET, RENDER, SAMPLING, TEMPERATURE, VGG16, bounded
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -120,8 +120,8 @@ def register(sub) -> None:
         ),
     )
     p.add_argument("--workdir", required=True, help="run folder with trained part_vae and sp_vae stages")
-    p.add_argument("--num", type=int, default=16, help="number of shapes (default 16)")
-    p.add_argument("--temperature", type=float, default=1.0, help="scale of the SP-VAE prior draws (default 1.0)")
+    p.add_argument("--num", type=COUNT, default=16, help="number of shapes (default 16)")
+    p.add_argument("--temperature", type=TEMPERATURE, default=1.0, help="scale of the SP-VAE prior draws (default 1.0)")
     p.add_argument("--geometry-only", action="store_true", help="untextured shapes (the boxes) only")
     p.add_argument(
         "--data", help="geometry only: training data set, to also report novelty (nearest training shape by Chamfer)"
@@ -154,8 +154,10 @@ def register(sub) -> None:
     )
     p.add_argument("--workdir", required=True, help="run folder with every stage trained (tmnet train all)")
     p.add_argument("--shape", required=True, help="raw shape folder of the run's category")
-    p.add_argument("--num", type=int, default=4, help="number of textures (default 4)")
-    p.add_argument("--temperature", type=float, default=1.0, help="sampling temperature of the priors (default 1.0)")
+    p.add_argument("--num", type=COUNT, default=4, help="number of textures (default 4)")
+    p.add_argument(
+        "--temperature", type=TEMPERATURE, default=1.0, help="sampling temperature of the priors (default 1.0)"
+    )
     p.set_defaults(func=_texture)
 
     p = sub.add_parser(
@@ -172,6 +174,8 @@ def register(sub) -> None:
     p.add_argument("--workdir", required=True, help="run folder with the PartVAE, SP-VAE and TextureVAE stages trained")
     p.add_argument("--a", required=True, help="first prepared shape folder (t = 0)")
     p.add_argument("--b", required=True, help="second prepared shape folder (t = 1)")
-    p.add_argument("--steps", type=int, default=5, help="number of shapes including both ends (default 5)")
+    p.add_argument(
+        "--steps", type=bounded(int, 2, 10_000), default=5, help="number of shapes including both ends (default 5)"
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_interpolate)

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from tmnet_jax.cli.common import QUIET, parent
+from tmnet_jax.cli.common import QUIET, bounded, parent
 
 
 def _train_flags(p: argparse.ArgumentParser) -> None:
@@ -21,8 +21,13 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="override a config field, e.g. texture_train.steps=50 (repeatable)",
     )
-    p.add_argument("--devices", type=int, help="use only the first N devices (default: all)")
+    p.add_argument("--devices", type=bounded(int, 1, 100_000), help="use only the first N devices (default: all)")
     p.add_argument("--no-eval", dest="eval", action="store_false", help="skip the held-out evaluation")
+    p.add_argument(
+        "--allow-other-data",
+        action="store_true",
+        help="go on training a run on another data set than the one it was started on (RUN/dataset.json)",
+    )
 
 
 TRAIN = parent(_train_flags)
@@ -59,7 +64,7 @@ def _report(args: argparse.Namespace, dataset, devices: int):
                 f"{len(summary['failed'])} failed ({summary['wall_seconds']:.1f} s)"
             )
             for item in summary["failed"]:
-                print(f"skipped {item['shape']}: {item['reason']}", file=sys.stderr)
+                print(f"tmnet: skipped {item['shape']}: {item['reason']}", file=sys.stderr)
         else:
             print(
                 _stage_line(summary, args.workdir, devices, " nats/token" if spec.name.startswith("pixelsnail") else "")
@@ -90,6 +95,7 @@ def _train(args: argparse.Namespace, specs) -> int:
         "groups": getattr(args, "group", None),
         "encoded": getattr(args, "encoded", None),
         "vgg16": getattr(args, "vgg16", None),
+        "allow_other_data": args.allow_other_data,
     }
     ctx = StageContext(config, dataset, Path(args.workdir), mesh, not args.quiet, options)
     lead = jax.process_index() == 0
@@ -138,7 +144,7 @@ def _encode(args: argparse.Namespace) -> int:
         f"top {'x'.join(map(str, index['top_shape']))}, bottom {'x'.join(map(str, index['bottom_shape']))} per part)"
     )
     for item in index["failed"]:
-        print(f"skipped {item['shape']}: {item['reason']}", file=sys.stderr)
+        print(f"tmnet: skipped {item['shape']}: {item['reason']}", file=sys.stderr)
     return 0
 
 

@@ -17,7 +17,6 @@ so a data set is valid at every moment. Nothing is loaded with pickle.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +45,45 @@ def read_png_rgba(path: Path) -> np.ndarray:
         raise DatasetError(str(exc)) from None
 
 
+def _is_name(value) -> bool:
+    """A shape or part name that is a plain file name (no folder, not hidden)."""
+    return (
+        isinstance(value, str)
+        and 0 < len(value) <= 255
+        and "/" not in value
+        and "\\" not in value
+        and (not value.startswith("."))
+    )
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
+
+
+def manifest_problem(m: dict) -> str | None:
+    """What is wrong with a manifest's fields (None when nothing): types, and names that could leave the folder."""
+    if not isinstance(m.get("category"), str):
+        return "category is not a name"
+    if not (isinstance(m.get("parts"), list) and m["parts"] and all(_is_name(p) for p in m["parts"])):
+        return "parts is not a list of part names"
+    if not isinstance(m.get("l"), int) or isinstance(m["l"], bool) or not 1 <= m["l"] <= 65536:
+        return f"l is {m.get('l')!r}, not a patch size"
+    splits = m.get("splits")
+    if not (isinstance(splits, dict) and {"train", "test"} <= set(splits)):
+        return "splits lacks train and test"
+    for split, names in splits.items():
+        if not (isinstance(names, list) and all(_is_name(n) for n in names)):
+            return f"split {split!r} is not a list of shape names"
+    ranges = m.get("ranges")
+    keys = ("rot_min", "rot_max", "scale_min", "scale_max")
+    if not (isinstance(ranges, dict) and all(_is_number(ranges.get(k)) for k in keys)):
+        return "ranges lacks finite " + ", ".join(keys)
+    template = m.get("template")
+    if not (isinstance(template, dict) and isinstance(template.get("vertices"), int)):
+        return "template lacks its vertex count"
+    return None
+
+
 @dataclass(frozen=True)
 class Dataset:
     """A prepared data set: its folder and manifest."""
@@ -59,10 +97,15 @@ class Dataset:
         root = Path(root)
         path = root / MANIFEST
         manifest = read_json(path, "missing; not a prepared data set (run `tmnet data prepare`)", DatasetError)
+        if not isinstance(manifest, dict):
+            raise DatasetError(f"{path}: not a manifest (a JSON object expected)")
         if manifest.get("format_version") != FORMAT_VERSION:
             raise DatasetError(
                 f"{path}: format version {manifest.get('format_version')!r}, this tmnet reads {FORMAT_VERSION}"
             )
+        problem = manifest_problem(manifest)
+        if problem:
+            raise DatasetError(f"{path}: damaged manifest ({problem}); run `tmnet data prepare` again to rewrite it")
         return cls(root, manifest)
 
     @classmethod
@@ -115,8 +158,8 @@ class Dataset:
         path = self.shape_dir(shape) / "geometry.npz"
         try:
             return read_npz(path)
-        except (OSError, ValueError) as exc:
-            raise DatasetError(f"{path}: cannot read ({exc})") from None
+        except TmnetError as exc:
+            raise DatasetError(str(exc)) from None
 
     def atlas(self, shape: str, part: str) -> np.ndarray:
         """(3l, 4l, 4) uint8 RGBA atlas of one part."""
@@ -126,9 +169,19 @@ class Dataset:
         """A summary for `tmnet data info`."""
         counts = np.zeros(len(self.parts), dtype=np.int64)
         for shape in self.shapes:
-            counts += self.geometry(shape)["exists"].astype(np.int64)
+            exists = self.geometry(shape).get("exists")
+            if exists is None or exists.shape != counts.shape:
+                raise DatasetError(
+                    f"{self.shape_dir(shape) / 'geometry.npz'}: no `exists` array of {len(counts)} parts"
+                )
+            counts += exists.astype(np.int64)
         report_path = self.root / "report.json"
-        failed = json.loads(report_path.read_text()).get("failed", []) if report_path.exists() else []
+        failed = []
+        if report_path.exists():
+            report = read_json(report_path, "missing", DatasetError)
+            failed = report.get("failed", []) if isinstance(report, dict) else None
+            if not isinstance(failed, list):
+                raise DatasetError(f"{report_path}: damaged report (no list of failed shapes)")
         return {
             "root": str(self.root),
             "format_version": self.manifest["format_version"],

@@ -2,22 +2,23 @@
 
 For every shape: register a box to each part, compute its ACAP features, bake
 its RGBA atlas, and the shape's structure codes. Shapes run in parallel worker
-processes; a shape that fails is skipped and listed in report.json with its
-reason while the rest goes on; a second run skips finished shapes; the
-manifest (splits, normalisation ranges of the training split) is rewritten
-atomically after every finished shape, so a kill at any moment leaves a valid
-data set.
+processes; a shape that fails (or whose worker is killed) is skipped and listed
+in report.json with its reason while the rest goes on. A second run resumes: a
+shape counts as done only when its summary.json records the same settings and
+every file it wrote still matches its recorded sha256 (a damaged shape is
+redone); a resume with other settings than the manifest's is refused unless
+`redo` rebuilds every shape. The manifest (splits, normalisation ranges of the
+training split) is rewritten atomically after every finished shape, so a kill at
+any moment leaves a valid data set, and a lock file keeps a second process out.
 """
 
 from __future__ import annotations
 
 import hashlib
-import os
+import json
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ import numpy as np
 from tmnet_jax.data.dataset import FORMAT_VERSION, MANIFEST
 from tmnet_jax.data.raw import part_files
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_folder, atomic_write_bytes, atomic_write_json, atomic_write_npz
+from tmnet_jax.fileio import FolderLock, atomic_folder, atomic_write_bytes, atomic_write_json, file_digest
 from tmnet_jax.geometry.acap import ROTATION_CHANNELS, SCALE_CHANNELS, FeatureNormalizer, acap_features
 from tmnet_jax.geometry.baking import BakeConfig, bake_patches
 from tmnet_jax.geometry.box import patches_to_atlas, template_box
@@ -36,6 +37,8 @@ from tmnet_jax.geometry.registration import RegistrationConfig, register_to_mesh
 from tmnet_jax.geometry.structure import StructureConfig, structure_codes
 from tmnet_jax.geometry.textured import concatenate
 from tmnet_jax.geometry.textured_io import load_textured
+from tmnet_jax.resume import check_same_settings, fingerprint
+from tmnet_jax.workers import process_map
 
 
 @dataclass(frozen=True)
@@ -108,19 +111,33 @@ def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig) -> dict:
         "scale_range": [float(all_f[:, SCALE_CHANNELS].min()), float(all_f[:, SCALE_CHANNELS].max())],
         "seconds": {k: round(v, 3) for k, v in seconds.items()} | {"total": round(time.perf_counter() - start, 3)},
     }
-    with atomic_folder(out_shapes / raw.name) as tmp:
-        atomic_write_npz(
-            tmp / "geometry.npz",
-            part_names=np.array(cat.parts),
-            exists=exists,
-            vertices=vertices,
-            features=features,
-            structure=structure,
-        )
-        for part, atlas in atlases.items():
-            atomic_write_bytes(tmp / f"atlas_{part}.png", encode_png(atlas))
-        atomic_write_json(tmp / "summary.json", summary)
+    geometry = {"part_names": np.array(cat.parts), "exists": exists, "vertices": vertices, "features": features}
+    write_shape_folder(out_shapes / raw.name, geometry | {"structure": structure}, atlases, summary, settings(config))
     return summary
+
+
+def settings(config: PrepareConfig) -> dict:
+    """The JSON form of a PrepareConfig: what the manifest records and a resume must match."""
+    return json.loads(json.dumps(asdict(config)))
+
+
+def write_shape_folder(folder: Path, geometry: dict, atlases: dict, summary: dict, shape_settings: dict) -> None:
+    """Write DATASET/shapes/<name>/ atomically: geometry.npz, atlas_<part>.png, and summary.json, to which the
+    settings' fingerprint and the sha256 of every other file are added (what a resume checks)."""
+    import io
+
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **geometry)
+    files = {"geometry.npz": buffer.getvalue()}
+    files |= {f"atlas_{part}.png": encode_png(atlas) for part, atlas in atlases.items()}
+    summary = summary | {
+        "settings": fingerprint(shape_settings),
+        "files": {name: hashlib.sha256(data).hexdigest() for name, data in files.items()},
+    }
+    with atomic_folder(folder) as tmp:
+        for name, data in files.items():
+            atomic_write_bytes(tmp / name, data)
+        atomic_write_json(tmp / "summary.json", summary)
 
 
 def _prepare_one(raw: str, out_shapes: str, config: PrepareConfig) -> tuple[str, dict | None, str | None]:
@@ -144,20 +161,69 @@ def raw_shapes(raw: Path) -> list[Path]:
     return found
 
 
-def _summaries(out: Path) -> dict[str, dict]:
-    import json
+def damage(folder: Path, shape_settings: dict, legacy: bool = True) -> tuple[dict | None, str | None]:
+    """(summary, None) for an intact finished shape folder, (None, why it must be redone) otherwise: no or
+    unreadable summary.json, other settings, or a file missing or failing its recorded sha256. legacy: trust a
+    folder written before summaries recorded settings and checksums when its files are there."""
+    path = folder / "summary.json"
+    if not path.exists():
+        return None, "unfinished"
+    try:
+        summary = json.loads(path.read_text())
+        if not isinstance(summary, dict):
+            raise ValueError("not an object")
+    except (ValueError, UnicodeDecodeError) as exc:
+        return None, f"{path} is damaged ({exc})"
+    if "files" not in summary:
+        return (summary, None) if legacy and (folder / "geometry.npz").exists() else (None, "written by an older tmnet")
+    if summary.get("settings") != fingerprint(shape_settings):
+        return None, "written with other settings"
+    for name, digest in summary["files"].items():
+        file = folder / name
+        if not file.exists():
+            return None, f"{file} is missing"
+        if file_digest(file) != digest:
+            return None, f"{file} fails its checksum"
+    return summary, None
 
-    done = {}
+
+def finished_shapes(out: Path, shape_settings: dict, legacy: bool = True) -> tuple[dict[str, dict], dict[str, str]]:
+    """({name: summary} of the intact finished shapes of OUT/shapes, {name: why it is redone} of the damaged
+    ones); see `damage`."""
+    done, damaged = {}, {}
     shapes = out / "shapes"
     for folder in sorted(shapes.iterdir()) if shapes.exists() else []:
-        path = folder / "summary.json"
-        if not folder.name.startswith(".") and path.exists():
-            done[folder.name] = json.loads(path.read_text())
-    return done
+        if folder.name.startswith(".") or not folder.is_dir():
+            continue
+        summary, why = damage(folder, shape_settings, legacy)
+        if summary is not None:
+            done[folder.name] = summary
+        elif why != "unfinished":
+            damaged[folder.name] = why
+    return done, damaged
 
 
-def write_manifest(out: Path, config: PrepareConfig, done: dict[str, dict]) -> dict:
-    """Manifest of the finished shapes: splits and the training split's feature ranges."""
+def check_resume(out: Path, new_settings: dict, redo: bool, flag: str = "--redo") -> None:
+    """ResumeMismatchError when OUT's manifest was written with other settings (unless `redo`)."""
+    path = out / MANIFEST
+    if redo or not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text()).get("config")
+    except (ValueError, UnicodeDecodeError, AttributeError):
+        return  # a damaged manifest is rewritten from the shapes
+    if isinstance(old, dict):
+        check_same_settings(
+            str(path),
+            old,
+            new_settings,
+            f"use the same settings to resume, {flag} to rebuild every shape with the new ones, or another --out",
+        )
+
+
+def write_manifest(out: Path, config: PrepareConfig, done: dict[str, dict], recorded: dict | None = None) -> dict:
+    """Manifest of the finished shapes: splits and the training split's feature ranges. recorded: the settings
+    recorded as its "config" (default: `settings(config)`)."""
     cat = get_category(config.category)
     splits = {"train": [], "test": []}
     for name in sorted(done):
@@ -183,55 +249,54 @@ def write_manifest(out: Path, config: PrepareConfig, done: dict[str, dict]) -> d
         "splits": splits,
         "ranges": ranges,
         "ranges_from": "train" if splits["train"] else "all",
-        "config": asdict(config),
+        "config": recorded if recorded is not None else settings(config),
     }
     atomic_write_json(out / MANIFEST, manifest)
     return manifest
 
 
-def prepare(raw: str | Path, out: str | Path, config: PrepareConfig, workers: int = 1, progress=None) -> dict:
-    """Prepare every raw shape not yet in `out`; returns {"done", "skipped", "failed", "seconds"}."""
+def prepare(
+    raw: str | Path, out: str | Path, config: PrepareConfig, workers: int = 1, progress=None, redo: bool = False
+) -> dict:
+    """Prepare every raw shape not yet intact in `out`; returns {"done", "new", "skipped", "redone", "failed",
+    "seconds"}. redo: rebuild shapes written with other settings instead of refusing (ResumeMismatchError)."""
     raw, out = Path(raw), Path(out)
     shapes = raw_shapes(raw)
-    (out / "shapes").mkdir(parents=True, exist_ok=True)
-    done = _summaries(out)
-    todo = [p for p in shapes if p.name not in done]
-    failed: list[dict] = []
-    write_manifest(out, config, done)
-    start = time.perf_counter()
+    new_settings = settings(config)
+    with FolderLock(out, "data set"):
+        check_resume(out, new_settings, redo)
+        (out / "shapes").mkdir(parents=True, exist_ok=True)
+        done, damaged = finished_shapes(out, new_settings, legacy=not redo)
+        todo = [p for p in shapes if p.name not in done]
+        redone = {p.name: damaged[p.name] for p in todo if p.name in damaged}
+        # shapes of an earlier raw folder that cannot be redone from this one are left out of the manifest
+        failed: list[dict] = []
+        write_manifest(out, config, done)
+        start = time.perf_counter()
 
-    def finish(name, summary, reason):
-        if summary is not None:
-            done[name] = summary
-            write_manifest(out, config, done)
+        def finish(name, summary, reason):
+            if summary is not None:
+                done[name] = summary
+                write_manifest(out, config, done)
+            else:
+                failed.append({"name": name, "path": str(raw / name), "reason": reason})
+            atomic_write_json(out / "report.json", {"failed": failed, "redone": redone, "done": len(done)})
+            if progress is not None:
+                progress(name, reason)
+
+        if workers <= 1:
+            for path in todo:
+                finish(*_prepare_one(str(path), str(out / "shapes"), config))
         else:
-            failed.append({"name": name, "path": str(raw / name), "reason": reason})
-        atomic_write_json(out / "report.json", {"failed": failed, "done": len(done)})
-        if progress is not None:
-            progress(name, reason)
-
-    if workers <= 1:
-        for path in todo:
-            finish(*_prepare_one(str(path), str(out / "shapes"), config))
-    else:
-        saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-        os.environ.update({k: "1" for k in saved})  # one BLAS thread per worker process
-        try:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-                futures = [pool.submit(_prepare_one, str(p), str(out / "shapes"), config) for p in todo]
-                for future in as_completed(futures):
-                    finish(*future.result())
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-    atomic_write_json(out / "report.json", {"failed": failed, "done": len(done)})
+            tasks = [(str(p), str(out / "shapes"), config) for p in todo]
+            for index, result, reason in process_map(_prepare_one, tasks, workers):
+                finish(*(result if result is not None else (todo[index].name, None, reason)))
+        atomic_write_json(out / "report.json", {"failed": failed, "redone": redone, "done": len(done)})
     return {
         "done": len(done),
         "new": len(todo) - len(failed),
         "skipped": len(shapes) - len(todo),
+        "redone": redone,
         "failed": failed,
         "seconds": round(time.perf_counter() - start, 2),
     }

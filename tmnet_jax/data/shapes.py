@@ -40,6 +40,8 @@ def shapes_in(path: str | Path) -> list[Path]:
 def load_textured_shape(path: str | Path, split: SplitConfig = SplitConfig()) -> dict[str, TexturedMesh]:
     """{part name: TexturedMesh} of a shape (see the module docstring)."""
     path = Path(path)
+    if not path.exists():
+        raise InvalidMeshError(str(path), "does not exist")
     files = [path] if path.is_file() else mesh_files(path)
     if not files:
         raise InvalidMeshError(str(path), "holds no mesh file")

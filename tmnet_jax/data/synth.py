@@ -20,6 +20,7 @@ right_leg* at x > 0, numbered front to back.
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -28,10 +29,11 @@ import numpy as np
 from tmnet_jax.data import uv_primitives as U
 from tmnet_jax.data.materials import shape_textures
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_folder, atomic_write_json
+from tmnet_jax.fileio import FolderLock, atomic_folder, atomic_write_json, file_digest
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import export_obj
 from tmnet_jax.geometry.textured import Material, TexturedMesh
+from tmnet_jax.resume import check_same_settings
 
 SYNTH_CATEGORIES = ("chair", "table")
 CHAIR_ROLES = {"back": "back", "seat": "seat", "hand_1": "arm", "hand_2": "arm"} | {
@@ -243,11 +245,13 @@ def make_shape(category: str, seed: int, index: int, texture_size: int = 256) ->
 
 
 def write_shape(shape: SynthShape, out: Path, seed: int, index: int) -> Path:
-    """Write a shape folder atomically: built in a temporary folder, then renamed into place."""
+    """Write a shape folder atomically (built in a temporary folder, then renamed into place); its shape.json
+    records what made it and the sha256 of every other file."""
     final = out / shape.name
     with atomic_folder(final) as tmp:
         for name, part in shape.parts.items():
             export_obj({name: part}, tmp, stem=name)
+        files = {p.name: file_digest(p) for p in sorted(tmp.iterdir())}
         atomic_write_json(
             tmp / "shape.json",
             {
@@ -259,22 +263,46 @@ def write_shape(shape: SynthShape, out: Path, seed: int, index: int) -> Path:
                 "materials": shape.materials,
                 "params": shape.params,
                 "parts": list(shape.parts),
+                "files": files,
             },
         )
     return final
 
 
-def synthesize(category: str, num: int, seed: int, out: str | Path, progress=None) -> list[Path]:
-    """Write `num` procedural shapes of a category under `out`; shapes already there are kept (resumable)."""
+def _intact(folder: Path, category: str, seed: int, redo: bool) -> bool:
+    """Whether a shape folder of an earlier run can be kept: ResumeMismatchError when it was made with another
+    category or seed (unless `redo`); False when it is unfinished or a file fails its checksum."""
+    try:
+        record = json.loads((folder / "shape.json").read_text())
+        made = {"category": record["category"], "seed": record["seed"]}
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    if made != {"category": category, "seed": seed}:
+        if redo:
+            return False
+        check_same_settings(
+            str(folder / "shape.json"),
+            made,
+            {"category": category, "seed": seed},
+            "use the same --category and --seed to resume, --redo to rewrite the shapes, or another --out",
+        )
+    files = record.get("files")
+    if not isinstance(files, dict):  # written before shape.json recorded checksums
+        return all((folder / f"{part}.obj").exists() for part in record.get("parts", []))
+    return all((folder / name).is_file() and file_digest(folder / name) == digest for name, digest in files.items())
+
+
+def synthesize(category: str, num: int, seed: int, out: str | Path, progress=None, redo: bool = False) -> list[Path]:
+    """Write `num` procedural shapes of a category under `out`. Resumable: an intact shape of the same category
+    and seed is kept, a damaged one rewritten; one made with another seed or category is ResumeMismatchError
+    (`redo` rewrites it). progress(name) after each shape."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     written = []
-    for index in range(num):
-        name = f"{get_category(category).name}_{index:05d}"
-        if (out / name / "shape.json").exists():
-            written.append(out / name)
-        else:
-            written.append(write_shape(make_shape(category, seed, index), out, seed, index))
-        if progress is not None:
-            progress(name)
+    with FolderLock(out, "raw data folder"):
+        for index in range(num):
+            name = f"{get_category(category).name}_{index:05d}"
+            kept = (out / name).is_dir() and _intact(out / name, category, seed, redo)
+            written.append(out / name if kept else write_shape(make_shape(category, seed, index), out, seed, index))
+            if progress is not None:
+                progress(name)
     return written

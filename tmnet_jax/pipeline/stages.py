@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.fileio import FolderLock
 from tmnet_jax.pipeline.geometry_eval import evaluate_reconstruction
 from tmnet_jax.pipeline.stage_eval import evaluate_part_vaes, evaluate_prior, evaluate_sp_vae, evaluate_texture_vae
 from tmnet_jax.runs.config import RunConfig
@@ -219,7 +220,20 @@ def run_stages(
 ) -> dict[str, Any]:
     """Train `specs` in order (see the module docstring). After each: its evaluation (when `evaluate`, the data
     set has a test split and this is a single-process run: summary["eval"] and RUN/<stage>/eval.json), then
-    report(spec, summary). Returns {stage: summary} with each stage's `wall_seconds`, and `seconds` in all."""
+    report(spec, summary). Returns {stage: summary} with each stage's `wall_seconds`, and `seconds` in all.
+
+    The lead process holds RUN's lock throughout (a second process training in RUN stops with FolderBusyError)
+    and binds RUN to the data set (`RunLayout.bind_dataset`; ctx.options["allow_other_data"] allows another)."""
+    import jax
+
+    if jax.process_index() != 0:
+        return _run_stages(specs, ctx, evaluate, report)
+    with FolderLock(ctx.workdir, "run folder"):
+        RunLayout(ctx.workdir).bind_dataset(ctx.dataset, bool(ctx.options.get("allow_other_data")))
+        return _run_stages(specs, ctx, evaluate, report)
+
+
+def _run_stages(specs, ctx: StageContext, evaluate: bool, report) -> dict[str, Any]:
     import jax
 
     results: dict[str, Any] = {}

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import json
+import math
 import types
 import typing
 from dataclasses import dataclass, field, fields, is_dataclass, replace
@@ -174,10 +175,148 @@ def check_dataset(config: RunConfig, dataset: Dataset, patches: bool = True) -> 
         )
 
 
+# -- validation ---------------------------------------------------------------------------------------
+_SEED_MAX = 2**32 - 1
+_POSITIVE = ("at least 1", lambda v: v >= 1)
+_NON_NEGATIVE = ("at least 0", lambda v: v >= 0)
+_POSITIVE_REAL = ("greater than 0", lambda v: v > 0)
+_SEED = (f"from 0 to {_SEED_MAX}", lambda v: 0 <= v <= _SEED_MAX)
+_SIZES = ("a non-empty list of sizes of at least 1", lambda v: len(v) > 0 and min(v) >= 1)
+
+
+def _one_of(*choices):
+    return (f"one of {', '.join(map(str, choices))}", lambda v: v in choices)
+
+
+def _between(low, high, open_high=False):
+    return (
+        f"from {low} to {high}" + (" (exclusive)" if open_high else ""),
+        lambda v: low <= v < high if open_high else low <= v <= high,
+    )
+
+
+# Valid values of each field, by the dataclass that holds it (PixelSNAILConfig checks its own in
+# __post_init__). docs/training.md lists them.
+RULES: dict[str, dict[str, tuple[str, Any]]] = {
+    "RunConfig": {
+        "name": ("a non-empty name", lambda v: len(v.strip()) > 0),
+        "category": _one_of("chair", "table", "car", "plane"),
+        "l": _between(8, 2048),
+        "prior_geometry": _one_of("part_latent", "descriptor"),
+    },
+    "StageConfig": {
+        "batch_size": _POSITIVE,
+        "steps": _POSITIVE,
+        "seed": _SEED,
+        "log_every": _POSITIVE,
+        "checkpoint_every": _POSITIVE,
+        "keep_checkpoints": _POSITIVE,
+    },
+    "OptimizerConfig": {
+        "name": _one_of("adam", "adamw"),
+        "learning_rate": _POSITIVE_REAL,
+        "schedule": _one_of("constant", "cosine"),
+        "warmup_steps": _NON_NEGATIVE,
+        "clip_norm": _NON_NEGATIVE,
+        "weight_decay": _NON_NEGATIVE,
+    },
+    "PartVAEConfig": {
+        "conv": _one_of("sdm", "graph"),
+        "channels": _SIZES,
+        "latent": _POSITIVE,
+        "recon_weight": _NON_NEGATIVE,
+        "kl_weight": _NON_NEGATIVE,
+        "kl_anneal_steps": _NON_NEGATIVE,
+    },
+    "SPVAEConfig": {
+        "hidden": _SIZES,
+        "latent": _POSITIVE,
+        "negative_slope": _NON_NEGATIVE,
+        "kl_weight": _NON_NEGATIVE,
+        "kl_anneal_steps": _NON_NEGATIVE,
+        "binary_weight": _NON_NEGATIVE,
+        "continuous_weight": _NON_NEGATIVE,
+        "latent_weight": _NON_NEGATIVE,
+    },
+    "TextureVAEConfig": {
+        "channels": _one_of(3, 4),
+        "hidden": _SIZES,
+        "top_downsamples": _POSITIVE,
+        "res_channels": _POSITIVE,
+        "res_blocks": _NON_NEGATIVE,
+        "n_codes": _between(2, 32767),  # index maps are stored as int16
+        "code_dim": _POSITIVE,
+        "decay": _between(0.0, 1.0, open_high=True),
+        "eps": _POSITIVE_REAL,
+        "beta": _NON_NEGATIVE,
+        "seam_weight": _NON_NEGATIVE,
+        "hole_weight": _NON_NEGATIVE,
+        "dead_threshold": _NON_NEGATIVE,
+        "dead_fraction": _between(0.0, 1.0),
+    },
+}
+
+
+def _type_error(value, kind) -> str | None:
+    """Why `value` is not of the annotated `kind` (None when it is)."""
+    origin = typing.get_origin(kind)
+    if origin in (tuple, list):
+        if not isinstance(value, (tuple, list)):
+            return f"expected a list, got {value!r}"
+        (item,) = typing.get_args(kind)[:1] or (str,)
+        return next((why for why in (_type_error(v, item) for v in value) if why), None)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(kind)
+        return None if any(_type_error(value, a) is None for a in args) else f"expected {kind}, got {value!r}"
+    if kind is type(None):
+        return None if value is None else "expected None"
+    if kind is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        return None if ok else f"expected a finite number, got {value!r}"
+    if kind is int:
+        return None if isinstance(value, int) and not isinstance(value, bool) else f"expected an integer, got {value!r}"
+    if kind in (bool, str):
+        return None if isinstance(value, kind) else f"expected {kind.__name__}, got {value!r}"
+    return None
+
+
+def _check(obj, where: str) -> None:
+    rules = RULES.get(type(obj).__name__, {})
+    for name, kind in _field_types(type(obj)).items():
+        value, key = getattr(obj, name), f"{where}{name}"
+        if is_dataclass(kind):
+            _check(value, f"{key}.")
+            continue
+        why = _type_error(value, kind)
+        if why is None and name in rules and not rules[name][1](value):
+            why = f"must be {rules[name][0]}, got {value!r}"
+        if why is not None:
+            raise ConfigError(f"{key}: {why}")
+
+
+def validate(config: RunConfig) -> RunConfig:
+    """`config` itself when every field has its type and lies in its range (`RULES`) and the patch size suits
+    the TextureVAE; ConfigError naming the first bad field otherwise."""
+    if not isinstance(config, RunConfig):
+        raise ConfigError(f"expected a RunConfig, got {type(config).__name__}")
+    _check(config, "")
+    tex = config.texture_vae
+    bottom, top = tex.grid(config.l)
+    if bottom * 2 ** len(tex.hidden) != config.l or top < 1 or bottom % 2**tex.top_downsamples:
+        raise ConfigError(
+            f"l: {config.l} px patches do not divide into the TextureVAE's grids ({len(tex.hidden)} downsamplings to "
+            f"the bottom map, {tex.top_downsamples} more to the top): use a multiple of "
+            f"{2 ** (len(tex.hidden) + tex.top_downsamples)}"
+        )
+    return config
+
+
 def load_config(name_or_path: str | Path) -> RunConfig:
     """Run a config file's `get_config()`: a packaged name (`tiny`, `chair`, `table`, `car`, `plane`) or a
     file path; ConfigError naming the file when it is missing or wrong."""
     path = config_source(name_or_path)
+    if path.suffix != ".py" or not path.is_file():
+        raise ConfigError(f"{path}: not a config file (a Python file defining get_config())")
     spec = importlib.util.spec_from_file_location(f"tmnet_config_{path.stem}", path)
     module = importlib.util.module_from_spec(spec)
     try:
@@ -186,10 +325,16 @@ def load_config(name_or_path: str | Path) -> RunConfig:
         raise ConfigError(f"{path}: cannot load ({type(exc).__name__}: {exc})") from None
     if not hasattr(module, "get_config"):
         raise ConfigError(f"{path}: defines no get_config()")
-    config = module.get_config()
+    try:
+        config = module.get_config()
+    except Exception as exc:  # the config's own code failed (e.g. a PixelSNAILConfig it builds is invalid)
+        raise ConfigError(f"{path}: get_config() failed ({type(exc).__name__}: {exc})") from None
     if not isinstance(config, RunConfig):
         raise ConfigError(f"{path}: get_config() must return a RunConfig, got {type(config).__name__}")
-    return config
+    try:
+        return validate(config)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
 
 
 def _field_types(cls) -> dict[str, Any]:
@@ -231,7 +376,12 @@ def _set(obj, path: list[str], text: str, full_key: str):
                 f"{full_key} is a group; set one of its fields, e.g. "
                 f"{full_key}.{fields(getattr(obj, name))[0].name}=..."
             )
-        return replace(obj, **{name: _parse(text, types_[name], full_key)})
+        try:
+            return replace(obj, **{name: _parse(text, types_[name], full_key)})
+        except (TypeError, ValueError) as exc:  # a config class that checks itself (PixelSNAILConfig)
+            if isinstance(exc, ConfigError):
+                raise
+            raise ConfigError(f"{full_key}={text}: {exc}") from None
     child = getattr(obj, name)
     if not is_dataclass(child):
         raise ConfigError(f"unknown config key {full_key!r}: {name} has no fields")
@@ -239,13 +389,17 @@ def _set(obj, path: list[str], text: str, full_key: str):
 
 
 def override(config: RunConfig, assignments: list[str]) -> RunConfig:
-    """Apply `key.sub=value` assignments (typed by the fields); ConfigError for unknown keys or bad values."""
+    """Apply `key.sub=value` assignments (typed by the fields) and `validate` the result; ConfigError for unknown
+    keys or bad values, before anything is written."""
     for assignment in assignments:
         if "=" not in assignment:
             raise ConfigError(f"override {assignment!r} must look like key=value")
         key, text = assignment.split("=", 1)
         config = _set(config, key.strip().split("."), text.strip(), key.strip())
-    return config
+    try:
+        return validate(config)
+    except ConfigError as exc:
+        raise ConfigError(f"{exc} (after --set {' '.join(assignments)})" if assignments else str(exc)) from None
 
 
 def to_dict(config) -> dict:
@@ -262,14 +416,21 @@ def _build(cls, data: dict, where: str):
     for name, value in data.items():
         kind = types_[name]
         if is_dataclass(kind):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where}{name}: expected a group of fields, got {value!r}")
             kwargs[name] = _build(kind, value, f"{where}{name}.")
-        elif typing.get_origin(kind) in (tuple, list):
+        elif typing.get_origin(kind) in (tuple, list) and isinstance(value, list):
             kwargs[name] = tuple(value)
         else:
             kwargs[name] = value
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where.rstrip('.') or cls.__name__}: {exc}") from None
 
 
 def from_dict(data: dict) -> RunConfig:
-    """A RunConfig from `to_dict` output (strict: unknown keys are errors)."""
-    return _build(RunConfig, data, "")
+    """A validated RunConfig from `to_dict` output (strict: unknown keys and bad values are errors)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"expected a config object, got {type(data).__name__}")
+    return validate(_build(RunConfig, data, ""))

@@ -6,6 +6,7 @@ RUN/encoded/<shape>.npz, one per shape:
     bottom (P, 6 Hb, Wb) int16    bottom index maps, stacked the same way
     texture_features (P, F) f32   seed-texture features (`tmnet_jax.models.texture_features.seed_features`)
     checkpoint_step () int64      the TextureVAE checkpoint that encoded them
+    settings () str               fingerprint of what made them (checkpoint, feature kind, the shape's data files)
 
 RUN/encoded/index.json: {"format", "checkpoint_step", "top_shape", "bottom_shape", "n_codes",
 "feature_dim", "texture_features" ("texture_vae" or "vgg16"), "parts", "splits", "encoded",
@@ -20,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from tmnet_jax.data.dataset import DatasetError
-from tmnet_jax.fileio import atomic_write_json, atomic_write_npz, read_json, read_npz
+from tmnet_jax.fileio import DamagedFileError, atomic_write_json, atomic_write_npz, read_json, read_npz
 
 FORMAT = 1
 INDEX = "index.json"
@@ -51,9 +52,10 @@ def write_encoded_shape(
     bottom: np.ndarray,
     texture_features: np.ndarray,
     checkpoint_step: int,
+    settings: str = "",
 ) -> Path:
     """Write one shape's maps: parts (P,), top (6P, Ht, Wt) and bottom (6P, Hb, Wb) per-patch maps, texture_features
-    (P, F)."""
+    (P, F); settings: the fingerprint a resume compares (`encoded_settings`)."""
     path = shape_path(encoded, shape)
     atomic_write_npz(
         path,
@@ -62,6 +64,7 @@ def write_encoded_shape(
         bottom=stack_patch_maps(np.asarray(bottom)).astype(np.int16),
         texture_features=np.asarray(texture_features).astype(np.float32),
         checkpoint_step=np.int64(checkpoint_step),
+        settings=np.array(settings),
     )
     return path
 
@@ -74,16 +77,16 @@ def read_encoded_shape(encoded: str | Path, shape: str, keys: list[str] | None =
     return read_npz(path, keys)
 
 
-def encoded_step(encoded: str | Path, shape: str) -> int | None:
-    """The TextureVAE checkpoint step a shape was encoded with; None when it is missing or unreadable."""
+def encoded_settings(encoded: str | Path, shape: str) -> str | None:
+    """The settings fingerprint a shape was encoded with, after reading every array (so the zip CRC-32 of each
+    is checked); None when the file is missing, damaged or from before fingerprints: encode it again."""
     path = shape_path(encoded, shape)
     if not path.exists():
         return None
     try:
-        with np.load(path, allow_pickle=False) as data:
-            return int(data["checkpoint_step"])
-    except (OSError, ValueError, KeyError):
-        return None  # unreadable or from another format: encode it again
+        return str(read_npz(path)["settings"])
+    except (DamagedFileError, KeyError):
+        return None
 
 
 def read_index(encoded: str | Path) -> dict[str, Any]:

@@ -1,5 +1,7 @@
 """The on-disk layout of a run folder (RUN): the one place that knows its names.
 
+    RUN/dataset.json               the data set the run trains on (root, category, l, shapes, fingerprint)
+    RUN/.tmnet.lock                held while a process trains in RUN (`tmnet_jax.fileio.FolderLock`)
     RUN/<stage>/config.json        the resolved RunConfig the stage was trained with
     RUN/<stage>/checkpoints/<step>/ orbax checkpoints (model, train, loader items)
     RUN/<stage>/metrics.jsonl      logged metrics; RUN/<stage>/tensorboard/ the same as event files
@@ -25,6 +27,7 @@ import numpy as np
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json, atomic_write_npz, read_json, read_npz
 from tmnet_jax.geometry.acap import FeatureNormalizer
+from tmnet_jax.resume import ResumeMismatchError, differences, fingerprint
 from tmnet_jax.runs.config import ConfigError, RunConfig, from_dict, to_dict
 
 PART_VAE = "part_vae"
@@ -54,14 +57,19 @@ def prior_stage(level: str, part: str) -> str:
     return f"pixelsnail_{level}_{part}"
 
 
-def _differences(old: Any, new: Any, path: str = "") -> list[str]:
-    if isinstance(old, dict) and isinstance(new, dict):
-        keys = sorted(set(old) | set(new))
-        return [d for k in keys for d in _differences(old.get(k), new.get(k), f"{path}{k}.")]
-    key = path.rstrip(".")
-    if old != new and key.rsplit(".", 1)[-1] not in _RESUMABLE_FIELDS:
-        return [f"{key}: {old!r} -> {new!r}"]
-    return []
+def dataset_record(dataset) -> dict[str, Any]:
+    """What RUN/dataset.json records of a data set: where it was, and a fingerprint of what training reads from
+    its manifest (category, l, splits, feature ranges)."""
+    m = dataset.manifest
+    identity = {"category": m["category"], "l": m["l"], "splits": m["splits"], "ranges": m["ranges"]}
+    return {
+        "root": str(Path(dataset.root).resolve()),
+        "category": m["category"],
+        "l": m["l"],
+        "train": len(m["splits"]["train"]),
+        "test": len(m["splits"]["test"]),
+        "fingerprint": fingerprint(identity),
+    }
 
 
 def _with_defaults(old: Any, defaults: Any) -> Any:
@@ -111,13 +119,37 @@ class RunLayout:
         if path.exists():
             # a field added to RunConfig after the stage was written reads back as its default
             old = _with_defaults(json.loads(path.read_text()), to_dict(RunConfig()))
-            changed = _differences(old, new)
+            changed = differences(old, new, ignore=frozenset(_RESUMABLE_FIELDS))
             if changed:
                 raise ConfigError(
                     f"{path}: this stage was started with a different config ({'; '.join(changed[:4])}); "
                     "use the same config to resume, or a new --workdir"
                 )
         atomic_write_json(path, new)
+
+    @property
+    def dataset_path(self) -> Path:
+        return self.root / "dataset.json"
+
+    def bind_dataset(self, dataset, allow_other: bool = False) -> None:
+        """Record the data set in RUN/dataset.json on a run's first stage; later stages must use the same one
+        (same fingerprint; it may have moved): ResumeMismatchError naming both otherwise, unless `allow_other`,
+        which records the new one (and the previous in "previous")."""
+        new = dataset_record(dataset)
+        old = read_json(self.dataset_path, "missing") if self.dataset_path.exists() else None
+        if isinstance(old, dict) and old.get("fingerprint") == new["fingerprint"]:
+            return
+        if isinstance(old, dict) and not allow_other:
+            changed = differences(
+                {k: old.get(k) for k in ("category", "l", "train", "test")},
+                {k: new[k] for k in ("category", "l", "train", "test")},
+            )
+            raise ResumeMismatchError(
+                f"{self.root}: trained on the data set {old.get('root')} but --data is {new['root']}, another data set "
+                f"({'; '.join(changed) or 'other shapes or feature ranges'}); use the same data set, a new --workdir, "
+                "or --allow-other-data to go on with this one"
+            )
+        atomic_write_json(self.dataset_path, new | ({"previous": old} if isinstance(old, dict) else {}))
 
     def write_eval(self, stage: str, report: dict) -> Path:
         """RUN/<stage>/eval.json."""

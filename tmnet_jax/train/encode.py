@@ -5,7 +5,8 @@ format of `tmnet_jax.runs.encoded` (grids, codebook size, part names, splits,
 failures). The seed-texture features are `seed_features`: pooled z_e
 (F = 12 D) by default, with a local VGG16 weights file the authors' ImageNet
 logits of the six premultiplied RGB patches (F = 6000). A second run skips
-shapes already encoded with the same checkpoint.
+a shape whose maps are intact and were made with the same checkpoint, features
+and data files (its fingerprint); any other is encoded again.
 """
 
 from __future__ import annotations
@@ -18,12 +19,15 @@ import jax
 import numpy as np
 
 from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.errors import TmnetError
+from tmnet_jax.fileio import read_json
 from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
 from tmnet_jax.models.pure import model_of, split_model
 from tmnet_jax.models.texture_features import seed_features
 from tmnet_jax.progress import Progress
+from tmnet_jax.resume import fingerprint
 from tmnet_jax.runs.config import check_dataset
-from tmnet_jax.runs.encoded import FORMAT, encoded_step, write_encoded_shape, write_index
+from tmnet_jax.runs.encoded import FORMAT, encoded_settings, write_encoded_shape, write_index
 from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.runs.restore import load_texture_vae
 
@@ -32,6 +36,20 @@ from tmnet_jax.runs.restore import load_texture_vae
 def _index_maps(graphdef, params, extra, patches):
     codes = model_of(graphdef, params, extra).encode(patches)
     return codes.top, codes.bottom
+
+
+def _shape_settings(dataset: Dataset, shape: str, index: dict[str, Any]) -> str:
+    """The fingerprint of what one shape's maps depend on: the checkpoint, the feature kind and the shape's files
+    (their checksums in summary.json, or the files' sizes and times in a data set from before checksums)."""
+    folder = dataset.shape_dir(shape)
+    try:
+        files = read_json(folder / "summary.json", "missing").get("files")
+    except (TmnetError, AttributeError):
+        files = None
+    if not isinstance(files, dict):
+        files = {p.name: [p.stat().st_size, p.stat().st_mtime_ns] for p in sorted(folder.glob("*")) if p.is_file()}
+    keys = ("checkpoint_step", "texture_features", "feature_dim", "n_codes")
+    return fingerprint({k: index[k] for k in keys} | {"files": files})
 
 
 def encode_dataset(
@@ -83,7 +101,8 @@ def encode_dataset(
     shapes = [s for names in splits.values() for s in names]
     bar = Progress(len(shapes), "encode", enabled=progress)
     for shape in shapes:
-        if encoded_step(out, shape) == step:
+        settings = _shape_settings(dataset, shape, index)
+        if encoded_settings(out, shape) == settings:
             index["skipped"] += 1
             bar.update(1)
             continue
@@ -100,7 +119,8 @@ def encode_dataset(
         top, bottom = (
             np.asarray(x) for x in _index_maps(graphdef, params, extra, patches.reshape((-1,) + patches.shape[2:]))
         )
-        write_encoded_shape(out, shape, part_ids, top, bottom, seed_features(model, patches, extractor), step)
+        features = seed_features(model, patches, extractor)
+        write_encoded_shape(out, shape, part_ids, top, bottom, features, step, settings)
         index["encoded"] += 1
         bar.update(1)
     bar.close()

@@ -77,20 +77,23 @@ def run_stage(
     cfg = stage.train
     check_batch_size(cfg.batch_size, mesh, f"{stage.name}: batch_size")
     lead = jax.process_index() == 0
-    if lead:
-        stage_dir.mkdir(parents=True, exist_ok=True)
-        layout.write_stage_config(stage.name, config)
-
     tx = make_optimizer(stage.optimizer, cfg.steps)
     schedule = learning_rate_schedule(stage.optimizer, cfg.steps)
     graphdef, fresh = create_train_state(stage.init_model(nnx.Rngs(cfg.seed)), tx, cfg.seed)
+    if lead:  # only once the model builds: a config it rejects must not be recorded as the stage's
+        stage_dir.mkdir(parents=True, exist_ok=True)
+        layout.write_stage_config(stage.name, config)
     state = jax.device_put(fresh, replicated(mesh))
     checkpoints = Checkpoints(layout.checkpoints_dir(stage.name), keep=cfg.keep_checkpoints)
     loader = Loader(source, LoaderConfig(batch_size=cfg.batch_size, seed=cfg.seed))
     start = 0
     if checkpoints.latest_step() is not None:
         target = abstract_like(fresh, replicated(mesh))
-        model, train, loader_state, start = checkpoints.restore(target.model_item(), target.train_item())
+        try:
+            model, train, loader_state, start = checkpoints.restore(target.model_item(), target.train_item())
+        except BaseException:  # every checkpoint damaged: release orbax's threads before the error goes up
+            checkpoints.close()
+            raise
         state = TrainState.from_items(model, train)
         loader.restore(loader_state)
     summary = {

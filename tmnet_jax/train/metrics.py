@@ -12,6 +12,8 @@ import math
 import os
 from pathlib import Path
 
+from tmnet_jax.fileio import atomic_write_text
+
 
 def _clean(value):
     """JSON-safe scalar: floats stay floats, non-finite ones become null."""
@@ -45,9 +47,7 @@ class MetricsWriter:
         self.path = self.dir / "metrics.jsonl"
         if resume_step is not None:
             kept = [r for r in read_metrics(self.path) if r["step"] <= resume_step]
-            tmp = self.path.with_suffix(".jsonl.tmp")
-            tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
-            os.replace(tmp, self.path)
+            atomic_write_text(self.path, "".join(json.dumps(r, allow_nan=False) + "\n" for r in kept))
         self._file = open(self.path, "a", encoding="utf-8")
         self._tb = None
         if tensorboard:
