@@ -134,6 +134,25 @@ def test_a_run_refuses_another_dataset(raw, prepared_tables, micro_config_file, 
     assert record["root"] == str(other.resolve()) and record["previous"]["root"] == str(prepared_tables.root.resolve())
 
 
+def test_import_tmnet_refuses_another_patch_size_and_rewrites_damage(prepared_tables, tmp_path):
+    from tmnet_jax.data.tmnet_layout import export_tmnet, import_tmnet
+    from tmnet_jax.geometry.box import template_box
+
+    order = np.arange(2168)[::-1].copy()
+    src, out = tmp_path / "theirs", tmp_path / "imported"
+    export_tmnet(prepared_tables, src, order)
+    template = template_box("table", l=32).vertices[order]
+    assert import_tmnet(src, "table", template, out, l=32)["done"] == len(prepared_tables.shapes)
+    assert Dataset.open(out).l == 32  # the manifest records the imported patch size
+    with pytest.raises(ResumeMismatchError, match=r"bake\.l: 32 -> 16"):
+        import_tmnet(src, "table", template, out, l=16)
+    shape = prepared_tables.shapes[0]
+    atlas = out / "shapes" / shape / "atlas_surface.png"
+    atlas.write_bytes(atlas.read_bytes()[:50])
+    import_tmnet(src, "table", template, out, l=32)
+    assert Dataset.open(out).atlas(shape, "surface").shape == (96, 128, 4)
+
+
 def test_encoded_maps_are_redone_when_damaged(tmp_path):
     rng = np.random.default_rng(0)
     args = (np.arange(2), rng.integers(0, 64, (12, 4, 4)), rng.integers(0, 64, (12, 8, 8)), rng.random((2, 8)), 7)

@@ -24,6 +24,13 @@ part, so nothing of the model is lost. A model without a seat and back
 (chairs) or a top (tables) is skipped with the reason. Each shape folder keeps
 the model's name, creator and license (source.json) and the labelling
 (labels.json).
+
+One bad model never stops the others: a model whose catalog values are
+malformed (rotation, height, escapes), whose model path is not in the archive,
+whose entries collide or exceed the ArchiveLimits (sh3f.py), or that cannot be
+labelled is skipped and listed with its reason in the report
+(OUT/import_<library>_<category>.json), which is written even when the library
+cannot be read at all.
 """
 
 from __future__ import annotations
@@ -36,11 +43,24 @@ from pathlib import Path
 
 import numpy as np
 
-from tmnet_jax.data.sh3f import CatalogEntry, extract_folder, read_catalog
+from tmnet_jax.data.sh3f import (
+    DEFAULT_LIMITS,
+    ArchiveError,
+    ArchiveLimits,
+    CatalogEntry,
+    ExtractionBudget,
+    extract_folder,
+    member_folder,
+    model_member,
+    model_slug,
+    open_library,
+    read_catalog,
+)
 from tmnet_jax.data.shapes import load_textured_shape
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_folder, atomic_write_json
+from tmnet_jax.fileio import FolderLock, atomic_folder, atomic_write_json
 from tmnet_jax.geometry.export import export_obj
+from tmnet_jax.geometry.mesh_io import exception_line
 from tmnet_jax.geometry.parts import SplitConfig
 from tmnet_jax.geometry.textured import TexturedMesh, concatenate
 
@@ -232,9 +252,13 @@ def to_metric_frame(meshes: list[TexturedMesh], height_m: float) -> list[Texture
     """Scale meshes together (uniformly) to a bounding-box height of height_m, centred in x and z, min y = 0."""
     vertices = np.concatenate([m.vertices for m in meshes])
     lo, hi = vertices.min(0), vertices.max(0)
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):  # a huge modelRotation overflows
+        raise LabelError("the model's vertices are not finite after its modelRotation")
     if hi[1] - lo[1] <= 0:
         raise LabelError("the model has no height (all vertices at one y)")
     scale = height_m / (hi[1] - lo[1])
+    if not (np.isfinite(scale) and scale > 0):
+        raise LabelError(f"the model's height {hi[1] - lo[1]:g} cannot be scaled to {height_m:g} m")
     origin = np.array([0.5 * (lo[0] + hi[0]), lo[1], 0.5 * (lo[2] + hi[2])])
     return [
         TexturedMesh(
@@ -244,16 +268,26 @@ def to_metric_frame(meshes: list[TexturedMesh], height_m: float) -> list[Texture
     ]
 
 
-def import_model(archive: zipfile.ZipFile, entry: CatalogEntry, category: str, out: Path, library_name: str) -> Path:
-    """Extract, split, label and write one model as OUT/<slug>/ (atomically); LabelError when unlabelled."""
-    slug = re.sub(r"[^a-z0-9]+", "_", f"{Path(library_name).stem}_{entry.index:03d}_{entry.name}".lower()).strip("_")
+def import_model(
+    archive: zipfile.ZipFile,
+    entry: CatalogEntry,
+    category: str,
+    out: Path,
+    library_name: str,
+    budget: ExtractionBudget | None = None,
+) -> Path:
+    """Extract, split, label and write one model as OUT/<slug>/ (atomically); LabelError when unlabelled,
+    ArchiveError for malformed catalog values, a model path the archive lacks, or entries that collide or
+    exceed the limits of `budget` (ArchiveLimits defaults when None)."""
+    if entry.problems:
+        raise ArchiveError(f"{library_name}: catalog entry #{entry.index}: {'; '.join(entry.problems)}")
+    member = model_member(archive, entry)
+    slug = model_slug(Path(library_name).stem, entry)
     with tempfile.TemporaryDirectory(prefix=".import-", dir=out) as scratch:
         model_dir = Path(scratch) / "model"
-        extract_folder(archive, entry.folder, model_dir)
-        model_file = model_dir / Path(entry.model).name
-        pieces_meshes = list(
-            load_textured_shape(model_file if model_file.exists() else model_dir, SplitConfig(max_parts=24)).values()
-        )
+        folder, model_name = member_folder(member)
+        extract_folder(archive, folder, model_dir, budget=budget)
+        pieces_meshes = list(load_textured_shape(model_dir / model_name, SplitConfig(max_parts=24)).values())
         if entry.model_rotation:
             pieces_meshes = [_rotated(m, entry.model_rotation) for m in pieces_meshes]
         height_m = entry.height / 100.0 if entry.height else DEFAULT_HEIGHT_M[category]
@@ -285,23 +319,51 @@ def import_model(archive: zipfile.ZipFile, entry: CatalogEntry, category: str, o
     return final
 
 
-def import_sh3f(library: str | Path, category: str, out: str | Path, progress=None) -> dict:
-    """Import a library's chairs or tables into a raw data set; returns {"imported": [...], "skipped": [...]}."""
+def import_sh3f(
+    library: str | Path, category: str, out: str | Path, progress=None, limits: ArchiveLimits = DEFAULT_LIMITS
+) -> dict:
+    """Import a library's chairs or tables into a raw data set; returns {"imported": [...], "skipped": [...],
+    "error": None}. A bad model is skipped with its reason; `limits` caps what the library may write.
+
+    The report OUT/import_<library>_<category>.json is always written; when the library itself cannot be read
+    (not a zip, no catalog) its "error" says why and the ArchiveError is raised after writing it.
+    """
     library, out = Path(library), Path(out)
     if category not in ("chair", "table"):
         raise TmnetError(f"import-sh3f names chair and table parts, not {category!r}")
-    out.mkdir(parents=True, exist_ok=True)
-    entries = select_entries(read_catalog(library), category)
-    imported, skipped = [], []
-    with zipfile.ZipFile(library) as archive:
-        for entry in entries:
-            try:
-                folder = import_model(archive, entry, category, out, library.name)
-                imported.append({"name": entry.name, "folder": folder.name})
-            except TmnetError as exc:
-                skipped.append({"name": entry.name, "index": entry.index, "reason": str(exc)})
-            if progress is not None:
-                progress(entry.name)
-    report = {"library": str(library), "category": category, "imported": imported, "skipped": skipped}
-    atomic_write_json(out / f"import_{library.stem}_{category}.json", report)
+    with FolderLock(out, "raw data folder"):  # a second import or synth into OUT is refused meanwhile
+        return _import_library(library, category, out, progress, limits)
+
+
+def _import_library(library: Path, category: str, out: Path, progress, limits: ArchiveLimits) -> dict:
+    imported, skipped, error = [], [], None
+    try:
+        entries = select_entries(read_catalog(library), category)
+        budget = ExtractionBudget(limits)
+        with open_library(library) as archive:
+            for entry in entries:
+                try:
+                    folder = import_model(archive, entry, category, out, library.name, budget)
+                    imported.append({"name": entry.name, "folder": folder.name})
+                except TmnetError as exc:
+                    skipped.append({"name": entry.name, "index": entry.index, "reason": str(exc)})
+                except Exception as exc:  # an unexpected failure of one model must not stop the library
+                    skipped.append({"name": entry.name, "index": entry.index, "reason": exception_line(exc)})
+                if progress is not None:
+                    progress(entry.name)
+    except TmnetError as exc:
+        error = str(exc)
+        raise
+    except BaseException as exc:  # interrupted, or the output folder failed: the report says so
+        error = f"stopped early ({exception_line(exc)})"
+        raise
+    finally:
+        report = {
+            "library": str(library),
+            "category": category,
+            "imported": imported,
+            "skipped": skipped,
+            "error": error,
+        }
+        atomic_write_json(out / f"import_{library.stem}_{category}.json", report)
     return report

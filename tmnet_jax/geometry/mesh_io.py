@@ -35,6 +35,13 @@ class Mesh:
         return float(np.linalg.norm(self.vertices.max(0) - self.vertices.min(0)))
 
 
+def exception_line(exc: BaseException, limit: int = 200) -> str:
+    """`Type: message` of an exception on one line (whitespace and line breaks collapsed), cut to `limit`
+    characters: third-party readers put raw file bytes and newlines in their messages."""
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text[:limit]}" if text else type(exc).__name__
+
+
 def triangulate_polygons(faces: Sequence[Sequence[int]] | np.ndarray, source: str = "<mesh>") -> np.ndarray:
     """Fan-triangulate polygon faces (any mix of sizes >= 3) into (F, 3) int64 triangles."""
     if isinstance(faces, np.ndarray) and faces.dtype != object and faces.ndim == 2:
@@ -65,7 +72,7 @@ def validate_mesh(vertices, faces, source: str = "<mesh>") -> Mesh:
     try:
         v = np.asarray(vertices, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InvalidMeshError(source, f"vertices are not numeric: {exc}") from None
+        raise InvalidMeshError(source, f"vertices are not numeric ({exception_line(exc)})") from None
     if v.size == 0:
         raise InvalidMeshError(source, "mesh is empty (no vertices)")
     if v.ndim != 2 or v.shape[1] != 3:
@@ -111,7 +118,7 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     try:
         loaded = trimesh.load(path, force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types for unreadable files
-        raise InvalidMeshError(source, f"cannot read mesh ({type(exc).__name__}: {exc})".strip()) from None
+        raise InvalidMeshError(source, f"cannot read mesh ({exception_line(exc)})") from None
     if not isinstance(loaded, trimesh.Trimesh):
         raise InvalidMeshError(source, "file holds no triangle mesh")
     return validate_mesh(loaded.vertices, loaded.faces, source)

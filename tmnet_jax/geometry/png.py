@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import struct
 from pathlib import Path
 
 import cv2
@@ -14,6 +15,33 @@ from tmnet_jax.fileio import atomic_write_bytes
 
 class ImageFileError(TmnetError, ValueError):
     """An image file that cannot be read as the expected PNG."""
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+# Largest image read_png_rgba decodes: 8192 x 8192 (256 MiB as RGBA), 64 times an l = 256 atlas. The header is
+# checked first, so an absurd IHDR (100000 x 100000) is refused without allocating anything.
+MAX_DECODE_PIXELS = 1 << 26
+
+
+def png_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) from a PNG's IHDR header, without decoding the image; ImageFileError naming the file
+    when it is missing, not a PNG, or its header is truncated or invalid."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(33)  # signature (8) + IHDR length, type, width, height, 5 bytes of fields, CRC
+    except OSError as exc:
+        raise ImageFileError(f"{path}: cannot read ({exc.strerror or type(exc).__name__})") from None
+    if not head.startswith(PNG_SIGNATURE):
+        raise ImageFileError(f"{path}: not a PNG file (no PNG signature)")
+    if len(head) < 24:
+        raise ImageFileError(f"{path}: truncated PNG header ({len(head)} bytes)")
+    length, kind, width, height = struct.unpack(">I4sII", head[8:24])
+    if kind != b"IHDR" or length != 13:
+        raise ImageFileError(f"{path}: PNG does not start with an IHDR header")
+    if not (0 < width < 2**31 and 0 < height < 2**31):
+        raise ImageFileError(f"{path}: PNG header gives an invalid size {width} x {height}")
+    return width, height
 
 
 def encode_png(image: np.ndarray) -> bytes:
@@ -33,9 +61,17 @@ def save_png(path: str | os.PathLike, image: np.ndarray) -> None:
     atomic_write_bytes(path, encode_png(image))
 
 
-def read_png_rgba(path: str | os.PathLike) -> np.ndarray:
-    """(H, W, 4) uint8 RGBA from a PNG file; ImageFileError naming the file when it is not a readable RGBA PNG."""
+def read_png_rgba(path: str | os.PathLike, max_pixels: int = MAX_DECODE_PIXELS) -> np.ndarray:
+    """(H, W, 4) uint8 RGBA from a PNG file; ImageFileError naming the file when it is not a readable 8-bit
+    RGBA PNG or its header's size is over `max_pixels` (checked before decoding)."""
+    width, height = png_size(path)
+    if width * height > max_pixels:
+        raise ImageFileError(f"{path}: PNG is {width} x {height}, over the {max_pixels} pixel decode limit")
     image = cv2.imread(str(Path(path)), cv2.IMREAD_UNCHANGED)
     if image is None or image.ndim != 3 or image.shape[2] != 4:
         raise ImageFileError(f"{path}: not a readable RGBA PNG")
+    if image.dtype != np.uint8:
+        raise ImageFileError(f"{path}: PNG has {image.dtype.itemsize * 8}-bit channels, expected 8-bit RGBA")
+    if image.shape[:2] != (height, width):  # cannot happen for a valid PNG; the decoder must agree with the header
+        raise ImageFileError(f"{path}: decoded size {image.shape[1]} x {image.shape[0]} differs from its header")
     return cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from tmnet_jax.errors import InvalidMeshError
-from tmnet_jax.geometry.mesh_io import existing_file, validate_mesh
+from tmnet_jax.geometry.mesh_io import exception_line, existing_file, validate_mesh
 from tmnet_jax.geometry.textured import Material, TexturedMesh
 
 
@@ -75,9 +75,13 @@ def unusable_obj_textures(obj_path: Path) -> list[tuple[Path, str, str]]:
         if not line.startswith("mtllib"):
             continue
         mtl = obj_path.parent / line[len("mtllib") :].strip()
-        if not mtl.exists():
+        if not mtl.is_file():  # missing, or `mtllib` without a name (the OBJ's own folder)
             continue
-        for mline in mtl.read_text(errors="replace").splitlines():
+        try:
+            mtl_lines = mtl.read_text(errors="replace").splitlines()
+        except OSError:
+            continue
+        for mline in mtl_lines:
             match = _MAP_KD.match(mline)
             if match:
                 name = _texture_name(match.group(1)).replace("\\", "/")
@@ -85,6 +89,41 @@ def unusable_obj_textures(obj_path: Path) -> list[tuple[Path, str, str]]:
                 if problem is not None:
                     missing.append((mtl, name, problem))
     return missing
+
+
+_IMAGE_ATTRIBUTES = (
+    "image",
+    "baseColorTexture",
+    "metallicRoughnessTexture",
+    "normalTexture",
+    "occlusionTexture",
+    "emissiveTexture",
+)
+
+
+def _drop_broken_images(geometry, source: str) -> None:
+    """Replace a material's texture images that fail to decode by None (trimesh decodes them lazily, so a
+    broken one would raise later, from copy()); the material color is then used."""
+    from PIL import Image
+
+    material = getattr(getattr(geometry, "visual", None), "material", None)
+    for name in _IMAGE_ATTRIBUTES:
+        image = getattr(material, name, None)
+        if not isinstance(image, Image.Image):
+            continue
+        try:
+            image.load()
+        except Exception as exc:  # PIL raises many types for broken files
+            warnings.warn(
+                f"{source}: a texture of material {getattr(material, 'name', None)!r} is unreadable "
+                f"({type(exc).__name__}); using the material color",
+                TextureWarning,
+                stacklevel=3,
+            )
+            try:
+                setattr(material, name, None)
+            except Exception:  # a material that refuses None: drop the whole visual
+                geometry.visual = type(geometry.visual)()
 
 
 def _pil_to_rgba(image) -> np.ndarray | None:
@@ -204,20 +243,27 @@ def load_textured(path: str | os.PathLike, split_objects: bool = False) -> list[
             warnings.simplefilter("ignore")  # trimesh's own warnings are replaced by ours
             loaded = trimesh.load(path, process=False, **kwargs)
     except Exception as exc:  # trimesh raises many exception types for unreadable files
-        raise InvalidMeshError(source, f"cannot read mesh ({type(exc).__name__}: {exc})") from None
+        raise InvalidMeshError(source, f"cannot read mesh ({exception_line(exc)})") from None
     items: list[tuple[str, object]] = []
+    problems = []
     if isinstance(loaded, trimesh.Scene):
         for node in loaded.graph.nodes_geometry:
-            transform, geom_name = loaded.graph[node]
-            geometry = loaded.geometry[geom_name]
-            if not isinstance(geometry, trimesh.Trimesh) or len(geometry.faces) == 0:
+            try:
+                transform, geom_name = loaded.graph[node]
+                geometry = loaded.geometry[geom_name]
+                if not isinstance(geometry, trimesh.Trimesh) or len(geometry.faces) == 0:
+                    continue
+                _drop_broken_images(geometry, source)
+                geometry = geometry.copy()
+                geometry.apply_transform(transform)
+            except Exception as exc:  # trimesh on a hostile file (a bad transform, a broken visual)
+                problems.append(f"cannot use geometry {str(node)[:80]!r} ({exception_line(exc)})")
                 continue
-            geometry = geometry.copy()
-            geometry.apply_transform(transform)
             items.append((str(node), geometry))
     elif isinstance(loaded, trimesh.Trimesh):
+        _drop_broken_images(loaded, source)
         items.append((path.stem, loaded))
-    out, problems = [], []
+    out = []
     for name, geometry in items:
         try:
             out.append((name, _convert(geometry, name, source)))

@@ -411,7 +411,7 @@ def _build(cls, data: dict, where: str):
     types_ = _field_types(cls)
     unknown = set(data) - set(types_)
     if unknown:
-        raise ConfigError(f"unknown config key '{where}{sorted(unknown)[0]}'; {cls.__name__} has {', '.join(types_)}")
+        raise ConfigError(f"unknown config key {where + sorted(unknown)[0]!r}; {cls.__name__} has {', '.join(types_)}")
     kwargs = {}
     for name, value in data.items():
         kind = types_[name]
