@@ -156,7 +156,7 @@ def test_mirror_partners_take_their_pairs_texture(full_run):
 
 def test_texture_a_given_shape(prepared_tables, full_run, tmp_path, capsys):
     run, _ = full_run
-    raw = sorted((prepared_tables.root.parent / "raw").iterdir())[0]
+    raw = sorted(p for p in (prepared_tables.root.parent / "raw").iterdir() if not p.name.startswith("."))[0]
     out = tmp_path / "textured"
     assert (
         main(
