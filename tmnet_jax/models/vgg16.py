@@ -176,7 +176,7 @@ def torchvision_keys(config: VGG16Config = VGG16Config()) -> dict[str, tuple[int
     return keys
 
 
-def _read_npz(path: Path, expected: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray]:
+def read_weights(path: Path, expected: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray]:
     """The arrays of `expected` from an .npz, checked for presence, shape and numeric dtype."""
     if not path.is_file():
         raise WeightsError(
@@ -215,7 +215,7 @@ def load_vgg16(path: str | Path, config: VGG16Config = VGG16Config()) -> VGG16:
     (see the module docstring). WeightsError naming the file (and key) when the file is
     missing or unreadable, a key is missing or unexpected, or an array has the wrong shape."""
     path = Path(path)
-    arrays = _read_npz(path, torchvision_keys(config))
+    arrays = read_weights(path, torchvision_keys(config))
     model = nnx.eval_shape(lambda: VGG16(config, nnx.Rngs(0)))  # no random init of 138 M parameters
     names = list(torchvision_keys(config))
     conv_names = [n[: -len(".weight")] for n in names if n.startswith("features.") and n.endswith(".weight")]

@@ -1,0 +1,58 @@
+"""LPIPS (VGG16, v0.1) against the lpips package on identical seeded random weights.
+
+tests/data/lpips_reference.npz holds only the reference's outputs: the distances `lpips.LPIPS(net="vgg")`
+computed (torch CPU, outside the project) for three seeded random image pairs (the third identical) with
+weights drawn by `random_weight` below from the recorded seed. The test needs no torch."""
+
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from flax import nnx
+
+from tmnet_jax.models.lpips import load_lpips, weight_shapes
+from tmnet_jax.models.vgg16 import WeightsError
+
+REFERENCE = Path(__file__).resolve().parent / "data" / "lpips_reference.npz"
+
+
+def random_weight(name: str, shape: tuple[int, ...], seed: int) -> np.ndarray:
+    """A seeded random weight in PyTorch's layout: non-negative heads, He-scaled convolutions."""
+    rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
+    if name.startswith("lin"):
+        return rng.uniform(0.0, 1.0, size=shape).astype(np.float32)
+    if name.endswith("weight"):
+        return (rng.normal(size=shape) * np.sqrt(2.0 / int(np.prod(shape[1:])))).astype(np.float32)
+    return (rng.normal(size=shape) * 0.1).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    with np.load(REFERENCE, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def test_weight_names_are_the_lpips_packages(reference):
+    assert sorted(weight_shapes()) == reference["names"].tolist()
+
+
+def test_distances_match_the_lpips_package(reference, tmp_path):
+    seed = int(reference["seed"])
+    np.savez(tmp_path / "lpips.npz", **{k: random_weight(k, s, seed) for k, s in weight_shapes().items()})
+    model = load_lpips(tmp_path / "lpips.npz")
+    rng = np.random.default_rng(seed + 1)
+    shape = tuple(reference["images_shape"])
+    a = (rng.random(shape) * 2 - 1).astype(np.float32)
+    b = np.clip(a + rng.normal(scale=0.3, size=a.shape), -1, 1).astype(np.float32)
+    b[2] = a[2]
+    to_nhwc = (0, 2, 3, 1)
+    distances = np.asarray(nnx.jit(lambda m, x, y: m(x, y))(model, a.transpose(to_nhwc), b.transpose(to_nhwc)))
+    expected = reference["distances"]
+    assert expected[2] == 0.0 and abs(distances[2]) < 1e-9
+    np.testing.assert_allclose(distances[:2], expected[:2], rtol=1e-4)
+
+
+def test_a_missing_weights_file_is_one_line(tmp_path):
+    with pytest.raises(WeightsError, match=r"no such weights file .*lpips v0.1 heads"):
+        load_lpips(tmp_path / "nothing.npz")
