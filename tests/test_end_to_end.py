@@ -226,12 +226,20 @@ def test_interpolate_two_shapes(prepared_tables, full_run, tmp_path):
 
 
 def test_eval_reports_every_metric(prepared_tables, full_run, tmp_path):
+    from test_lpips import random_weight
+
+    from tmnet_jax.models.lpips import weight_shapes
+
     run, _ = full_run
     out = tmp_path / "eval.json"
+    lpips = tmp_path / "lpips.npz"  # random weights: a real network, numbers without meaning
+    np.savez(lpips, **{k: random_weight(k, s, 0) for k, s in weight_shapes().items()})
     assert (
         main(
             [
                 "eval",
+                "--lpips",
+                str(lpips),
                 "--workdir",
                 str(run),
                 "--data",
@@ -260,6 +268,9 @@ def test_eval_reports_every_metric(prepared_tables, full_run, tmp_path):
     assert {"psnr", "alpha_accuracy", "perplexity_top"} <= set(report["texture"])
     assert set(report["priors"]) == {"top_seed", "top_others", "bottom_seed", "bottom_others"}
     assert report["diversity"]["textures_per_shape"] == 2 and report["novelty"]["nearest_training"]["count"] == 2
+    assert report["diversity"]["lpips"] > 0 and set(report["diversity"]["lpips_per_shape"]) == set(
+        report["diversity"]["per_shape"]
+    )
 
 
 INFERENCE_ONLY = """

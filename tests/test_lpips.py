@@ -56,3 +56,24 @@ def test_distances_match_the_lpips_package(reference, tmp_path):
 def test_a_missing_weights_file_is_one_line(tmp_path):
     with pytest.raises(WeightsError, match=r"no such weights file .*lpips v0.1 heads"):
         load_lpips(tmp_path / "nothing.npz")
+
+
+def test_pairwise_lpips_of_renders(tmp_path):
+    from tmnet_jax.pipeline.texture import pairwise_lpips
+
+    np.savez(tmp_path / "lpips.npz", **{k: random_weight(k, s, 3) for k, s in weight_shapes().items()})
+    model = load_lpips(tmp_path / "lpips.npz")
+    rng = np.random.default_rng(0)
+    views = [rng.integers(0, 256, (32, 32, 3), dtype=np.uint8) for _ in range(2)]
+    other = [rng.integers(0, 256, (32, 32, 3), dtype=np.uint8) for _ in range(2)]
+    assert pairwise_lpips([views, views], model) < 1e-9
+    assert pairwise_lpips([views, other, views], model) > 0.0
+    assert pairwise_lpips([views], model) == 0.0
+
+
+def test_eval_with_a_missing_lpips_file_stops_at_once(prepared_tables, tmp_path, capsys):
+    from tmnet_jax.cli import main
+
+    argv = ["eval", "--workdir", str(tmp_path / "run"), "--data", str(prepared_tables.root), "--quiet"]
+    assert main([*argv, "--lpips", str(tmp_path / "none.npz")]) == 2
+    assert "none.npz: no such weights file" in capsys.readouterr().err

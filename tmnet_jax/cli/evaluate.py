@@ -37,6 +37,7 @@ def _eval_run(args: argparse.Namespace) -> int:
         max_shapes=args.max_shapes,
         diversity_shapes=args.diversity_shapes,
         diversity_k=args.diversity_k,
+        lpips=args.lpips,
         generated=args.generated,
         vgg16=args.vgg16,
         progress=not args.quiet,
@@ -50,7 +51,9 @@ def _eval_run(args: argparse.Namespace) -> int:
         f"autoencoding SSIM {r['autoencoding']['ssim']:.3f} over {r['autoencoding']['shapes']} test shapes; texture "
         "PSNR "
         f"{r['texture']['psnr']:.2f} dB; prior NLL bits/token: {nll}; texturing diversity (1 - SSIM) "
-        f"{r['diversity']['mean_1_minus_ssim']:.3f}; novelty: median nearest-training Chamfer "
+        f"{r['diversity']['mean_1_minus_ssim']:.3f}"
+        + (f", LPIPS {r['diversity']['lpips']:.3f}" if r["diversity"]["lpips"] is not None else "")
+        + "; novelty: median nearest-training Chamfer "
         f"{r['novelty']['nearest_training']['median']:.4f} ({r['seconds']:.0f} s)"
         + (f"; report {args.json}" if args.json else "")
     )
@@ -124,6 +127,11 @@ def register(sub) -> None:
     p.add_argument("--max-shapes", type=COUNT, help="evaluate at most this many test shapes (default all)")
     p.add_argument("--generated", type=COUNT, default=32, help="generated shapes for novelty (default 32)")
     p.add_argument("--diversity-shapes", type=COUNT, default=4, help="test shapes textured for diversity (default 4)")
+    p.add_argument(
+        "--lpips",
+        metavar="WEIGHTS.npz",
+        help="LPIPS weights (VGG16 + v0.1 heads, docs/evaluation.md): diversity then reports LPIPS too",
+    )
     p.add_argument(
         "--diversity-k", type=bounded(int, 2, 1000), default=4, help="textures per shape for diversity (default 4)"
     )

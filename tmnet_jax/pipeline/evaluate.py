@@ -33,7 +33,7 @@ from tmnet_jax.models.texture_vae import reconstruct
 from tmnet_jax.pipeline.fidelity import compare_renders
 from tmnet_jax.pipeline.geometry_eval import novelty
 from tmnet_jax.pipeline.stage_eval import evaluate_prior, evaluate_texture_vae
-from tmnet_jax.pipeline.texture import pairwise_diversity
+from tmnet_jax.pipeline.texture import pairwise_diversity, pairwise_lpips
 from tmnet_jax.progress import Progress
 from tmnet_jax.runs.layout import PRIOR_LEVELS, PRIOR_PARTS, RunLayout
 from tmnet_jax.runs.restore import load_prior
@@ -87,11 +87,13 @@ def texturing_diversity(
     views: int = 12,
     size: int = 128,
     progress: bool = True,
+    lpips=None,
 ) -> dict[str, Any]:
-    """Mean pairwise 1 - SSIM of k textures sampled for each shape's own boxes and geometry."""
+    """Mean pairwise 1 - SSIM of k textures sampled for each shape's own boxes and geometry, and with an
+    LPIPS model (`tmnet_jax.models.lpips.load_lpips`) their mean pairwise LPIPS (Table 4's measure)."""
     latents = RunLayout(workdir).read_part_latents()
     kind = textures.config.prior_geometry
-    values = []
+    values, perceptual = [], []
     bar = Progress(len(names), label="diversity", enabled=progress)
     for name in names:
         g = dataset.geometry(name)
@@ -105,16 +107,22 @@ def texturing_diversity(
             norm = unit_cube_normalization(np.concatenate([m.vertices for m in meshes]))
             renders.append(render_views(meshes, views=views, size=size, normalization=norm))
         values.append(pairwise_diversity(renders))
+        if lpips is not None:
+            perceptual.append(pairwise_lpips(renders, lpips))
         bar.update(1)
     bar.close()
-    return {
+    report = {
         "shapes": len(values),
         "textures_per_shape": k,
         "mean_1_minus_ssim": float(np.mean(values)),
         "per_shape": dict(zip(names, values)),
-        "lpips": None,
-        "lpips_note": "LPIPS needs pretrained network weights; none are bundled or downloaded",
+        "lpips": float(np.mean(perceptual)) if perceptual else None,
     }
+    if lpips is None:
+        report["lpips_note"] = "pass --lpips WEIGHTS.npz (VGG16 + LPIPS v0.1 heads, see docs/evaluation.md)"
+    else:
+        report["lpips_per_shape"] = dict(zip(names, perceptual))
+    return report
 
 
 def evaluate_run(
@@ -130,10 +138,17 @@ def evaluate_run(
     generated: int = 32,
     seed: int = 0,
     vgg16=None,
+    lpips: str | Path | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Every metric of the module docstring on the data set's test split; written to json_path when given."""
+    """Every metric of the module docstring on the data set's test split; written to json_path when given.
+    lpips: a local LPIPS weights file (`tmnet_jax.models.lpips`): diversity then reports LPIPS too."""
     t0 = time.perf_counter()
+    lpips_model = None
+    if lpips is not None:  # first: a bad weights file is an error before minutes of evaluation
+        from tmnet_jax.models.lpips import load_lpips
+
+        lpips_model = load_lpips(lpips)
     geometry = GeometryModel.load(workdir)
     textures = TextureModel.load(workdir, vgg16=vgg16)
     test = dataset.split("test")[: max_shapes or None]
@@ -158,6 +173,7 @@ def evaluate_run(
         views,
         min(size, 128),
         progress,
+        lpips_model,
     )
     z = geometry.sample_latents(generated, seed=seed)
     samples = [geometry.decode(z[i : i + 1])[0] for i in range(generated)]

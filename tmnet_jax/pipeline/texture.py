@@ -36,6 +36,16 @@ def pairwise_diversity(renders: list[list[np.ndarray]]) -> float:
     )
 
 
+def pairwise_lpips(renders: list[list[np.ndarray]], model) -> float:
+    """Mean over pairs of results and over views of the LPIPS distance (`tmnet_jax.models.lpips.LPIPS`);
+    renders[k][v] is result k's view v, (H, W, 3) uint8 with H, W >= 16."""
+    pairs = list(itertools.combinations(range(len(renders)), 2))
+    if not pairs:
+        return 0.0
+    stacks = [np.stack(r).astype(np.float32) / 127.5 - 1.0 for r in renders]
+    return float(np.mean([np.asarray(model(stacks[a], stacks[b])).mean() for a, b in pairs]))
+
+
 def texture_shape(
     workdir: str | Path,
     shape_dir: str | Path,
