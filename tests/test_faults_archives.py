@@ -150,18 +150,14 @@ def _lie_about_size(path, name: str, claimed: int) -> None:
     """Patch an entry's uncompressed size in the local header and the central directory."""
     data = bytearray(open(path, "rb").read())
     encoded = name.encode()
-    local = data.find(b"PK\x03\x04")
-    while local != -1:
-        (name_len,) = struct.unpack_from("<H", data, local + 26)
-        if data[local + 30 : local + 30 + name_len] == encoded:
-            struct.pack_into("<I", data, local + 22, claimed)
-        local = data.find(b"PK\x03\x04", local + 4)
-    central = data.find(b"PK\x01\x02")
-    while central != -1:
-        (name_len,) = struct.unpack_from("<H", data, central + 28)
-        if data[central + 46 : central + 46 + name_len] == encoded:
-            struct.pack_into("<I", data, central + 24, claimed)
-        central = data.find(b"PK\x01\x02", central + 4)
+    # (signature, offset of the name length, of the name, of the uncompressed size): local header, central entry
+    for signature, len_at, name_at, size_at in ((b"PK\x03\x04", 26, 30, 22), (b"PK\x01\x02", 28, 46, 24)):
+        pos = data.find(signature)
+        while pos != -1:
+            (name_len,) = struct.unpack_from("<H", data, pos + len_at)
+            if data[pos + name_at : pos + name_at + name_len] == encoded:
+                struct.pack_into("<I", data, pos + size_at, claimed)
+            pos = data.find(signature, pos + 4)
     open(path, "wb").write(bytes(data))
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from flax import nnx
 
+from tmnet_jax.fileio import read_npz
 from tmnet_jax.models.fid_inception import FEATURES, load_fid_inception, state_dict_shapes
 from tmnet_jax.models.vgg16 import WeightsError
 
@@ -29,8 +30,7 @@ def random_weight(name: str, shape: tuple[int, ...], seed: int) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def reference():
-    with np.load(REFERENCE, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+    return read_npz(REFERENCE)
 
 
 def test_state_dict_names_are_pytorch_fids(reference):

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from flax import nnx
 
+from tmnet_jax.fileio import read_npz
 from tmnet_jax.models.lpips import load_lpips, weight_shapes
 from tmnet_jax.models.vgg16 import WeightsError
 
@@ -29,8 +30,7 @@ def random_weight(name: str, shape: tuple[int, ...], seed: int) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def reference():
-    with np.load(REFERENCE, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+    return read_npz(REFERENCE)
 
 
 def test_weight_names_are_the_lpips_packages(reference):
