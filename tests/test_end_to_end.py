@@ -226,51 +226,56 @@ def test_interpolate_two_shapes(prepared_tables, full_run, tmp_path):
 
 
 def test_eval_reports_every_metric(prepared_tables, full_run, tmp_path):
+    """Every metric of the paper's protocol, with random LPIPS and FID Inception weights (real networks, numbers
+    without meaning) against the ground-truth meshes that `data prepare` recorded."""
+    from test_fid_inception import random_weight as inception_weight
     from test_lpips import random_weight
 
+    from tmnet_jax.models.fid_inception import state_dict_shapes
     from tmnet_jax.models.lpips import weight_shapes
 
     run, _ = full_run
     out = tmp_path / "eval.json"
-    lpips = tmp_path / "lpips.npz"  # random weights: a real network, numbers without meaning
+    lpips, fid = tmp_path / "lpips.npz", tmp_path / "fid.npz"
     np.savez(lpips, **{k: random_weight(k, s, 0) for k, s in weight_shapes().items()})
-    assert (
-        main(
-            [
-                "eval",
-                "--lpips",
-                str(lpips),
-                "--workdir",
-                str(run),
-                "--data",
-                str(prepared_tables.root),
-                "--json",
-                str(out),
-                "--quiet",
-                "--views",
-                "2",
-                "--size",
-                "64",
-                "--generated",
-                "2",
-                "--diversity-shapes",
-                "1",
-                "--diversity-k",
-                "2",
-            ]
-        )
-        == 0
-    )
+    np.savez(fid, **{k: inception_weight(k, s, 0) for k, s in state_dict_shapes().items()})
+    small = ["--views", "2", "--size", "64", "--generated", "2", "--diversity-shapes", "1", "--diversity-k", "2"]
+    common = ["eval", "--workdir", str(run), "--data", str(prepared_tables.root), "--quiet"] + small
+    assert main(common + ["--lpips", str(lpips), "--fid-weights", str(fid), "--json", str(out)]) == 0
     report = json.loads(out.read_text())
-    assert 0 < report["autoencoding"]["ssim"] <= 1 and report["autoencoding"]["shapes"] == len(
-        prepared_tables.split("test")
-    )
+    auto = report["autoencoding"]
+    assert auto["shapes"] == len(prepared_tables.split("test"))
+    assert 0 < auto["ssim_alpha"] <= 1 and 0 < auto["ssim_color"] <= 1 and auto["lpips"] > 0
+    assert auto["protocol"]["views"] == 2 and auto["protocol"]["reference"].startswith("ground truth: ")
     assert {"psnr", "alpha_accuracy", "perplexity_top"} <= set(report["texture"])
     assert set(report["priors"]) == {"top_seed", "top_others", "bottom_seed", "bottom_others"}
-    assert report["diversity"]["textures_per_shape"] == 2 and report["novelty"]["nearest_training"]["count"] == 2
-    assert report["diversity"]["lpips"] > 0 and set(report["diversity"]["lpips_per_shape"]) == set(
-        report["diversity"]["per_shape"]
-    )
+    assert report["fid"]["value"] > 0 and report["fid"]["protocol"]["generated"] == 2
+    assert report["fid"]["images"] == {"generated": 4, "reference": 2 * len(prepared_tables.split("train"))}
+    assert np.isfinite(report["kid"]["value"]) and report["kid"]["stderr"] >= 0
+    assert report["fid"]["texture_vae_fd"] > 0 and "not comparable" in report["fid"]["texture_vae_note"]
+    div = report["diversity"]
+    assert div["textures_per_shape"] == 2 and div["lpips"] > 0 and 0 <= div["one_minus_ssim"] <= 2
+    assert set(div["lpips_per_shape"]) == set(div["per_shape"])
+    assert report["novelty"]["chamfer"]["nearest_training"]["count"] == 2
+    nearest = report["novelty"]["ssim"]
+    assert nearest["views"] == 6 and nearest["nearest_ssim"]["count"] == 2
+    assert {r["nearest"] for r in nearest["per_sample"]} <= set(prepared_tables.split("train"))
+    # without weight files: null with the reason, and the TextureVAE-feature distances still there
+    bare = tmp_path / "bare.json"
+    assert main(common + ["--json", str(bare), "--max-shapes", "1"]) == 0
+    report = json.loads(bare.read_text())
+    assert report["autoencoding"]["lpips"] is None and "--lpips" in report["autoencoding"]["lpips_note"]
+    assert report["fid"]["value"] is None and "--fid-weights" in report["fid"]["reason"]
+    assert report["kid"]["value"] is None and np.isfinite(report["kid"]["texture_vae_kid"]["kid"])
+
+
+def test_eval_names_the_flag_of_a_missing_weights_file(prepared_tables, full_run, tmp_path, capsys):
+    run, _ = full_run
+    missing = tmp_path / "pt_inception.npz"
+    args = ["eval", "--workdir", str(run), "--data", str(prepared_tables.root), "--fid-weights", str(missing)]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--fid-weights" in err[0] and "pt_inception-2015-12-05" in err[0]
 
 
 INFERENCE_ONLY = """

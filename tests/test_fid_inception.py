@@ -14,6 +14,7 @@ from flax import nnx
 from tmnet_jax.fileio import read_npz
 from tmnet_jax.models.fid_inception import FEATURES, load_fid_inception, state_dict_shapes
 from tmnet_jax.models.vgg16 import WeightsError
+from tmnet_jax.pipeline.generation_eval import inception_features
 
 REFERENCE = Path(__file__).resolve().parent / "data" / "fid_inception_reference.npz"
 
@@ -52,6 +53,11 @@ def test_pool_features_match_pytorch_fid(reference, tmp_path):
     assert features.shape == expected.shape == (2, FEATURES)
     error = np.abs(features - expected).max() / np.abs(expected).max()
     assert error < 1e-4, f"max relative difference {error:.2e}"
+    # what `tmnet eval` calls: uint8 renders, in batches of 2 with the last one padded
+    renders = (images[[0, 1, 0]] * 255).round().astype(np.uint8)
+    batched = inception_features(model, list(renders), batch=2)
+    direct = np.asarray(nnx.jit(lambda m, x: m(x))(model, renders.astype(np.float32) / 255.0))
+    assert batched.shape == (3, FEATURES) and np.allclose(batched, direct, rtol=1e-4, atol=1e-5 * np.abs(direct).max())
 
 
 def test_a_missing_weights_file_is_one_line(tmp_path):

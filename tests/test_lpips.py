@@ -76,4 +76,5 @@ def test_eval_with_a_missing_lpips_file_stops_at_once(prepared_tables, tmp_path,
 
     argv = ["eval", "--workdir", str(tmp_path / "run"), "--data", str(prepared_tables.root), "--quiet"]
     assert main([*argv, "--lpips", str(tmp_path / "none.npz")]) == 2
-    assert "none.npz: no such weights file" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none.npz: no such file (--lpips expects LPIPS v0.1" in err[0]

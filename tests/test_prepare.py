@@ -60,6 +60,11 @@ def test_prepare_writes_a_complete_dataset(raw_tables, tmp_path):
     )
     info = ds.info()
     assert info["shapes"] == 4 and info["part_counts"]["surface"] == 4
+    # the manifest keeps the raw folder: where `tmnet eval` finds the ground-truth meshes
+    assert ds.manifest["raw"] == str(raw_tables.resolve()) and ds.raw_folder() == raw_tables.resolve()
+    assert ds.raw_folder(tmp_path) == tmp_path
+    with pytest.raises(DatasetError, match="--reference RAW"):
+        ds.raw_folder(tmp_path / "moved")
     # a second run does nothing
     again = prepare(raw_tables, tmp_path / "ds", FAST)
     assert again["new"] == 0 and again["skipped"] == 4

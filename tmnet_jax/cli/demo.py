@@ -23,7 +23,9 @@ def _demo(args: argparse.Namespace) -> int:
     steps = ", ".join(f"{k} {v / 60:.1f} min" for k, v in summary["seconds"].items())
     print(
         f"demo done in {summary['total_seconds'] / 60:.1f} min ({steps}): {summary['shapes']['train']} train / "
-        f"{summary['shapes']['test']} test chairs; autoencoding SSIM {summary['autoencoding_ssim']:.3f}, texture PSNR "
+        f"{summary['shapes']['test']} test chairs; autoencoding SSIM "
+        f"{summary['autoencoding_ssim_alpha']:.3f} (alpha) / "
+        f"{summary['autoencoding_ssim_color']:.3f} (colour), texture PSNR "
         f"{summary['texture_psnr']:.2f} dB, texturing diversity {summary['diversity']:.3f}"
     )
     print(f"gallery: {summary['gallery']}; numbers: {summary['eval']}; everything under {summary['out']}/")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from tmnet_jax.cli.common import (
     COUNT,
@@ -11,6 +12,7 @@ from tmnet_jax.cli.common import (
     PATCH,
     QUIET,
     REGISTRATION,
+    SEED,
     SIZE,
     SPLIT,
     VGG16,
@@ -37,27 +39,46 @@ def _eval_run(args: argparse.Namespace) -> int:
         max_shapes=args.max_shapes,
         diversity_shapes=args.diversity_shapes,
         diversity_k=args.diversity_k,
-        lpips=args.lpips,
+        lpips=weights_file(args.lpips, "--lpips", "LPIPS v0.1 (VGG16 trunk + linear heads)"),
+        fid_weights=weights_file(args.fid_weights, "--fid-weights", "pytorch-fid's pt_inception-2015-12-05"),
+        reference=args.reference,
         generated=args.generated,
+        fid_reference=args.fid_reference,
+        seed=args.seed,
         vgg16=args.vgg16,
         progress=not args.quiet,
     )
+    print(run_report_line(r) + (f"; report {args.json}" if args.json else ""))
+    return 0
+
+
+def weights_file(path: str | None, flag: str, network: str) -> str | None:
+    """`path` when it names a file; TmnetError naming the flag and the expected weights otherwise."""
+    if path is not None and not Path(path).is_file():
+        raise TmnetError(
+            f"{path}: no such file ({flag} expects {network} weights converted to .npz; see docs/evaluation.md)"
+        )
+    return path
+
+
+def run_report_line(r: dict) -> str:
+    """One line summing up a `tmnet eval` report."""
+    fmt = lambda v, spec=".3f": "n/a" if v is None else format(v, spec)  # noqa: E731
+    a, d = r["autoencoding"], r["diversity"]
     nll = ", ".join(
         f"{k} {v['nll_bits_per_token']:.2f} (unigram {v['unigram_bits_per_token']:.2f})"
         for k, v in r["priors"].items()
         if v
     )
-    print(
-        f"autoencoding SSIM {r['autoencoding']['ssim']:.3f} over {r['autoencoding']['shapes']} test shapes; texture "
-        "PSNR "
-        f"{r['texture']['psnr']:.2f} dB; prior NLL bits/token: {nll}; texturing diversity (1 - SSIM) "
-        f"{r['diversity']['mean_1_minus_ssim']:.3f}"
-        + (f", LPIPS {r['diversity']['lpips']:.3f}" if r["diversity"]["lpips"] is not None else "")
-        + "; novelty: median nearest-training Chamfer "
-        f"{r['novelty']['nearest_training']['median']:.4f} ({r['seconds']:.0f} s)"
-        + (f"; report {args.json}" if args.json else "")
+    return (
+        f"autoencoding over {a['shapes']} test shapes: SSIM alpha {fmt(a['ssim_alpha'])}, colour "
+        f"{fmt(a['ssim_color'])}, LPIPS {fmt(a['lpips'])}; texture PSNR {r['texture']['psnr']:.2f} dB; prior NLL "
+        f"bits/token: {nll}; FID {fmt(r['fid']['value'], '.1f')}, KID {fmt(r['kid']['value'], '.4f')} (TextureVAE "
+        f"features: FD {r['fid']['texture_vae_fd']:.2f}, KID {r['kid']['texture_vae_kid']['kid']:.4f}); diversity "
+        f"LPIPS {fmt(d['lpips'])}, 1 - SSIM {d['one_minus_ssim']:.3f}; novelty: median nearest-training Chamfer "
+        f"{r['novelty']['chamfer']['nearest_training']['median']:.4f}, SSIM "
+        f"{r['novelty']['ssim']['nearest_ssim']['median']:.3f} ({r['seconds']:.0f} s)"
     )
-    return 0
 
 
 def _eval_representation(args: argparse.Namespace) -> int:
@@ -89,6 +110,34 @@ def _eval_representation(args: argparse.Namespace) -> int:
     return 0 if report["shapes"] or not report["failed"] else 1
 
 
+def _eval_meshes(args: argparse.Namespace) -> int:
+    from tmnet_jax.pipeline.mesh_eval import evaluate_meshes
+    from tmnet_jax.pipeline.render_compare import RenderProtocol
+
+    lpips = weights_file(args.lpips, "--lpips", "LPIPS v0.1 (VGG16 trunk + linear heads)")
+    if lpips is not None:
+        from tmnet_jax.models.lpips import load_lpips
+
+        lpips = load_lpips(lpips)
+    report = evaluate_meshes(
+        args.reference, args.predicted, RenderProtocol(args.views, args.size), lpips, args.json, not args.quiet
+    )
+    for row in report["per_shape"]:
+        lp = "" if row["lpips"] is None else f", LPIPS {row['lpips']:.4f}"
+        print(f"{row['shape']}: SSIM alpha {row['ssim_alpha']:.4f}, colour {row['ssim_color']:.4f}{lp}")
+    for item in report["skipped"]:
+        print(f"tmnet: skipped {item['shape']}: {item['reason']}", file=sys.stderr)
+    if not report["shapes"]:
+        print(f"tmnet: no predicted shape could be scored against {args.reference}", file=sys.stderr)
+        return 2
+    lp = "" if report["lpips"] is None else f", LPIPS {report['lpips']:.4f}"
+    print(
+        f"mean SSIM alpha {report['ssim_alpha']:.4f}, colour {report['ssim_color']:.4f}{lp} over {report['shapes']} "
+        f"shapes ({args.views} views, {args.size} px); {len(report['skipped'])} skipped; JSON in {args.json}"
+    )
+    return 0
+
+
 def _eval_texture_vae(args: argparse.Namespace) -> int:
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.fileio import atomic_write_json
@@ -114,9 +163,12 @@ def register(sub) -> None:
         help="evaluate a trained run (or, with WHAT, one part of the system)",
         description=(
             "`tmnet eval --workdir RUN --data DATASET --json OUT`: the paper's evaluation of a trained run on the data "
-            "set's test split: autoencoding (12-view SSIM between input and decoded textured shapes), texture PSNR, "
-            "prior NLL, diversity of shape-conditioned texturing (mean pairwise 1 - SSIM), novelty of generated shapes "
-            "(nearest training shape by Chamfer on 1,024 surface points). `tmnet eval WHAT ...` evaluates one part."
+            "set's test split, each metric with its protocol: autoencoding against the ground-truth meshes (Table 2: "
+            "SSIM without colour and in colour, LPIPS with --lpips), texture PSNR, prior NLL, FID / KID of renders of "
+            "generated shapes against the training shapes (Table 3, with --fid-weights; always FD / KID on the run's "
+            "TextureVAE features), texturing diversity (Table 4: mean pairwise LPIPS and 1 - SSIM), novelty of "
+            "generated shapes (nearest training shape by Chamfer on 1,024 points and by 6-view SSIM). "
+            "`tmnet eval WHAT ...` evaluates one part, or other methods' meshes."
         ),
     )
     p.add_argument("--workdir", help="run folder with every stage trained")
@@ -135,6 +187,24 @@ def register(sub) -> None:
     p.add_argument(
         "--diversity-k", type=bounded(int, 2, 1000), default=4, help="textures per shape for diversity (default 4)"
     )
+    p.add_argument(
+        "--fid-weights",
+        metavar="WEIGHTS.npz",
+        help="FID Inception weights (pytorch-fid's pt_inception-2015-12-05 as .npz, docs/evaluation.md): FID and KID "
+        "of renders; without them FD / KID on the run's TextureVAE features only (not comparable with the paper)",
+    )
+    p.add_argument(
+        "--fid-reference",
+        type=COUNT,
+        help="training shapes rendered for FID / KID (default all; a seeded random subset when fewer)",
+    )
+    p.add_argument(
+        "--reference",
+        metavar="RAW",
+        help="raw folder of the ground-truth shapes for autoencoding and FID (default: the one `data prepare` "
+        "recorded in the manifest; without one, the data set's textured boxes, as the report says)",
+    )
+    p.add_argument("--seed", type=SEED, default=0, help="seed of generated shapes and sampled textures (default 0)")
     p.set_defaults(func=_eval_run)
     eval_sub = p.add_subparsers(dest="eval_command", metavar="WHAT", required=False)
 
@@ -162,6 +232,25 @@ def register(sub) -> None:
         help="texels farther than this fraction of the part diagonal from its surface are transparent",
     )
     p.set_defaults(func=_eval_representation)
+
+    p = eval_sub.add_parser(
+        "meshes",
+        parents=[QUIET],
+        help="Table 2's protocol on any method's output meshes against ground-truth meshes",
+        description=(
+            "Render every shape of --reference (mesh files or folders of mesh files) and the shape of the same name "
+            "in PRED from the same views under the same lighting and the reference's normalisation, and report SSIM "
+            "without colour (grey, alpha kept: the paper's Table 2), SSIM in colour and, with --lpips, LPIPS. Shapes "
+            "missing from PRED or failing to load are skipped and listed; a second run resumes from --json."
+        ),
+    )
+    p.add_argument("predicted", metavar="PRED", help="folder of the shapes to score, named as in --reference")
+    p.add_argument("--reference", required=True, metavar="GT", help="ground-truth shape, or folder of shapes")
+    p.add_argument("--json", required=True, type=JSON_FILE, help="write the report here (and resume from it)")
+    p.add_argument("--views", type=VIEWS, default=12, help="viewpoints (default 12)")
+    p.add_argument("--size", type=SIZE, default=256, help="render size (default 256)")
+    p.add_argument("--lpips", metavar="WEIGHTS.npz", help="LPIPS weights (docs/evaluation.md): report LPIPS too")
+    p.set_defaults(func=_eval_meshes)
 
     p = eval_sub.add_parser(
         "texture-vae",

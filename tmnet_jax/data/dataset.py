@@ -153,6 +153,22 @@ class Dataset:
         """DATASET/shapes/<shape>: a shape's folder."""
         return self.root / "shapes" / shape
 
+    def raw_folder(self, reference: str | Path | None = None) -> Path:
+        """The raw shape folders the data set was prepared from: `reference` when given, else the manifest's
+        "raw"; DatasetError when neither names an existing folder."""
+        recorded = self.manifest.get("raw")
+        folder = Path(reference) if reference is not None else Path(recorded) if isinstance(recorded, str) else None
+        if folder is None:
+            raise DatasetError(
+                f"{self.root}: the manifest does not name the raw folder (prepared by an older tmnet or imported); "
+                "give the ground-truth shapes with --reference RAW"
+            )
+        if not folder.is_dir():
+            raise DatasetError(
+                f"{folder}: raw folder does not exist (give the ground-truth shapes with --reference RAW)"
+            )
+        return folder
+
     def geometry(self, shape: str) -> dict[str, np.ndarray]:
         """The arrays of one shape (see the module docstring)."""
         path = self.shape_dir(shape) / "geometry.npz"

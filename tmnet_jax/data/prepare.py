@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from tmnet_jax.data.dataset import FORMAT_VERSION, MANIFEST
-from tmnet_jax.data.raw import part_files
+from tmnet_jax.data.raw import load_raw_textured, part_files
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import FolderLock, atomic_folder, atomic_write_bytes, atomic_write_json, file_digest
 from tmnet_jax.geometry.acap import ROTATION_CHANNELS, SCALE_CHANNELS, FeatureNormalizer, acap_features
@@ -36,7 +36,6 @@ from tmnet_jax.geometry.png import encode_png
 from tmnet_jax.geometry.registration import RegistrationConfig, register_to_mesh
 from tmnet_jax.geometry.structure import StructureConfig, structure_codes
 from tmnet_jax.geometry.textured import concatenate
-from tmnet_jax.geometry.textured_io import load_textured
 from tmnet_jax.resume import check_same_settings, fingerprint
 from tmnet_jax.workers import process_map
 
@@ -70,16 +69,12 @@ def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig) -> dict:
     start = time.perf_counter()
     cat = get_category(config.category)
     box = template_box(cat.name, l=config.bake.l)
-    files = part_files(raw, cat.name)
-    if cat.seed not in files:
+    if cat.seed not in part_files(raw, cat.name):
         raise TmnetError(
             f"{raw}: missing part file for the seed part {cat.seed!r} (e.g. {cat.seed}.obj); its texture conditions "
             "all others"
         )
-    parts = {}
-    for part, path in sorted(files.items(), key=lambda kv: cat.part_index(kv[0])):
-        pieces = [m for _, m in load_textured(path)]
-        parts[part] = concatenate(pieces, source=str(path)) if len(pieces) > 1 else pieces[0]
+    parts = load_raw_textured(raw, cat.name)
     whole = concatenate(list(parts.values()))
     n, nv = cat.num_parts, box.num_vertices
     vertices = np.zeros((n, nv, 3), np.float32)
@@ -221,9 +216,12 @@ def check_resume(out: Path, new_settings: dict, redo: bool, flag: str = "--redo"
         )
 
 
-def write_manifest(out: Path, config: PrepareConfig, done: dict[str, dict], recorded: dict | None = None) -> dict:
+def write_manifest(
+    out: Path, config: PrepareConfig, done: dict[str, dict], recorded: dict | None = None, raw: Path | None = None
+) -> dict:
     """Manifest of the finished shapes: splits and the training split's feature ranges. recorded: the settings
-    recorded as its "config" (default: `settings(config)`)."""
+    recorded as its "config" (default: `settings(config)`); raw: the raw folder the shapes came from (kept as
+    "raw": where `tmnet eval` finds the ground-truth meshes)."""
     cat = get_category(config.category)
     splits = {"train": [], "test": []}
     for name in sorted(done):
@@ -251,6 +249,8 @@ def write_manifest(out: Path, config: PrepareConfig, done: dict[str, dict], reco
         "ranges_from": "train" if splits["train"] else "all",
         "config": recorded if recorded is not None else settings(config),
     }
+    if raw is not None:
+        manifest["raw"] = str(Path(raw).resolve())
     atomic_write_json(out / MANIFEST, manifest)
     return manifest
 
@@ -271,13 +271,13 @@ def prepare(
         redone = {p.name: damaged[p.name] for p in todo if p.name in damaged}
         # shapes of an earlier raw folder that cannot be redone from this one are left out of the manifest
         failed: list[dict] = []
-        write_manifest(out, config, done)
+        write_manifest(out, config, done, raw=raw)
         start = time.perf_counter()
 
         def finish(name, summary, reason):
             if summary is not None:
                 done[name] = summary
-                write_manifest(out, config, done)
+                write_manifest(out, config, done, raw=raw)
             else:
                 failed.append({"name": name, "path": str(raw / name), "reason": reason})
             atomic_write_json(out / "report.json", {"failed": failed, "redone": redone, "done": len(done)})

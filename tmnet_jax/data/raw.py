@@ -9,6 +9,8 @@ from pathlib import Path
 from tmnet_jax.errors import InvalidMeshError
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.mesh_io import Mesh, load_mesh
+from tmnet_jax.geometry.textured import TexturedMesh, concatenate
+from tmnet_jax.geometry.textured_io import load_textured
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
 
@@ -41,3 +43,14 @@ def part_files(folder: str | Path, category: str) -> dict[str, Path]:
 def load_raw_shape(folder: str | Path, category: str) -> dict[str, Mesh]:
     """Load every part mesh of a raw shape folder: {part name: Mesh}."""
     return {part: load_mesh(path) for part, path in part_files(folder, category).items()}
+
+
+def load_raw_textured(folder: str | Path, category: str) -> dict[str, TexturedMesh]:
+    """Every part of a raw shape folder with its textures: {part name: TexturedMesh}, in the category's part
+    order (a file holding several meshes becomes one)."""
+    cat = get_category(category)
+    parts = {}
+    for part, path in sorted(part_files(folder, cat.name).items(), key=lambda kv: cat.part_index(kv[0])):
+        pieces = [m for _, m in load_textured(path)]
+        parts[part] = concatenate(pieces, source=str(path)) if len(pieces) > 1 else pieces[0]
+    return parts

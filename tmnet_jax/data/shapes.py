@@ -52,3 +52,18 @@ def load_textured_shape(path: str | Path, split: SplitConfig = SplitConfig()) ->
         pieces = [m for _, m in load_textured(f)]
         parts[f.stem] = concatenate(pieces, source=str(f)) if len(pieces) > 1 else pieces[0]
     return parts
+
+
+def shape_name(path: Path) -> str:
+    """A shape's name: a folder's name, a mesh file's stem."""
+    return path.name if path.is_dir() else path.stem
+
+
+def load_shape_meshes(path: str | Path) -> list[TexturedMesh]:
+    """Every mesh of a shape (a mesh file, or a folder of mesh files), as they are: no part split, for rendering
+    the whole shape."""
+    path = Path(path)
+    files = [path] if path.is_file() else mesh_files(path) if path.is_dir() else []
+    if not files:
+        raise InvalidMeshError(str(path), "holds no mesh file" if path.exists() else "does not exist")
+    return [m for f in files for _, m in load_textured(f)]

@@ -75,3 +75,27 @@ def read_png_rgba(path: str | os.PathLike, max_pixels: int = MAX_DECODE_PIXELS) 
     if image.shape[:2] != (height, width):  # cannot happen for a valid PNG; the decoder must agree with the header
         raise ImageFileError(f"{path}: decoded size {image.shape[1]} x {image.shape[0]} differs from its header")
     return cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA)
+
+
+def read_png_rgb(path: str | os.PathLike, max_pixels: int = MAX_DECODE_PIXELS) -> np.ndarray:
+    """(H, W, 3) uint8 RGB from any 8-bit PNG (grey, RGB or RGBA; transparency composited on white);
+    ImageFileError naming the file when it is not a readable 8-bit PNG or is over `max_pixels`."""
+    width, height = png_size(path)
+    if width * height > max_pixels:
+        raise ImageFileError(f"{path}: PNG is {width} x {height}, over the {max_pixels} pixel decode limit")
+    image = cv2.imread(str(Path(path)), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ImageFileError(f"{path}: not a readable PNG")
+    if image.dtype != np.uint8:
+        raise ImageFileError(f"{path}: PNG has {image.dtype.itemsize * 8}-bit channels, expected 8-bit")
+    if image.ndim == 2:
+        image = image[..., None]
+    channels = image.shape[2]
+    if channels in (1, 2):  # grey, grey + alpha
+        image = np.concatenate([np.repeat(image[..., :1], 3, axis=2), image[..., 1:]], axis=2)
+        channels += 2
+    rgb = cv2.cvtColor(image[..., :3], cv2.COLOR_BGR2RGB).astype(np.float32)
+    if channels == 4:
+        alpha = image[..., 3:].astype(np.float32) / 255.0
+        rgb = rgb * alpha + 255.0 * (1.0 - alpha)
+    return np.clip(np.round(rgb), 0, 255).astype(np.uint8)

@@ -153,3 +153,30 @@ def validated(textured: TexturedMesh) -> TexturedMesh:
     """Check the geometry (InvalidMeshError naming the source) and return the mesh unchanged."""
     validate_mesh(textured.vertices, textured.faces, textured.source)
     return textured
+
+
+def alpha_only(textured: TexturedMesh, grey: float = 0.8) -> TexturedMesh:
+    """The same mesh with every colour replaced by one grey but every alpha kept: what Table 2's
+    "without colour" renders show (geometry and transparency holes, no texture)."""
+    materials = []
+    for m in textured.materials:
+        image = None
+        if m.image is not None:
+            image = np.full(m.image.shape[:2] + (4,), 255, np.uint8)
+            if m.image.shape[-1] == 4:
+                image[..., 3] = m.image[..., 3]
+        alpha = float(np.asarray(m.color, np.float64).reshape(-1)[-1]) if np.size(m.color) == 4 else 1.0
+        materials.append(Material(m.name, np.array([grey, grey, grey, alpha]), image))
+    colors = None
+    if textured.vertex_colors is not None:
+        colors = np.ones_like(textured.vertex_colors)
+        colors[:, 3] = textured.vertex_colors[:, 3]
+    return TexturedMesh(
+        textured.vertices,
+        textured.faces,
+        tuple(materials),
+        textured.face_material,
+        textured.uv,
+        colors,
+        textured.source,
+    )

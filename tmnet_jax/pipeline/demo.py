@@ -137,8 +137,9 @@ def run_demo(
     )
     notes = [
         f"{len(train)} training / {len(test)} test procedural chairs, tiny config with {', '.join(overrides)}.",
-        f"Autoencoding SSIM {report['autoencoding']['ssim']:.3f}, texture PSNR {report['texture']['psnr']:.2f} dB, "
-        f"texturing diversity (1 - SSIM) {report['diversity']['mean_1_minus_ssim']:.3f}; all numbers in eval.json.",
+        f"Autoencoding against the ground-truth chairs: SSIM {report['autoencoding']['ssim_alpha']:.3f} without "
+        f"colour, {report['autoencoding']['ssim_color']:.3f} in colour; texture PSNR {report['texture']['psnr']:.2f} "
+        f"dB, texturing diversity (1 - SSIM) {report['diversity']['one_minus_ssim']:.3f}; all numbers in eval.json.",
         f"Generated shapes whose {seed} has holes (transparent texels): {seed_holes['with_holes']} of "
         f"{seed_holes['of']}; "
         f"the textured held-out chair is the test chair with the most holes in its {seed} atlas.",
@@ -159,9 +160,10 @@ def run_demo(
         "textured_shape": held_out,
         "textured_holes": textured["holes"],
         "interpolated": {"a": a, "b": b, "steps": interpolated["results"]},
-        "autoencoding_ssim": report["autoencoding"]["ssim"],
+        "autoencoding_ssim_alpha": report["autoencoding"]["ssim_alpha"],
+        "autoencoding_ssim_color": report["autoencoding"]["ssim_color"],
         "texture_psnr": report["texture"]["psnr"],
-        "diversity": report["diversity"]["mean_1_minus_ssim"],
+        "diversity": report["diversity"]["one_minus_ssim"],
     }
     write_summary(out, summary)
     return summary

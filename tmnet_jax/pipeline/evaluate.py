@@ -1,18 +1,20 @@
 """`tmnet eval`: the paper's evaluation of a trained run on a data set (docs/evaluation.md).
 
-- autoencoding: every test shape's textured boxes (registered boxes + baked
-  atlases) against its reconstruction (geometry through the PartVAEs and the
-  SP-VAE posterior mean, each part's texture through the TextureVAE), rendered
-  from the 12 evaluation viewpoints under the input's normalisation; SSIM per view;
+- autoencoding (Table 2): every test shape through the PartVAEs, the SP-VAE posterior
+  mean and the TextureVAE, rendered from the protocol's views against its ground-truth
+  mesh under the same lighting: SSIM without colour (alpha only), SSIM of the colour
+  renders, and LPIPS with the LPIPS weights;
 - texture: held-out PSNR, alpha accuracy, perplexity, seams of the TextureVAE;
 - priors: held-out NLL in bits per token of the four priors against a unigram baseline;
-- diversity of shape-conditioned texturing: for test shapes, K sampled textures
-  on the shape's own boxes, mean pairwise 1 - SSIM over the views (LPIPS needs
-  pretrained weights: not computed, and the report says so);
-- novelty: generated shapes' nearest training shape by Chamfer distance on
-  1,024 surface points.
+- diversity (Table 4): for test shapes, K sampled textures on the shape's own boxes,
+  mean pairwise LPIPS (with its weights) and 1 - SSIM over the views;
+- generation (Table 3): FID and KID of renders of N generated textured shapes against
+  renders of the training shapes (with the FID Inception weights; always also on the
+  run's own TextureVAE features, labelled as not comparable with the paper);
+- novelty (Fig 11): each generated shape's nearest training shape by Chamfer distance on
+  1,024 surface points and by 6-view SSIM.
 
-Returns (and writes to the JSON path) one dict holding every metric.
+Returns (and writes to the JSON path) one dict holding every metric, each with its protocol.
 """
 
 from __future__ import annotations
@@ -24,14 +26,23 @@ from typing import Any
 import jax
 import numpy as np
 
-from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.data.dataset import Dataset, DatasetError
+from tmnet_jax.data.raw import load_raw_textured
 from tmnet_jax.fileio import atomic_write_json
-from tmnet_jax.geometry.box import atlas_to_patches, template_box, texels_to_unit
-from tmnet_jax.geometry.export import box_part_mesh
 from tmnet_jax.geometry.render import render_views, unit_cube_normalization
+from tmnet_jax.models.fid_inception import load_fid_inception
+from tmnet_jax.models.lpips import load_lpips
 from tmnet_jax.models.texture_vae import reconstruct
-from tmnet_jax.pipeline.fidelity import compare_renders
+from tmnet_jax.pipeline.generation_eval import (
+    NOT_COMPARABLE,
+    fid_kid,
+    novelty_ssim,
+    texture_vae_distances,
+    training_boxes,
+    training_patches,
+)
 from tmnet_jax.pipeline.geometry_eval import novelty
+from tmnet_jax.pipeline.render_compare import RenderProtocol, compare_to_reference, summarise
 from tmnet_jax.pipeline.stage_eval import evaluate_prior, evaluate_texture_vae
 from tmnet_jax.pipeline.texture import pairwise_diversity, pairwise_lpips
 from tmnet_jax.progress import Progress
@@ -41,6 +52,25 @@ from tmnet_jax.runs.sources import prior_sources
 from tmnet_jax.sampling.geometry import GeometryModel
 from tmnet_jax.sampling.textures import TextureModel, geometry_vectors, textured_parts
 
+LPIPS_MISSING = "no LPIPS weights: pass --lpips WEIGHTS.npz (VGG16 + LPIPS v0.1 heads, see docs/evaluation.md)"
+FID_MISSING = (
+    "no FID Inception weights: pass --fid-weights WEIGHTS.npz (pytorch-fid's pt_inception-2015-12-05, converted; "
+    "see docs/evaluation.md)"
+)
+
+
+def reference_shapes(dataset: Dataset, reference: str | Path | None = None):
+    """(function name -> the shape's reference part meshes, what they are): the ground-truth textured meshes
+    of the raw folder (`reference`, else the one the manifest records) when there is one, else the data set's
+    textured boxes."""
+    try:
+        raw = dataset.raw_folder(reference)
+    except DatasetError:
+        if reference is not None:
+            raise
+        return (lambda name: training_boxes(dataset, name)), "textured boxes (the manifest names no raw folder)"
+    return (lambda name: list(load_raw_textured(raw / name, dataset.category).values())), f"ground truth: {raw}"
+
 
 def autoencoding(
     geometry: GeometryModel,
@@ -48,32 +78,33 @@ def autoencoding(
     dataset: Dataset,
     workdir,
     names: list[str],
-    views: int = 12,
-    size: int = 256,
+    protocol: RenderProtocol,
+    reference: str | Path | None = None,
+    lpips=None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """12-view SSIM between input textured boxes and their reconstruction, per shape and overall."""
+    """Table 2: each test shape through the PartVAEs, the SP-VAE posterior mean and the TextureVAE, against its
+    ground-truth mesh (`reference_shapes`) by `compare_to_reference` (alpha and colour SSIM, LPIPS)."""
     latents = RunLayout(workdir).read_part_latents()
-    box = template_box(dataset.category, dataset.l)
-    parts = dataset.parts
+    reference_of, source = reference_shapes(dataset, reference)
     rows = []
     bar = Progress(len(names), label="autoencode", enabled=progress)
     for name in names:
         g = dataset.geometry(name)
-        present = np.flatnonzero(g["exists"])
-        atlases = {int(p): dataset.atlas(name, parts[p]) for p in present}
-        original = [box_part_mesh(g["vertices"][p], atlases[p], box, parts[p]) for p in atlases]
         z = geometry.encode(latents[name][None], g["structure"][None].astype(np.float32))
         decoded = geometry.decode(z)[0]
-        patches = texels_to_unit(np.stack([atlas_to_patches(atlases[p]) for p in atlases]))
-        recon = dict(zip(atlases, reconstruct(textures.texture_vae, patches)[0]))
-        drawn = {int(p): {"patches": recon[p] if p in recon else recon[0]} for p in np.flatnonzero(decoded.exists)}
+        patches = training_patches(dataset, name)
+        recon = dict(zip(np.flatnonzero(g["exists"]).tolist(), reconstruct(textures.texture_vae, patches)[0]))
+        first = next(iter(recon.values()))  # a part the decoder adds has no input texture: the first part's
+        drawn = {int(p): {"patches": recon.get(int(p), first)} for p in np.flatnonzero(decoded.exists)}
         rebuilt = list(textured_parts(decoded.shape.vertices, drawn, dataset.category, dataset.l).values())
-        ssims, _, _ = compare_renders(original, rebuilt, views, size)
-        rows.append({"shape": name, "ssim": float(np.mean(ssims)), "view_ssim": ssims})
+        rows.append({"shape": name} | compare_to_reference(reference_of(name), rebuilt, protocol, lpips))
         bar.update(1)
     bar.close()
-    return {"shapes": len(rows), "ssim": float(np.mean([r["ssim"] for r in rows])), "per_shape": rows}
+    report = summarise(rows) | {"protocol": protocol.record(reference=source), "per_shape": rows}
+    if lpips is None:
+        report["lpips_note"] = LPIPS_MISSING
+    return report
 
 
 def texturing_diversity(
@@ -114,15 +145,71 @@ def texturing_diversity(
     report = {
         "shapes": len(values),
         "textures_per_shape": k,
-        "mean_1_minus_ssim": float(np.mean(values)),
+        "protocol": {"views": views, "size": size, "normalisation": "each texture's own unit cube"},
+        "one_minus_ssim": float(np.mean(values)),
         "per_shape": dict(zip(names, values)),
         "lpips": float(np.mean(perceptual)) if perceptual else None,
     }
     if lpips is None:
-        report["lpips_note"] = "pass --lpips WEIGHTS.npz (VGG16 + LPIPS v0.1 heads, see docs/evaluation.md)"
+        report["lpips_note"] = LPIPS_MISSING
     else:
         report["lpips_per_shape"] = dict(zip(names, perceptual))
     return report
+
+
+def generation(
+    workdir,
+    geometry: GeometryModel,
+    textures: TextureModel,
+    dataset: Dataset,
+    count: int,
+    seed: int,
+    protocol: RenderProtocol,
+    reference_of,
+    source: str,
+    inception=None,
+    fid_reference: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Table 3 and novelty on `count` generated textured shapes of `seed`: {"fid", "kid", "novelty"}."""
+    from tmnet_jax.inference.run import Run
+
+    run = Run(workdir, geometry, textures)
+    bar = Progress(count, label="generate", enabled=progress)
+    shapes = []
+    for k in range(count):
+        shapes.append(run.generate_one(k, seed))
+        bar.update(1)
+    bar.close()
+    train = dataset.split("train")
+    if fid_reference is not None and fid_reference < len(train):
+        train = sorted(np.random.default_rng(seed).choice(train, fid_reference, replace=False).tolist())
+    fid_protocol = protocol.record(generated=count, reference_shapes=len(train), reference=source)
+    fid_protocol["normalisation"] = "each shape's own unit cube"
+    scores = fid_kid(
+        [list(s.parts.values()) for s in shapes], [reference_of(n) for n in train], protocol, inception, progress
+    )
+    own = texture_vae_distances(
+        textures.texture_vae,
+        [np.stack([t["patches"] for t in s.textures.values()]) for s in shapes],
+        [training_patches(dataset, n) for n in train],
+    )
+    fid = {"value": None if scores is None else scores["fid"], "protocol": fid_protocol, "texture_vae_fd": own["fd"]}
+    kid = {"value": None, "protocol": fid_protocol, "texture_vae_kid": own["kid"]}
+    if scores is None:
+        fid["reason"] = kid["reason"] = FID_MISSING
+    else:
+        kid |= {"value": scores["kid"]["kid"]} | {k: v for k, v in scores["kid"].items() if k != "kid"}
+        fid["images"] = kid["images"] = scores["images"]
+    fid["texture_vae_note"] = kid["texture_vae_note"] = NOT_COMPARABLE
+    training = {n: training_boxes(dataset, n) for n in dataset.split("train")}
+    novel = {
+        "chamfer": novelty([s.geometry for s in shapes], dataset, progress=progress),
+        "ssim": novelty_ssim(
+            {s.name: list(s.parts.values()) for s in shapes}, training, min(protocol.size, 128), progress
+        ),
+    }
+    return {"fid": fid, "kid": kid, "novelty": novel}
 
 
 def evaluate_run(
@@ -136,24 +223,30 @@ def evaluate_run(
     diversity_shapes: int = 4,
     diversity_k: int = 4,
     generated: int = 32,
+    fid_reference: int | None = None,
     seed: int = 0,
     vgg16=None,
     lpips: str | Path | None = None,
+    fid_weights: str | Path | None = None,
+    reference: str | Path | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Every metric of the module docstring on the data set's test split; written to json_path when given.
-    lpips: a local LPIPS weights file (`tmnet_jax.models.lpips`): diversity then reports LPIPS too."""
+    lpips, fid_weights: local weight files (`tmnet_jax.models.lpips`, `tmnet_jax.models.fid_inception`);
+    reference: the raw folder of ground-truth shapes (default: the one the manifest records)."""
     t0 = time.perf_counter()
-    lpips_model = None
-    if lpips is not None:  # first: a bad weights file is an error before minutes of evaluation
-        from tmnet_jax.models.lpips import load_lpips
-
-        lpips_model = load_lpips(lpips)
+    # weights and the reference folder first: a bad file is an error before minutes of evaluation
+    lpips_model = load_lpips(lpips) if lpips is not None else None
+    inception = load_fid_inception(fid_weights) if fid_weights is not None else None
+    reference_of, source = reference_shapes(dataset, reference)
     geometry = GeometryModel.load(workdir)
     textures = TextureModel.load(workdir, vgg16=vgg16)
+    protocol = RenderProtocol(views, size)
     test = dataset.split("test")[: max_shapes or None]
     report: dict[str, Any] = {"workdir": str(workdir), "data": str(dataset.root), "split": "test", "views": views}
-    report["autoencoding"] = autoencoding(geometry, textures, dataset, workdir, test, views, size, progress)
+    report["autoencoding"] = autoencoding(
+        geometry, textures, dataset, workdir, test, protocol, reference, lpips_model, progress
+    )
     report["texture"] = evaluate_texture_vae(textures.texture_vae, dataset, "test")
     priors = {}
     for level in PRIOR_LEVELS:
@@ -175,9 +268,20 @@ def evaluate_run(
         progress,
         lpips_model,
     )
-    z = geometry.sample_latents(generated, seed=seed)
-    samples = [geometry.decode(z[i : i + 1])[0] for i in range(generated)]
-    report["novelty"] = novelty(samples, dataset, progress=progress)
+    report |= generation(
+        workdir,
+        geometry,
+        textures,
+        dataset,
+        generated,
+        seed,
+        protocol,
+        reference_of,
+        source,
+        inception,
+        fid_reference,
+        progress,
+    )
     report["seconds"] = time.perf_counter() - t0
     if json_path is not None:
         atomic_write_json(json_path, report)

@@ -33,7 +33,8 @@ from tmnet_jax.sampling.geometry import GeneratedGeometry, GeometryModel
 NOVELTY_POINTS = 1024
 
 
-def _stats(values: Sequence[float]) -> dict[str, float]:
+def describe(values: Sequence[float]) -> dict[str, float]:
+    """{"count", "mean", "min", "p10", "median", "p90", "max"} of a list of numbers ({"count": 0} when empty)."""
     a = np.asarray(values, dtype=np.float64)
     if a.size == 0:
         return {"count": 0}
@@ -82,7 +83,7 @@ def evaluate_reconstruction(
         "split": split,
         "shapes": len(names),
         "chamfer": float(np.mean(chamfers)),
-        "chamfer_stats": _stats(chamfers),
+        "chamfer_stats": describe(chamfers),
         "exists_accuracy": exists_ok / max(parts, 1),
         "per_shape": rows,
     }
@@ -139,13 +140,13 @@ def sample_checks(samples: list[GeneratedGeometry], part_names: Sequence[str]) -
         "finite": finite,
         "in_unit_cube": cube,
         "legs_on_floor": floor_ok,
-        "leg_gap": _stats(gaps),
-        "leg_gap_raw": _stats(raw_gaps),
-        "floor_part_gap": _stats(floor_part_gaps),
-        "mirror_error": _stats(mirror),
-        "mirror_error_raw": _stats(raw_mirror),
+        "leg_gap": describe(gaps),
+        "leg_gap_raw": describe(raw_gaps),
+        "floor_part_gap": describe(floor_part_gaps),
+        "mirror_error": describe(mirror),
+        "mirror_error_raw": describe(raw_mirror),
         "pairs": pair_counts,
-        "parts_per_sample": _stats([int(s.exists.sum()) for s in samples]),
+        "parts_per_sample": describe([int(s.exists.sum()) for s in samples]),
     }
 
 
@@ -194,8 +195,8 @@ def novelty(
     bar.close()
     return {
         "points": points,
-        "nearest_training": _stats(nearest),
-        "training_to_training": _stats(reference),
-        "copy_floor": _stats(copy),
+        "nearest_training": describe(nearest),
+        "training_to_training": describe(reference),
+        "copy_floor": describe(copy),
         "per_sample": [{"nearest": n, "distance": d} for n, d in zip(nearest_name, nearest)],
     }

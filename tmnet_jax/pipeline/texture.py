@@ -22,6 +22,7 @@ import numpy as np
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.geometry.metrics import render_ssim
 from tmnet_jax.inference import load_run
+from tmnet_jax.pipeline.render_compare import render_lpips
 from tmnet_jax.pipeline.results import gallery_item, holes_summary, write_gallery, write_summary, write_textured
 from tmnet_jax.progress import Progress
 
@@ -42,8 +43,7 @@ def pairwise_lpips(renders: list[list[np.ndarray]], model) -> float:
     pairs = list(itertools.combinations(range(len(renders)), 2))
     if not pairs:
         return 0.0
-    stacks = [np.stack(r).astype(np.float32) / 127.5 - 1.0 for r in renders]
-    return float(np.mean([np.asarray(model(stacks[a], stacks[b])).mean() for a, b in pairs]))
+    return float(np.mean([render_lpips(model, renders[a], renders[b]).mean() for a, b in pairs]))
 
 
 def texture_shape(

@@ -1,0 +1,149 @@
+"""Generated textured shapes against the training set: Table 3 (FID and KID of renders) and the
+novelty of Fig 11 by multi-view SSIM.
+
+- FID / KID: every generated shape and every reference (training) shape is rendered from
+  the protocol's views, each under its own unit-cube normalisation; each render is one
+  image. With the FID Inception (`tmnet_jax.models.fid_inception`) its 2048-d pool
+  features give FID (`frechet_distance`) and KID (`kernel_inception_distance`), the
+  paper's Table 3 measure. Without it, the same two distances are computed on the run's
+  own TextureVAE features of the parts' atlases (pooled z_e, `seed_features`): useful to
+  compare runs of this project, not comparable with any published number.
+- Novelty by SSIM: each generated shape's nearest training shape (textured boxes) by the
+  mean SSIM of 6 views.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import jax
+import numpy as np
+from flax import nnx
+
+from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.geometry.box import atlas_to_patches, template_box, texels_to_unit
+from tmnet_jax.geometry.distributions import frechet_distance, kernel_inception_distance
+from tmnet_jax.geometry.export import box_part_mesh
+from tmnet_jax.geometry.metrics import render_ssim
+from tmnet_jax.geometry.render import render_views, unit_cube_normalization
+from tmnet_jax.geometry.textured import TexturedMesh
+from tmnet_jax.models.texture_features import seed_features
+from tmnet_jax.pipeline.geometry_eval import describe
+from tmnet_jax.pipeline.render_compare import RenderProtocol
+from tmnet_jax.progress import Progress
+
+NOVELTY_VIEWS = 6
+NOT_COMPARABLE = (
+    "on this run's TextureVAE features of the part atlases: compares runs of this project, "
+    "not comparable with the paper's FID"
+)
+
+
+def training_boxes(dataset: Dataset, name: str) -> list[TexturedMesh]:
+    """A prepared shape's textured boxes (registered box + baked atlas per existing part)."""
+    g = dataset.geometry(name)
+    box = template_box(dataset.category, dataset.l)
+    parts = dataset.parts
+    return [
+        box_part_mesh(g["vertices"][p], dataset.atlas(name, parts[p]), box, parts[p])
+        for p in np.flatnonzero(g["exists"])
+    ]
+
+
+def training_patches(dataset: Dataset, name: str) -> np.ndarray:
+    """A prepared shape's part patches (P, 6, l, l, 4) in [-1, 1], one row per existing part."""
+    g = dataset.geometry(name)
+    parts = dataset.parts
+    return texels_to_unit(
+        np.stack([atlas_to_patches(dataset.atlas(name, parts[p])) for p in np.flatnonzero(g["exists"])])
+    )
+
+
+def render_shape(meshes: list[TexturedMesh], protocol: RenderProtocol) -> list[np.ndarray]:
+    """A shape's renders (views of (size, size, 3) uint8) under its own unit-cube normalisation."""
+    norm = unit_cube_normalization(np.concatenate([m.vertices for m in meshes]))
+    return render_views(meshes, views=protocol.views, size=protocol.size, normalization=norm)
+
+
+def inception_features(model: nnx.Module, images: Sequence[np.ndarray], batch: int = 16) -> np.ndarray:
+    """(N, 2048) pool features of the FID Inception for N (H, W, 3) uint8 images, `batch` at a time
+    (one compiled function; the last batch is padded)."""
+    graphdef, state = nnx.split(model)
+    forward = jax.jit(lambda s, x: nnx.merge(graphdef, s)(x))
+    images = np.stack(images).astype(np.float32) / 255.0
+    out = []
+    for start in range(0, len(images), batch):
+        chunk = images[start : start + batch]
+        padded = np.concatenate([chunk, np.repeat(chunk[-1:], batch - len(chunk), 0)]) if len(chunk) < batch else chunk
+        out.append(np.asarray(forward(state, padded))[: len(chunk)])
+    return np.concatenate(out)
+
+
+def distances(generated: np.ndarray, reference: np.ndarray, seed: int = 0) -> dict[str, Any]:
+    """{"fd", "kid" (with "std", "stderr", "subsets", "subset_size")} of two feature sets (N, D), (M, D)."""
+    kid = kernel_inception_distance(generated, reference, subsets=100, subset_size=1000, seed=seed)
+    return {"fd": frechet_distance(generated, reference), "kid": kid}
+
+
+def fid_kid(
+    generated: list[list[TexturedMesh]],
+    reference: list[list[TexturedMesh]],
+    protocol: RenderProtocol,
+    inception: nnx.Module | None,
+    progress: bool = True,
+) -> dict[str, Any] | None:
+    """FID and KID of the renders of generated shapes against those of the reference shapes, or None without
+    an Inception. Returns {"fid", "kid": {...}, "images": {"generated", "reference"}}."""
+    if inception is None:
+        return None
+    bar = Progress(len(generated) + len(reference), label="FID renders", enabled=progress)
+    features = []
+    for shapes in (generated, reference):
+        images = []
+        for meshes in shapes:
+            images.extend(render_shape(meshes, protocol))
+            bar.update(1)
+        features.append(inception_features(inception, images))
+    bar.close()
+    d = distances(*features)
+    return {"fid": d["fd"], "kid": d["kid"], "images": {"generated": len(features[0]), "reference": len(features[1])}}
+
+
+def texture_vae_distances(texture_vae, generated: list[np.ndarray], reference: list[np.ndarray]) -> dict[str, Any]:
+    """FD and KID between the TextureVAE features (pooled z_e) of generated and reference part patches, each a
+    list of (P, 6, l, l, 4) arrays in [-1, 1] per shape; {"fd", "kid", "parts": {"generated", "reference"},
+    "note"}."""
+    feats = [seed_features(texture_vae, np.concatenate(p)) for p in (generated, reference)]
+    d = distances(*feats)
+    return d | {"parts": {"generated": len(feats[0]), "reference": len(feats[1])}, "note": NOT_COMPARABLE}
+
+
+def novelty_ssim(
+    generated: dict[str, list[TexturedMesh]],
+    training: dict[str, list[TexturedMesh]],
+    size: int = 128,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Each generated shape's nearest training shape by the mean SSIM of 6 views (each shape under its own
+    normalisation): {"views", "size", "nearest_ssim": stats, "per_sample": [{"sample", "nearest", "ssim"}]}.
+    A copy of a training shape scores 1."""
+    protocol = RenderProtocol(views=NOVELTY_VIEWS, size=size)
+    bar = Progress(len(generated) + len(training), label="novelty SSIM", enabled=progress)
+    rendered = {}
+    for name, meshes in training.items():
+        rendered[name] = render_shape(meshes, protocol)
+        bar.update(1)
+    rows = []
+    for name, meshes in generated.items():
+        views = render_shape(meshes, protocol)
+        scores = {t: float(np.mean([render_ssim(a, b) for a, b in zip(views, r)])) for t, r in rendered.items()}
+        best = max(scores, key=scores.get)
+        rows.append({"sample": name, "nearest": best, "ssim": scores[best]})
+        bar.update(1)
+    bar.close()
+    return {
+        "views": NOVELTY_VIEWS,
+        "size": size,
+        "nearest_ssim": describe([r["ssim"] for r in rows]),
+        "per_sample": rows,
+    }
