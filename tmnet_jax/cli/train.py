@@ -35,6 +35,8 @@ TRAIN = parent(_train_flags)
 
 def _stage_line(summary: dict, workdir: str, devices: int, unit: str = "") -> str:
     stage = summary["stage"]
+    if "skipped" in summary:
+        return f"{stage}: skipped ({summary['skipped']}); such parts take the seed part's texture"
     if summary["trained_steps"] == 0:
         return f"{stage}: already trained to step {summary['steps']} in {Path(workdir) / stage}/"
     return (
@@ -77,7 +79,8 @@ def _report(args: argparse.Namespace, dataset, devices: int):
     return report
 
 
-def _train(args: argparse.Namespace, specs) -> int:
+def _train(args: argparse.Namespace, choose) -> int:
+    """Train the stages choose(config) returns, for the config of args."""
     from tmnet_jax.train.mesh import initialize_distributed
 
     initialize_distributed()  # before any other JAX use; a no-op unless launched multi-host
@@ -89,6 +92,7 @@ def _train(args: argparse.Namespace, specs) -> int:
     from tmnet_jax.train.mesh import data_mesh
 
     config = override(load_config(args.config), args.set or [])
+    specs = choose(config)
     dataset = Dataset.open(args.data)
     mesh = data_mesh(args.devices)
     options = {
@@ -111,24 +115,22 @@ def _train_one(name: str):
     def run(args: argparse.Namespace) -> int:
         from tmnet_jax.pipeline import stages
 
-        return _train(
-            args, [{"part_vae": stages.PART_VAES, "sp_vae": stages.SP_VAES, "texture_vae": stages.TEXTURE_VAES}[name]]
-        )
+        spec = {"part_vae": stages.PART_VAES, "sp_vae": stages.SP_VAES, "texture_vae": stages.TEXTURE_VAES}[name]
+        return _train(args, lambda config: [spec])
 
     return run
 
 
 def _train_prior(args: argparse.Namespace) -> int:
-    from tmnet_jax.pipeline.stages import PRIORS
-    from tmnet_jax.runs.layout import prior_stage
+    from tmnet_jax.pipeline.stages import prior_spec
 
-    return _train(args, [PRIORS[prior_stage(args.level, args.part)]])
+    return _train(args, lambda config: [prior_spec(config, args.level, args.part)])
 
 
 def _train_all(args: argparse.Namespace) -> int:
-    from tmnet_jax.pipeline.stages import ALL
+    from tmnet_jax.pipeline.stages import all_stages
 
-    return _train(args, list(ALL))
+    return _train(args, all_stages)
 
 
 def _encode(args: argparse.Namespace) -> int:
@@ -228,7 +230,12 @@ def register(sub) -> None:
         ),
     )
     p.add_argument("--level", required=True, choices=("top", "bottom"), help="which index map")
-    p.add_argument("--part", required=True, choices=("seed", "others"), help="the seed part or the other parts")
+    p.add_argument(
+        "--part",
+        required=True,
+        help="seed (the seed part), others (the other parts' shared prior) or, with others_priors=per_part, a part "
+        "name",
+    )
     p.add_argument("--encoded", help="encoded maps folder (default RUN/encoded)")
     p.set_defaults(func=_train_prior)
 

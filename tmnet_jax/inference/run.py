@@ -20,7 +20,8 @@ from tmnet_jax.inference.shapes import BoxedInput, TexturedShape
 from tmnet_jax.models.texture_vae import TextureVAE
 from tmnet_jax.pipeline.results import sample_name, structure_record
 from tmnet_jax.runs.encoded import INDEX
-from tmnet_jax.runs.layout import PRIOR_ORDER, TEXTURE_VAE, RunLayout, prior_stage
+from tmnet_jax.runs.layout import TEXTURE_VAE, RunLayout, prior_stage
+from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_texture_vae
 from tmnet_jax.sampling.geometry import GeneratedGeometry, GeometryModel
 from tmnet_jax.sampling.textures import TextureModel, geometry_vectors, textured_parts, transparent_fractions
@@ -50,11 +51,8 @@ class Run:
 
     def _need_textures(self) -> TextureModel:
         if self.textures is None:
-            missing = [
-                s
-                for s in (TEXTURE_VAE, *(prior_stage(*p) for p in PRIOR_ORDER))
-                if not RunLayout(self.workdir).has_stage(s)
-            ]
+            layout = RunLayout(self.workdir)
+            missing = [s for s in texture_stages(layout, self.geometry.config) if not layout.has_stage(s)]
             raise TmnetError(f"{self.workdir}: no trained texture stages ({', '.join(missing)}); run `tmnet train all`")
         return self.textures
 
@@ -74,6 +72,16 @@ class Run:
             "texture_from": {names[t]: names[s] for t, s in shared.items()},
         }
         return TexturedShape(name, parts, record, drawn, geometry)
+
+    def _shared(self, shared: dict[int, int], present) -> dict[int, int]:
+        """Which present parts take another's texture: mirror partners (target -> source) with the seed part always
+        a source (in a pair that holds the seed part, the partner takes the seed's texture), and every part whose
+        prior was not trained (a per-part prior without training data) takes the seed's."""
+        seed = self.textures.plan.seed
+        out = {(s if t == seed else t): (t if t == seed else s) for t, s in shared.items()}
+        out = {t: s for t, s in out.items() if self.textures.has_prior(s) or s == seed}
+        untrained = {int(p): seed for p in present if p != seed and p not in out and not self.textures.has_prior(p)}
+        return out | untrained
 
     # -- generation -------------------------------------------------------------------------------
     def generate_geometry(
@@ -102,7 +110,8 @@ class Run:
         vectors = geometry_vectors(
             textures.config.prior_geometry, sample.exists, sample.part_latents, sample.features, sample.structure
         )
-        shared = mirror_sources(sample.shape.pairs, sample.shape.exists) if share_mirrored else {}
+        mirrored = mirror_sources(sample.shape.pairs, sample.shape.exists) if share_mirrored else {}
+        shared = self._shared(mirrored, vectors)
         drawn = textures.sample_shape(vectors, jax.random.fold_in(jax.random.key(seed), k), temperature, shared)
         return self._textured(
             sample_name(seed, k),
@@ -125,10 +134,9 @@ class Run:
         representation: registration, ACAP features, structure codes, PartVAE latents."""
         shape_dir = Path(shape_dir)
         meshes = load_raw_shape(shape_dir, self.category.name)
-        if self.category.seed not in meshes:
-            raise ShapeError(
-                f"{shape_dir}: no {self.category.seed} part; the seed part's texture conditions every other part"
-            )
+        seed = PriorPlan.of(self.textures.config if self.textures is not None else self.geometry.config).seed_name
+        if seed not in meshes:
+            raise ShapeError(f"{shape_dir}: no {seed} part; the seed part's texture conditions every other part")
         t0 = time.perf_counter()
         boxed = build_box_shape(meshes, self.category.name, shape_dir.name)
         vaes = self.geometry.part_vaes
@@ -153,7 +161,8 @@ class Run:
         vectors = geometry_vectors(
             textures.config.prior_geometry, shape.exists, shape.latents, shape.features, shape.structure
         )
-        shared = mirror_sources(symmetric_pairs(shape.structure, shape.exists), shape.exists) if share_mirrored else {}
+        pairs = symmetric_pairs(shape.structure, shape.exists)
+        shared = self._shared(mirror_sources(pairs, shape.exists) if share_mirrored else {}, vectors)
         drawn = textures.sample_shape(vectors, jax.random.fold_in(jax.random.key(seed), k), temperature, shared)
         layout = StructureLayout(self.category.num_parts)
         structure = {
@@ -186,6 +195,18 @@ class Run:
         return [ends.at(k, t) for k, t in enumerate(np.linspace(0.0, 1.0, steps))]
 
 
+def texture_stages(layout: RunLayout, config) -> list[str]:
+    """The texture stages a run needs for textured results: the TextureVAE and the priors of its plan (read from
+    the top seed prior's config once it exists, else from `config`); per-part priors are optional (a part
+    without training data has none)."""
+    seed_prior = prior_stage("top", SEED)
+    if layout.has_stage(seed_prior):
+        config = layout.read_stage_config(seed_prior)
+    plan = PriorPlan.of(config)
+    keys = [SEED] if plan.per_part else list(plan.keys)
+    return [TEXTURE_VAE, *(prior_stage(level, key) for key in keys for level in ("top", "bottom"))]
+
+
 def load_run(workdir: str | Path, *, vgg16: str | Path | None = None, priors: bool = True) -> Run:
     """Load a trained run for inference: the PartVAEs and the SP-VAE (required), and the TextureVAE and the
     four priors when they are trained. vgg16: the local VGG16 weights file the run was encoded with, if it was;
@@ -195,8 +216,8 @@ def load_run(workdir: str | Path, *, vgg16: str | Path | None = None, priors: bo
     if not layout.root.is_dir():
         raise TmnetError(f"{layout.root}: no such run folder")
     geometry = GeometryModel.load(workdir)
-    texture_stages = (TEXTURE_VAE, *(prior_stage(*p) for p in PRIOR_ORDER))
-    if priors and all(layout.has_stage(s) for s in texture_stages) and (layout.encoded_dir / INDEX).exists():
+    stages = texture_stages(layout, geometry.config)
+    if priors and all(layout.has_stage(s) for s in stages) and (layout.encoded_dir / INDEX).exists():
         return Run(workdir, geometry, TextureModel.load(workdir, vgg16=vgg16))
     if layout.has_stage(TEXTURE_VAE):
         texture_vae, config, _ = load_texture_vae(workdir)

@@ -72,15 +72,15 @@ def run_demo(
     from tmnet_jax.data.prepare import PrepareConfig, prepare
     from tmnet_jax.data.synth import synthesize
     from tmnet_jax.geometry.baking import BakeConfig
-    from tmnet_jax.geometry.categories import get_category
     from tmnet_jax.pipeline.evaluate import evaluate_run
     from tmnet_jax.pipeline.generate import generate
     from tmnet_jax.pipeline.interpolate import interpolate_shapes
     from tmnet_jax.pipeline.results import gallery_item, write_gallery, write_summary
-    from tmnet_jax.pipeline.stages import ALL, StageContext, run_stages
+    from tmnet_jax.pipeline.stages import StageContext, all_stages, run_stages
     from tmnet_jax.pipeline.texture import texture_shape
     from tmnet_jax.progress import Progress
     from tmnet_jax.runs.config import load_config, override
+    from tmnet_jax.runs.priors import PriorPlan
 
     out = Path(out_dir)
     config = override(load_config(config_path or DEFAULT_CONFIG), list(overrides))
@@ -105,11 +105,11 @@ def run_demo(
     if len(train) < 2 or not test:
         raise TmnetError(f"{out / 'dataset'}: {len(train)} train / {len(test)} test shapes; the demo needs more shapes")
     lap("data")
-    run_stages(ALL, StageContext(config, dataset, out / "run", progress=progress))
+    run_stages(all_stages(config), StageContext(config, dataset, out / "run", progress=progress))
     lap("training")
     generated = generate(out / "run", generate_num, out / "generated", views=views, size=size, progress=progress)
     lap("generate")
-    seed = get_category(config.category).seed
+    seed = PriorPlan.of(config).seed_name
     held_out = most_holes(dataset, test, seed)
     textured = texture_shape(
         out / "run", out / "raw" / held_out, texture_num, out / "textured", views=views, size=size, progress=progress

@@ -46,7 +46,7 @@ from tmnet_jax.pipeline.render_compare import RenderProtocol, compare_to_referen
 from tmnet_jax.pipeline.stage_eval import evaluate_prior, evaluate_texture_vae
 from tmnet_jax.pipeline.texture import pairwise_diversity, pairwise_lpips
 from tmnet_jax.progress import Progress
-from tmnet_jax.runs.layout import PRIOR_LEVELS, PRIOR_PARTS, RunLayout
+from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.runs.restore import load_prior
 from tmnet_jax.runs.sources import prior_sources
 from tmnet_jax.sampling.geometry import GeometryModel
@@ -74,7 +74,7 @@ def reference_shapes(dataset: Dataset, reference: str | Path | None = None):
 
 def autoencoding(
     geometry: GeometryModel,
-    textures: TextureModel,
+    texture_vae,
     dataset: Dataset,
     workdir,
     names: list[str],
@@ -94,7 +94,7 @@ def autoencoding(
         z = geometry.encode(latents[name][None], g["structure"][None].astype(np.float32))
         decoded = geometry.decode(z)[0]
         patches = training_patches(dataset, name)
-        recon = dict(zip(np.flatnonzero(g["exists"]).tolist(), reconstruct(textures.texture_vae, patches)[0]))
+        recon = dict(zip(np.flatnonzero(g["exists"]).tolist(), reconstruct(texture_vae, patches)[0]))
         first = next(iter(recon.values()))  # a part the decoder adds has no input texture: the first part's
         drawn = {int(p): {"patches": recon.get(int(p), first)} for p in np.flatnonzero(decoded.exists)}
         rebuilt = list(textured_parts(decoded.shape.vertices, drawn, dataset.category, dataset.l).values())
@@ -157,21 +157,8 @@ def texturing_diversity(
     return report
 
 
-def generation(
-    workdir,
-    geometry: GeometryModel,
-    textures: TextureModel,
-    dataset: Dataset,
-    count: int,
-    seed: int,
-    protocol: RenderProtocol,
-    reference_of,
-    source: str,
-    inception=None,
-    fid_reference: int | None = None,
-    progress: bool = True,
-) -> dict[str, Any]:
-    """Table 3 and novelty on `count` generated textured shapes of `seed`: {"fid", "kid", "novelty"}."""
+def generate_textured(workdir, geometry: GeometryModel, textures: TextureModel, count: int, seed: int, progress=True):
+    """Textured shapes 0 .. count - 1 of `seed` (`inference.Run.generate_one`)."""
     from tmnet_jax.inference.run import Run
 
     run = Run(workdir, geometry, textures)
@@ -181,6 +168,23 @@ def generation(
         shapes.append(run.generate_one(k, seed))
         bar.update(1)
     bar.close()
+    return shapes
+
+
+def generation(
+    shapes: list,
+    textures: TextureModel,
+    dataset: Dataset,
+    seed: int,
+    protocol: RenderProtocol,
+    reference_of,
+    source: str,
+    inception=None,
+    fid_reference: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Table 3 and novelty of generated textured shapes (`generate_textured`): {"fid", "kid", "novelty"}."""
+    count = len(shapes)
     train = dataset.split("train")
     if fid_reference is not None and fid_reference < len(train):
         train = sorted(np.random.default_rng(seed).choice(train, fid_reference, replace=False).tolist())
@@ -245,15 +249,14 @@ def evaluate_run(
     test = dataset.split("test")[: max_shapes or None]
     report: dict[str, Any] = {"workdir": str(workdir), "data": str(dataset.root), "split": "test", "views": views}
     report["autoencoding"] = autoencoding(
-        geometry, textures, dataset, workdir, test, protocol, reference, lpips_model, progress
+        geometry, textures.texture_vae, dataset, workdir, test, protocol, reference, lpips_model, progress
     )
     report["texture"] = evaluate_texture_vae(textures.texture_vae, dataset, "test")
     priors = {}
-    for level in PRIOR_LEVELS:
-        for part in PRIOR_PARTS:
-            model, config, _ = load_prior(workdir, level, part)
-            _, train, held_out = prior_sources(workdir, dataset, level, part, geometry=config.prior_geometry)
-            priors[f"{level}_{part}"] = evaluate_prior(model, train, held_out) if held_out is not None else None
+    for level, part in textures.plan.order():
+        model, config, _ = load_prior(workdir, level, part)
+        _, train, held_out = prior_sources(workdir, dataset, level, part, config=config)
+        priors[f"{level}_{part}"] = evaluate_prior(model, train, held_out) if held_out is not None else None
     report["priors"] = priors
     report["diversity"] = texturing_diversity(
         textures,
@@ -268,12 +271,11 @@ def evaluate_run(
         progress,
         lpips_model,
     )
+    shapes = generate_textured(workdir, geometry, textures, generated, seed, progress)
     report |= generation(
-        workdir,
-        geometry,
+        shapes,
         textures,
         dataset,
-        generated,
         seed,
         protocol,
         reference_of,

@@ -33,6 +33,7 @@ from tmnet_jax.pipeline.render_compare import RenderProtocol
 from tmnet_jax.progress import Progress
 
 NOVELTY_VIEWS = 6
+SPREAD_SHAPES = 64  # training shapes compared with each other for the SSIM spread (quadratic cost)
 NOT_COMPARABLE = (
     "on this run's TextureVAE features of the part atlases: compares runs of this project, "
     "not comparable with the paper's FID"
@@ -125,8 +126,9 @@ def novelty_ssim(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Each generated shape's nearest training shape by the mean SSIM of 6 views (each shape under its own
-    normalisation): {"views", "size", "nearest_ssim": stats, "per_sample": [{"sample", "nearest", "ssim"}]}.
-    A copy of a training shape scores 1."""
+    normalisation): {"views", "size", "nearest_ssim": stats, "training_to_training": stats of each training
+    shape's nearest other training shape (among the first SPREAD_SHAPES), "per_sample": [{"sample", "nearest",
+    "ssim"}]}. A copy of a training shape scores 1."""
     protocol = RenderProtocol(views=NOVELTY_VIEWS, size=size)
     bar = Progress(len(generated) + len(training), label="novelty SSIM", enabled=progress)
     rendered = {}
@@ -141,9 +143,34 @@ def novelty_ssim(
         rows.append({"sample": name, "nearest": best, "ssim": scores[best]})
         bar.update(1)
     bar.close()
+    mean_ssim = lambda a, b: float(np.mean([render_ssim(x, y) for x, y in zip(a, b)]))  # noqa: E731
+    names = list(rendered)[:SPREAD_SHAPES]
+    spread = (
+        [max(mean_ssim(rendered[a], rendered[b]) for b in names if b != a) for a in names] if len(names) > 1 else []
+    )
     return {
         "views": NOVELTY_VIEWS,
         "size": size,
         "nearest_ssim": describe([r["ssim"] for r in rows]),
+        "training_to_training": describe(spread),
         "per_sample": rows,
     }
+
+
+def mean_opaque_rgb(patches: np.ndarray) -> np.ndarray | None:
+    """(3,) mean RGB in [0, 1] of the opaque texels (alpha above one half) of patches (6, l, l, C) in [-1, 1];
+    None when none is opaque."""
+    texels = (np.asarray(patches, np.float64) + 1.0) / 2.0
+    opaque = texels[..., 3] > 0.5 if texels.shape[-1] == 4 else np.ones(texels.shape[:-1], bool)
+    return texels[..., :3][opaque].mean(0) if opaque.any() else None
+
+
+def seed_coherence(textures: dict[int, np.ndarray], seed: int) -> float | None:
+    """How far a shape's other parts' colours lie from its seed part's: the mean over the non-seed parts of the
+    Euclidean distance between mean opaque RGB values (in [0, 1]); textures: part index -> patches
+    (6, l, l, C) in [-1, 1]. None without the seed part or another opaque part."""
+    if seed not in textures or (anchor := mean_opaque_rgb(textures[seed])) is None:
+        return None
+    others = [mean_opaque_rgb(p) for part, p in textures.items() if part != seed]
+    distances = [float(np.linalg.norm(rgb - anchor)) for rgb in others if rgb is not None]
+    return float(np.mean(distances)) if distances else None

@@ -3,8 +3,8 @@
 Each `StageSpec` says what a stage is called, how it trains, how it is evaluated on
 the held-out split and what it writes. `run_stages` trains the given stages in
 order and, after each, writes its evaluation to RUN/<stage>/eval.json (single
-process runs with a test split; `evaluate=False` skips it). `ALL` is the paper's
-order:
+process runs with a test split; `evaluate=False` skips it). `all_stages(config)` is
+the paper's order (with per-part priors, one top and bottom pair per other part):
 
     part_vae/<group>  ->  sp_vae  ->  texture_vae  ->  encoded/  ->  pixelsnail_top_seed, pixelsnail_bottom_seed
                                                                  ->  pixelsnail_top_others, pixelsnail_bottom_others
@@ -20,12 +20,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.data.dataset import Dataset, DatasetError
 from tmnet_jax.fileio import FolderLock
 from tmnet_jax.pipeline.geometry_eval import evaluate_reconstruction
 from tmnet_jax.pipeline.stage_eval import evaluate_part_vaes, evaluate_prior, evaluate_sp_vae, evaluate_texture_vae
 from tmnet_jax.runs.config import RunConfig
-from tmnet_jax.runs.layout import PART_VAE, PRIOR_ORDER, SP_VAE, TEXTURE_VAE, RunLayout, prior_stage
+from tmnet_jax.runs.layout import PART_VAE, SP_VAE, TEXTURE_VAE, RunLayout, prior_stage
+from tmnet_jax.runs.priors import PriorPlan
 from tmnet_jax.runs.restore import load_part_vaes, load_prior, load_texture_vae
 from tmnet_jax.runs.sources import prior_sources
 from tmnet_jax.sampling.geometry import GeometryModel
@@ -150,22 +151,28 @@ def _prior_spec(level: str, part: str) -> StageSpec:
     def train(ctx: StageContext) -> dict[str, Any]:
         from tmnet_jax.train.pixelsnail import train_prior
 
-        return train_prior(
-            ctx.config,
-            ctx.dataset,
-            ctx.workdir,
-            level,
-            part,
-            encoded=ctx.options.get("encoded"),
-            mesh=ctx.mesh,
-            progress=ctx.progress,
-        )
+        try:
+            return train_prior(
+                ctx.config,
+                ctx.dataset,
+                ctx.workdir,
+                level,
+                part,
+                encoded=ctx.options.get("encoded"),
+                mesh=ctx.mesh,
+                progress=ctx.progress,
+            )
+        except DatasetError as exc:
+            if not PriorPlan.of(ctx.config).per_part or " parts among " not in str(exc):
+                raise
+            # a part no training shape has gets no prior of its own: generation gives it the seed's texture
+            return {"stage": prior_stage(level, part), "skipped": str(exc)}
 
     def evaluate(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any] | None:
+        if "skipped" in summary:
+            return None
         model, config, step = load_prior(ctx.workdir, level, part)
-        _, train_source, test = prior_sources(
-            ctx.workdir, ctx.dataset, level, part, ctx.options.get("encoded"), config.prior_geometry
-        )
+        _, train_source, test = prior_sources(ctx.workdir, ctx.dataset, level, part, ctx.options.get("encoded"), config)
         return None if test is None else evaluate_prior(model, train_source, test) | {"checkpoint_step": step}
 
     return StageSpec(
@@ -207,8 +214,22 @@ TEXTURE_VAES = StageSpec(
     texture_vae_line,
 )
 ENCODE = StageSpec("encoded", "<shape>.npz per shape, index.json", _encode)
-PRIORS = {prior_stage(level, part): _prior_spec(level, part) for level, part in PRIOR_ORDER}
-ALL: tuple[StageSpec, ...] = (PART_VAES, SP_VAES, TEXTURE_VAES, ENCODE, *PRIORS.values())
+
+
+def prior_spec(config: RunConfig, level: str, part: str) -> StageSpec:
+    """The stage of one prior of a run; TmnetError when the run's plan has no such prior key."""
+    PriorPlan.of(config).members(part)
+    return _prior_spec(level, part)
+
+
+def prior_specs(config: RunConfig) -> list[StageSpec]:
+    """Every prior stage of a run, in training order (`PriorPlan.order`: the seed part's first)."""
+    return [_prior_spec(level, part) for level, part in PriorPlan.of(config).order()]
+
+
+def all_stages(config: RunConfig) -> list[StageSpec]:
+    """`tmnet train all`: every stage of a run in the paper's order."""
+    return [PART_VAES, SP_VAES, TEXTURE_VAES, ENCODE, *prior_specs(config)]
 
 
 def run_stages(

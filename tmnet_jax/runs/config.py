@@ -24,10 +24,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.models.part_vae import PartVAEConfig
 from tmnet_jax.models.pixelsnail import PixelSNAILConfig, preset_config
 from tmnet_jax.models.sp_vae import SPVAEConfig
 from tmnet_jax.models.texture_vae import TextureVAEConfig
+from tmnet_jax.runs.priors import OTHERS_PRIORS
 
 if TYPE_CHECKING:
     from tmnet_jax.data.dataset import Dataset
@@ -90,6 +92,12 @@ class RunConfig:
         from the encoded maps when a prior stage starts (RUN/<stage>/config.json
         holds the resolved values). prior_top_train, prior_bottom_train,
         prior_optimizer: their stages (one per level and part group).
+    prior_geometry: the priors' geometry condition ("part_latent" or "descriptor").
+    The ablations of the paper (docs/training.md#ablation-switches):
+    seed_part: the part sampled first, whose texture conditions the others ("" = the category's
+        first part); others_priors: "shared" (one prior for every other part) or "per_part" (one per
+        part, the authors'); seed_texture_condition: False conditions the other parts on their
+        geometry alone (Fig 21).
     """
 
     name: str = "run"
@@ -111,6 +119,9 @@ class RunConfig:
     prior_bottom_train: StageConfig = field(default_factory=StageConfig)
     prior_optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
     prior_geometry: str = "part_latent"
+    seed_part: str = ""
+    others_priors: str = "shared"
+    seed_texture_condition: bool = True
 
 
 def paper_config(category: str, channels: int = 4) -> RunConfig:
@@ -203,6 +214,7 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "category": _one_of("chair", "table", "car", "plane"),
         "l": _between(8, 2048),
         "prior_geometry": _one_of("part_latent", "descriptor"),
+        "others_priors": _one_of(*OTHERS_PRIORS),
     },
     "StageConfig": {
         "batch_size": _POSITIVE,
@@ -300,6 +312,9 @@ def validate(config: RunConfig) -> RunConfig:
     if not isinstance(config, RunConfig):
         raise ConfigError(f"expected a RunConfig, got {type(config).__name__}")
     _check(config, "")
+    parts = get_category(config.category).parts
+    if config.seed_part and config.seed_part not in parts:
+        raise ConfigError(f"seed_part: {config.seed_part!r} is not a {config.category} part ({', '.join(parts)})")
     tex = config.texture_vae
     bottom, top = tex.grid(config.l)
     if bottom * 2 ** len(tex.hidden) != config.l or top < 1 or bottom % 2**tex.top_downsamples:

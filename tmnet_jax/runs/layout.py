@@ -12,13 +12,15 @@
     RUN/part_vae/latents.npz       shape name -> (n, d) part latents (the SP-VAE's input)
     RUN/encoded/index.json, <shape>.npz   TextureVAE index maps (`tmnet_jax.runs.encoded`)
 
-Stages: part_vae/<group>, sp_vae, texture_vae, pixelsnail_{top,bottom}_{seed,others}.
+Stages: part_vae/<group>, sp_vae, texture_vae, pixelsnail_{top,bottom}_{seed,others} (with per-part priors:
+pixelsnail_{top,bottom}_<part> for every part but the seed).
 docs/runs.md describes every file.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -35,12 +37,13 @@ SP_VAE = "sp_vae"
 TEXTURE_VAE = "texture_vae"
 ENCODED = "encoded"
 PRIOR_LEVELS = ("top", "bottom")
-PRIOR_PARTS = ("seed", "others")
-# the order `tmnet train all` trains the priors in: the seed part's before the others' (conditioned on it)
-PRIOR_ORDER = (("top", "seed"), ("bottom", "seed"), ("top", "others"), ("bottom", "others"))
+PRIOR_PARTS = ("seed", "others")  # the prior keys of a run with shared priors (`tmnet_jax.runs.priors.PriorPlan`)
 
 # Fields that may change between a stage and its resumption (train longer, log differently).
 _RESUMABLE_FIELDS = {"steps", "log_every", "checkpoint_every", "keep_checkpoints"}
+# Fields that only the priors read: the other stages of an ablation's runs (another seed part, no seed-texture
+# condition, per-part priors) are the same stages, and may be shared by copying them
+_PRIOR_ONLY_FIELDS = {"seed_part", "others_priors", "seed_texture_condition"}
 
 
 def group_stage(group: str) -> str:
@@ -49,10 +52,12 @@ def group_stage(group: str) -> str:
 
 
 def prior_stage(level: str, part: str) -> str:
-    """pixelsnail_<level>_<part>, e.g. pixelsnail_top_seed."""
-    if level not in PRIOR_LEVELS or part not in PRIOR_PARTS:
+    """pixelsnail_<level>_<part>, e.g. pixelsnail_top_seed; part is a prior key of `tmnet_jax.runs.priors`
+    ("seed", "others", or a part name for per-part priors)."""
+    if level not in PRIOR_LEVELS or not re.fullmatch(r"[a-z][a-z0-9_]*", part or ""):
         raise TmnetError(
-            f"prior level must be one of {', '.join(PRIOR_LEVELS)} and part one of {', '.join(PRIOR_PARTS)}"
+            f"prior level must be one of {', '.join(PRIOR_LEVELS)} and part {', '.join(PRIOR_PARTS)} or a part name, "
+            f"got {level!r}, {part!r}"
         )
     return f"pixelsnail_{level}_{part}"
 
@@ -119,7 +124,8 @@ class RunLayout:
         if path.exists():
             # a field added to RunConfig after the stage was written reads back as its default
             old = _with_defaults(json.loads(path.read_text()), to_dict(RunConfig()))
-            changed = differences(old, new, ignore=frozenset(_RESUMABLE_FIELDS))
+            ignore = _RESUMABLE_FIELDS | (set() if stage.startswith("pixelsnail_") else _PRIOR_ONLY_FIELDS)
+            changed = differences(old, new, ignore=frozenset(ignore))
             if changed:
                 raise ConfigError(
                     f"{path}: this stage was started with a different config ({'; '.join(changed[:4])}); "

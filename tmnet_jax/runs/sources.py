@@ -10,6 +10,7 @@ what the PixelSNAIL priors train on and are evaluated on.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +19,10 @@ from tmnet_jax.data.conditions import GEOMETRY_CONDITIONS, part_geometry, prior_
 from tmnet_jax.data.dataset import Dataset, DatasetError
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import NPZ_LOCK
+from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.encoded import read_encoded_shape, read_index
-from tmnet_jax.runs.layout import PRIOR_LEVELS, PRIOR_PARTS, RunLayout
+from tmnet_jax.runs.layout import PRIOR_LEVELS, RunLayout
+from tmnet_jax.runs.priors import PriorPlan
 
 
 class IndexMapSource:
@@ -58,13 +61,15 @@ class PriorSource:
     """Examples of one PixelSNAIL prior: `tmnet encode` index maps plus their conditions.
 
     level "top": {"codes": (6 Ht, Wt) int32, "cond": (C,) float32}, the condition of
-    `tmnet_jax.data.conditions.prior_condition` (seed: geometry; others: geometry and
-    the seed part's texture features). level "bottom": {"codes": (6 Hb, Wb) int32,
-    "cond": (6 Ht, Wt) int32}, conditioned on the part's top map.
-    part "seed" takes the category's first part, "others" every other present part
-    of shapes whose seed part is present. shapes: the split to read (encoded names).
-    geometry: the kind of `part_geometry` ("part_latent" needs `latents`, the
-    PartVAE stage's latents.npz; "descriptor" needs nothing more).
+    `tmnet_jax.data.conditions.prior_condition` (seed: geometry; others: geometry and,
+    when the plan says so, the seed part's texture features). level "bottom": {"codes":
+    (6 Hb, Wb) int32, "cond": (6 Ht, Wt) int32}, conditioned on the part's top map.
+    part: a prior key of `plan` (`tmnet_jax.runs.priors.PriorPlan`, default: the
+    category's first part as the seed, one shared prior for the others): "seed", "others"
+    or a part name; it takes the present parts that key draws, of shapes whose seed part
+    is present. shapes: the split to read (encoded names). geometry: the kind of
+    `part_geometry` ("part_latent" needs `latents`, the PartVAE stage's latents.npz;
+    "descriptor" needs nothing more).
     """
 
     def __init__(
@@ -76,11 +81,14 @@ class PriorSource:
         part: str,
         geometry: str = "descriptor",
         latents: str | Path | None = None,
+        plan: PriorPlan | None = None,
     ):
-        if level not in PRIOR_LEVELS or part not in PRIOR_PARTS:
+        plan = plan if plan is not None else PriorPlan(tuple(dataset.parts))
+        if level not in PRIOR_LEVELS or part not in plan.keys:
             raise DatasetError(
-                f"prior level must be one of {PRIOR_LEVELS} and part one of {PRIOR_PARTS}, got {level!r}, {part!r}"
+                f"prior level must be one of {PRIOR_LEVELS} and part one of {plan.keys}, got {level!r}, {part!r}"
             )
+        self.plan, members = plan, plan.members(part)
         if geometry not in GEOMETRY_CONDITIONS:
             raise DatasetError(f"geometry condition must be one of {GEOMETRY_CONDITIONS}, got {geometry!r}")
         self.root, self.dataset, self.level, self.part, self.geometry = Path(encoded), dataset, level, part, geometry
@@ -99,9 +107,9 @@ class PriorSource:
             if self._latents is not None and name not in self._latents.files:
                 raise DatasetError(f"{latents}: no part latents for {name!r}; train the PartVAEs on this data set")
             part_ids = [int(p) for p in read_encoded_shape(self.root, name, ["parts"])["parts"]]
-            if 0 not in part_ids:
+            if plan.seed not in part_ids:
                 continue  # no seed part: nothing to condition the others on
-            self.items += [(name, k) for k, p in enumerate(part_ids) if (p == 0) == (part == "seed")]
+            self.items += [(name, k) for k, p in enumerate(part_ids) if p in members]
         if not self.items:
             raise DatasetError(f"{self.root}: no {part} parts among {len(shapes)} shapes")
 
@@ -125,9 +133,9 @@ class PriorSource:
         if self.level == "bottom":
             return {"codes": data["bottom"][k].astype(np.int32), "cond": data["top"][k].astype(np.int32)}
         codes = data["top"][k].astype(np.int32)
-        seed_texture = (
-            data["texture_features"][int(np.flatnonzero(part_ids == 0)[0])] if self.part == "others" else None
-        )
+        seed_texture = None
+        if self.plan.conditioned_on_seed(self.part):
+            seed_texture = data["texture_features"][int(np.flatnonzero(part_ids == self.plan.seed)[0])]
         cond = prior_condition(self._part_geometry(name, int(part_ids[k])), seed_texture)
         return {"codes": codes, "cond": cond.astype(np.float32)}
 
@@ -138,18 +146,21 @@ def prior_sources(
     level: str,
     part: str,
     encoded: str | Path | None = None,
-    geometry: str = "part_latent",
+    config: RunConfig | None = None,
 ) -> tuple[dict, PriorSource, PriorSource | None]:
     """(index, train source, test source or None) of one prior from RUN/encoded (or `encoded`) and, for
-    "part_latent" conditions, RUN/part_vae/latents.npz."""
+    "part_latent" conditions, RUN/part_vae/latents.npz; config: the run's (its prior_geometry and prior plan;
+    default RunConfig's for the data set's category)."""
+    config = config if config is not None else replace(RunConfig(), category=dataset.category)
+    plan, geometry = PriorPlan.of(config), config.prior_geometry
     layout = RunLayout(workdir)
     encoded = Path(encoded) if encoded is not None else layout.encoded_dir
     index = read_index(encoded)
-    train = PriorSource(encoded, dataset, index["splits"]["train"], level, part, geometry, layout.latents_path)
+    train = PriorSource(encoded, dataset, index["splits"]["train"], level, part, geometry, layout.latents_path, plan)
     test_shapes = index["splits"].get("test", [])
     try:
         test = (
-            PriorSource(encoded, dataset, test_shapes, level, part, geometry, layout.latents_path)
+            PriorSource(encoded, dataset, test_shapes, level, part, geometry, layout.latents_path, plan)
             if test_shapes
             else None
         )

@@ -1,20 +1,23 @@
 """Sampling part textures: the seed part first, then every other part conditioned on it.
 
 `TextureModel.load(RUN)` reads RUN/texture_vae, RUN/encoded/index.json and the
-four prior stages (model parameters only). For one shape, given each present
-part's geometry vector (`tmnet_jax.data.conditions.part_geometry`):
+prior stages of the run's `PriorPlan` (model parameters only). For one shape, given
+each present part's geometry vector (`tmnet_jax.data.conditions.part_geometry`):
 
-1. seed part: top map ~ PixelSNAIL top/seed (condition: its geometry), bottom
-   map ~ bottom/seed (condition: that top map), patches = TextureVAE decoder;
+1. seed part (the plan's, by default the category's first): top map ~ PixelSNAIL
+   top/seed (condition: its geometry), bottom map ~ bottom/seed (condition: that
+   top map), patches = TextureVAE decoder;
 2. seed texture features: the decoded patches re-encoded by the TextureVAE
    (pooled z_e, as `tmnet encode` computes them on real patches), or the VGG16
    logits when the run was encoded with VGG16 weights (pass the same file);
-3. the other parts, as one batch: top ~ top/others (condition: [geometry, seed
-   texture features]), bottom ~ bottom/others, decoded.
+3. the other parts, one batch per prior (one batch in all with the shared prior):
+   top ~ top/<key> (condition: [geometry, seed texture features], or geometry
+   alone when the run's priors were trained without the seed texture),
+   bottom ~ bottom/<key>, decoded.
 
-Keys: the seed part draws from fold_in(key, 0), the other parts from
-fold_in(key, 1) (each level from sub-key 0 / 1 of those), so a shape's textures
-are a function of (key, geometry, temperature).
+Keys: the seed part draws from fold_in(key, 0), the n-th prior of the other
+parts from fold_in(key, 1 + n) (each level from sub-key 0 / 1 of those), so a
+shape's textures are a function of (key, geometry, temperature).
 
 `textured_parts` turns sampled patches into textured box meshes.
 """
@@ -43,7 +46,8 @@ from tmnet_jax.models.texture_features import seed_features
 from tmnet_jax.models.texture_vae import TextureVAE
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.encoded import read_index, unstack_patch_maps
-from tmnet_jax.runs.layout import PRIOR_LEVELS, PRIOR_PARTS, RunLayout
+from tmnet_jax.runs.layout import RunLayout, prior_stage
+from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_prior, load_texture_vae
 from tmnet_jax.sampling import sample
 
@@ -57,24 +61,30 @@ def _decode(graphdef, params, extra, top, bottom):
 
 @dataclass
 class TextureModel:
-    """The TextureVAE and the four priors of a run."""
+    """The TextureVAE and the priors of a run: priors[(level, key)] for every (level, key) of `plan.order()`."""
 
     texture_vae: TextureVAE
-    top_seed: PixelSNAIL
-    bottom_seed: PixelSNAIL
-    top_others: PixelSNAIL
-    bottom_others: PixelSNAIL
+    priors: dict[tuple[str, str], PixelSNAIL]
     config: RunConfig
     feature_kind: str
     vgg16: nnx.Module | None = None
+
+    @property
+    def plan(self) -> PriorPlan:
+        return PriorPlan.of(self.config)
 
     @classmethod
     def load(cls, workdir: str | Path, vgg16: str | Path | None = None) -> "TextureModel":
         """Every texture stage of RUN (parameters only); vgg16: the weights file the run was encoded with, if any."""
         texture_vae, _, _ = load_texture_vae(workdir)
         index = read_index(RunLayout(workdir).encoded_dir)
-        priors = {(level, part): load_prior(workdir, level, part)[0] for level in PRIOR_LEVELS for part in PRIOR_PARTS}
-        config = load_prior(workdir, "top", "seed")[1]
+        config = load_prior(workdir, "top", SEED)[1]
+        layout = RunLayout(workdir)
+        priors = {
+            (level, key): load_prior(workdir, level, key)[0]
+            for level, key in PriorPlan.of(config).order()
+            if key == SEED or layout.has_stage(prior_stage(level, key))  # a per-part prior may have no data
+        }
         kind = index.get("texture_features", "texture_vae")
         extractor = None
         if kind == "vgg16":
@@ -85,16 +95,13 @@ class TextureModel:
             from tmnet_jax.models.vgg16 import VGG16Config, load_vgg16
 
             extractor = load_vgg16(vgg16, VGG16Config())
-        return cls(
-            texture_vae,
-            priors["top", "seed"],
-            priors["bottom", "seed"],
-            priors["top", "others"],
-            priors["bottom", "others"],
-            config,
-            kind,
-            extractor,
-        )
+        return cls(texture_vae, priors, config, kind, extractor)
+
+    def has_prior(self, part: int) -> bool:
+        """Whether the run has the priors that draw part index `part` (a per-part prior is not trained for a part
+        that no training shape has; `sample_shape` needs such a part in `shared`)."""
+        key = self.plan.key_of(part)
+        return ("top", key) in self.priors and ("bottom", key) in self.priors
 
     def decode(self, top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
         """Stacked index maps (P, 6 Ht, Wt), (P, 6 Hb, Wb) -> patches (P, 6, l, l, C) in [-1, 1]."""
@@ -104,9 +111,8 @@ class TextureModel:
         """Seed texture features (P, F) of patches (P, 6, l, l, C) in [-1, 1], as the priors were trained on."""
         return seed_features(self.texture_vae, patches, self.vgg16)
 
-    def _draw(
-        self, top_model, bottom_model, cond: np.ndarray, key, temperature: float
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _draw(self, key_name: str, cond: np.ndarray, key, temperature: float) -> tuple[np.ndarray, np.ndarray]:
+        top_model, bottom_model = self.priors["top", key_name], self.priors["bottom", key_name]
         top = sample(top_model, jnp.asarray(cond), jax.random.fold_in(key, 0), temperature=temperature, batch=len(cond))
         bottom = sample(bottom_model, top, jax.random.fold_in(key, 1), temperature=temperature, batch=len(cond))
         return np.asarray(top), np.asarray(bottom)
@@ -114,34 +120,42 @@ class TextureModel:
     def sample_shape(
         self, geometry: dict[int, np.ndarray], key, temperature: float = 1.0, shared: Mapping[int, int] | None = None
     ) -> dict[int, dict]:
-        """Textures of one shape: geometry maps present part index -> geometry vector (G,) (the seed
-        part 0 must be present). Returns part -> {"patches" (6, l, l, C) in [-1, 1], "top", "bottom"}.
+        """Textures of one shape: geometry maps present part index -> geometry vector (G,) (the run's seed
+        part, `plan.seed`, must be present). Returns part -> {"patches" (6, l, l, C) in [-1, 1], "top", "bottom"}.
 
         shared: part -> another present part whose texture it reuses instead of sampling its own
         (the mirror partner of a symmetric pair, so that both legs of a pair match)."""
-        if 0 not in geometry:
-            raise TmnetError("texturing needs the seed part: every other part's texture is conditioned on it")
+        plan = self.plan
+        seed = plan.seed
+        if seed not in geometry:
+            raise TmnetError(
+                f"texturing needs the seed part ({plan.seed_name}): every other part's texture is conditioned on it"
+            )
         shared = dict(shared or {})
         for target, source in shared.items():
-            if target == 0 or target not in geometry or source not in geometry or source in shared:
+            if target == seed or target not in geometry or source not in geometry or source in shared:
                 raise TmnetError(
                     f"part {target} cannot take part {source}'s texture: both must be present, the "
                     "seed part samples its own and a part that takes another's cannot pass it on"
                 )
+        untrained = [p for p in geometry if p not in shared and not self.has_prior(p)]
+        if untrained:
+            raise TmnetError(f"parts {untrained} have no trained prior: give them another part's texture (shared)")
         seed_top, seed_bottom = self._draw(
-            self.top_seed, self.bottom_seed, prior_condition(geometry[0])[None], jax.random.fold_in(key, 0), temperature
+            SEED, prior_condition(geometry[seed])[None], jax.random.fold_in(key, 0), temperature
         )
         seed_patches = self.decode(seed_top, seed_bottom)
-        out = {0: {"patches": seed_patches[0], "top": seed_top[0], "bottom": seed_bottom[0]}}
-        others = sorted(p for p in geometry if p != 0 and p not in shared)
-        if others:
-            feature = self.seed_features(seed_patches)[0]
-            cond = prior_condition(
-                np.stack([geometry[p] for p in others]), np.broadcast_to(feature, (len(others),) + feature.shape)
-            )
-            top, bottom = self._draw(self.top_others, self.bottom_others, cond, jax.random.fold_in(key, 1), temperature)
+        out = {seed: {"patches": seed_patches[0], "top": seed_top[0], "bottom": seed_bottom[0]}}
+        others = sorted(p for p in geometry if p != seed and p not in shared)
+        feature = self.seed_features(seed_patches)[0] if others and plan.seed_texture else None
+        # one batch per prior: the shared prior draws every other part at once, with key fold_in(key, 1)
+        for n, prior_key in enumerate(dict.fromkeys(plan.key_of(p) for p in others)):
+            parts = [p for p in others if plan.key_of(p) == prior_key]
+            texture = None if feature is None else np.broadcast_to(feature, (len(parts),) + feature.shape)
+            cond = prior_condition(np.stack([geometry[p] for p in parts]), texture)
+            top, bottom = self._draw(prior_key, cond, jax.random.fold_in(key, 1 + n), temperature)
             patches = self.decode(top, bottom)
-            for k, p in enumerate(others):
+            for k, p in enumerate(parts):
                 out[p] = {"patches": patches[k], "top": top[k], "bottom": bottom[k]}
         for target, source in shared.items():
             out[target] = out[source]

@@ -81,7 +81,7 @@ def train_prior(
     progress: bool = True,
 ) -> dict:
     """Train (or resume) one prior on the encoded training maps; see `run_stage` for what it returns."""
-    index, train, _ = prior_sources(workdir, dataset, level, part, encoded, config.prior_geometry)
+    index, train, _ = prior_sources(workdir, dataset, level, part, encoded, config)
     cond_dim = int(train[0]["cond"].shape[-1]) if level == "top" else 0
     config = resolve_prior(config, index, level, cond_dim)
     return run_stage(prior_stage(config, level, part), config, train, workdir, mesh=mesh, progress=progress)

@@ -1,0 +1,63 @@
+"""`tmnet reproduce` at micro scale: table-5 (re-baked data, one run per l) and fig-21 (an ablation run that
+copies the shared stages and trains its own priors), resumed without retraining."""
+
+import json
+
+import pytest
+from micro_config import PATH as MICRO_CONFIG
+
+from tmnet_jax.cli import main
+from tmnet_jax.pipeline.reproduce import Scale, reproduce
+
+pytestmark = pytest.mark.slow
+
+MICRO = Scale("micro", str(MICRO_CONFIG), (), 2, 32, 2, 1, 2, 1, (16, 32))
+
+
+def test_table_5_rebakes_trains_one_run_per_l_and_resumes(prepared_tables, tmp_path):
+    report = reproduce("table-5", prepared_tables.root, tmp_path, scale=MICRO, progress=False)
+    assert [(r["variant"], r["l"]) for r in report["rows"]] == [("l16", 16), ("tm-net", 32)]
+    assert json.loads((tmp_path / "data" / "l16" / "manifest.json").read_text())["l"] == 16
+    for row in report["rows"]:
+        m = row["metrics"]
+        assert 0 < m["ssim_alpha"] <= 1 and 0 < m["ssim_color"] <= 1 and m["lpips"] is None
+        assert m["protocol"]["reference"].startswith("ground truth") and row["train_seconds"]["cpu"] > 0
+    assert not (tmp_path / "runs" / "tm-net" / "pixelsnail_top_seed").exists()  # autoencoding needs no prior
+    page = (tmp_path / "table-5.md").read_text()
+    assert "| l = 16 | 16 |" in page and "0.837" in page and "SSIM colour" in page
+    kept = (tmp_path / "table-5" / "l16.json").stat().st_mtime_ns
+    again = reproduce("table-5", prepared_tables.root, tmp_path, scale=MICRO, progress=False)
+    assert (tmp_path / "table-5" / "l16.json").stat().st_mtime_ns == kept
+    assert [r["metrics"] for r in again["rows"]] == [r["metrics"] for r in report["rows"]]
+
+
+def test_fig_21_trains_an_ablation_on_the_shared_stages(prepared_tables, tmp_path):
+    report = reproduce("fig-21", prepared_tables.root, tmp_path, scale=MICRO, progress=False)
+    main_row, blind = report["rows"]
+    assert main_row["metrics"]["seed_texture_condition"] is True and blind["metrics"]["seed_texture_condition"] is False
+    runs = tmp_path / "runs"
+    for stage in ("part_vae/surface", "sp_vae", "texture_vae"):  # copied, not trained again
+        trained = (runs / "tm-net" / stage / "metrics.jsonl").read_text()
+        assert (runs / "no-seed-texture" / stage / "metrics.jsonl").read_text() == trained
+    cond = {
+        name: json.loads((runs / name / "pixelsnail_top_others" / "config.json").read_text())["prior_top"]["cond_dim"]
+        for name in ("tm-net", "no-seed-texture")
+    }
+    feature_dim = json.loads((runs / "tm-net" / "encoded" / "index.json").read_text())["feature_dim"]
+    assert cond["tm-net"] - cond["no-seed-texture"] == feature_dim
+    for row in report["rows"]:
+        assert (
+            row["metrics"]["coherence_generated"]["count"] >= 1
+            and "top_others" in row["metrics"]["prior_nll_bits_per_token"]
+        )
+    assert "others on geometry alone" in (tmp_path / "fig-21.md").read_text()
+
+
+def test_reproduce_errors_are_one_line(prepared_tables, tmp_path, capsys):
+    with pytest.raises(SystemExit) as usage:
+        main(["reproduce", "table-9", "--data", str(prepared_tables.root), "--workdir", str(tmp_path)])
+    assert usage.value.code == 2
+    args = ["reproduce", "table-2", "--data", str(prepared_tables.root), "--workdir", str(tmp_path)]
+    assert main([*args, "--weights", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "invalid choice: 'table-9'" in err[0] and "--weights must be a folder" in err[1]
