@@ -61,3 +61,35 @@ def test_reproduce_errors_are_one_line(prepared_tables, tmp_path, capsys):
     assert main([*args, "--weights", str(tmp_path / "none")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "invalid choice: 'table-9'" in err[0] and "--weights must be a folder" in err[1]
+
+
+def test_tables_2_3_4_and_fig_19_share_one_run(prepared_tables, tmp_path):
+    """One workdir: table-2 trains tm-net to the TextureVAE, table-3 continues it to the priors, table-4 and fig-19
+    reuse it; with random LPIPS weights in --weights (a real network, numbers without meaning)."""
+    import numpy as np
+    from test_lpips import random_weight
+
+    from tmnet_jax.models.lpips import weight_shapes
+
+    weights = tmp_path / "weights"
+    weights.mkdir()
+    np.savez(weights / "lpips.npz", **{k: random_weight(k, s, 0) for k, s in weight_shapes().items()})
+    work = tmp_path / "work"
+    two = reproduce("table-2", prepared_tables.root, work, weights=weights, scale=MICRO, progress=False)
+    assert two["rows"][0]["metrics"]["lpips"] > 0 and two["weights"]["fid"] is None
+    assert not (work / "runs" / "tm-net" / "pixelsnail_top_seed").exists()
+    three = reproduce("table-3", prepared_tables.root, work, weights=weights, scale=MICRO, progress=False)
+    fid = three["rows"][0]["metrics"]["fid"]
+    assert fid["value"] is None and "--fid-weights" in fid["reason"] and fid["texture_vae_fd"] > 0
+    texture_vae = (work / "runs" / "tm-net" / "texture_vae" / "metrics.jsonl").read_text()
+    four = reproduce("table-4", prepared_tables.root, work, weights=weights, scale=MICRO, progress=False)
+    metrics = four["rows"][0]["metrics"]
+    assert metrics["lpips"] > 0 and metrics["textures_per_shape"] == 2
+    study = json.loads((work / "table-4" / "study" / "study.json").read_text())
+    assert len(study["pairs"]) == len(prepared_tables.split("test")) and not study["skipped"]
+    assert (work / "runs" / "tm-net" / "texture_vae" / "metrics.jsonl").read_text() == texture_vae  # not retrained
+    nineteen = reproduce("fig-19", prepared_tables.root, work, scale=MICRO, progress=False)
+    assert [r["metrics"]["seed_part"] for r in nineteen["rows"]] == ["surface", "left_leg1"]
+    assert (work / "fig-19" / "seed-left_leg1.png").exists()
+    for table in ("table-2", "table-3", "table-4", "fig-19"):
+        assert (work / f"{table}.md").read_text().startswith("# ")

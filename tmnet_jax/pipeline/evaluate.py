@@ -28,6 +28,7 @@ import numpy as np
 
 from tmnet_jax.data.dataset import Dataset, DatasetError
 from tmnet_jax.data.raw import load_raw_textured
+from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json
 from tmnet_jax.geometry.render import render_views, unit_cube_normalization
 from tmnet_jax.models.fid_inception import load_fid_inception
@@ -158,16 +159,25 @@ def texturing_diversity(
 
 
 def generate_textured(workdir, geometry: GeometryModel, textures: TextureModel, count: int, seed: int, progress=True):
-    """Textured shapes 0 .. count - 1 of `seed` (`inference.Run.generate_one`)."""
+    """`count` textured shapes of `seed` (`inference.Run.generate_one`, draws k = 0, 1, ...). A draw without the
+    run's seed part (possible when the seed part is not in every shape, e.g. `seed_part=seat`) cannot be textured
+    and is passed over, up to 4 x count draws in all."""
     from tmnet_jax.inference.run import Run
 
     run = Run(workdir, geometry, textures)
     bar = Progress(count, label="generate", enabled=progress)
-    shapes = []
-    for k in range(count):
+    shapes, seed_part = [], textures.plan.seed
+    for k in range(4 * count):
+        if len(shapes) == count:
+            break
+        sample = geometry.decode(geometry.sample_latents(1, seed=seed, start=k))[0]
+        if not sample.exists[seed_part]:
+            continue
         shapes.append(run.generate_one(k, seed))
         bar.update(1)
     bar.close()
+    if not shapes:
+        raise TmnetError(f"{workdir}: none of {4 * count} generated shapes has the seed part {textures.plan.seed_name}")
     return shapes
 
 

@@ -91,9 +91,15 @@ class Variant:
     base: str | None = None
 
 
-def alternative_seed(category_parts: list[str]) -> str:
-    """The seed part fig-19 compares with the category's own: the seat for chairs, else the second part."""
-    return "seat" if "seat" in category_parts else category_parts[1]
+def alternative_seed(dataset: Dataset) -> str:
+    """The seed part fig-19 compares with the category's own: the seat for chairs (the paper's), else the other
+    part that most training shapes have."""
+    import numpy as np
+
+    if "seat" in dataset.parts:
+        return "seat"
+    counts = sum(dataset.geometry(n)["exists"].astype(int) for n in dataset.split("train"))
+    return dataset.parts[1 + int(np.argmax(counts[1:]))]
 
 
 def variants(table: str, dataset: Dataset, scale: Scale) -> list[Variant]:
@@ -109,7 +115,7 @@ def variants(table: str, dataset: Dataset, scale: Scale) -> list[Variant]:
             for l in scale.table5_l
         ]
     if table == "fig-19":
-        alt = alternative_seed(dataset.parts)
+        alt = alternative_seed(dataset)
         return [
             replace(main, label=f"seed part {dataset.parts[0]} (the paper's)"),
             Variant(f"seed-{alt}", f"seed part {alt}", (f"seed_part={alt}",), base="tm-net"),

@@ -117,6 +117,8 @@ def markdown(report: dict[str, Any]) -> str:
     ]  # fmt: skip
     lines += _table(header, rows) + ["", NOTES[table]]
     for r in report["rows"]:
+        if "study" in r["metrics"]:
+            lines += ["", f"Study page ({r['label']}): `{r['metrics']['study']}`."]
         if "previews" in r["metrics"]:
             lines += ["", f"{r['label']}, generated shapes: ![{r['label']}]({table}/{r['metrics']['previews']})"]
     lines += ["", "## The paper", ""] + paper_rows(table, paper, report["category"])
