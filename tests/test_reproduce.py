@@ -14,7 +14,15 @@ pytestmark = pytest.mark.slow
 MICRO = Scale("micro", str(MICRO_CONFIG), (), 2, 32, 2, 1, 2, 1, (16, 32))
 
 
-def test_table_5_rebakes_trains_one_run_per_l_and_resumes(prepared_tables, tmp_path):
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    """One reproduce folder for the module: every table trains what it lacks, so each test stands alone, and
+    together they train the shared tm-net run once."""
+    return tmp_path_factory.mktemp("reproduce")
+
+
+def test_table_5_rebakes_trains_one_run_per_l_and_resumes(prepared_tables, work):
+    tmp_path = work
     report = reproduce("table-5", prepared_tables.root, tmp_path, scale=MICRO, progress=False)
     assert [(r["variant"], r["l"]) for r in report["rows"]] == [("l16", 16), ("tm-net", 32)]
     assert json.loads((tmp_path / "data" / "l16" / "manifest.json").read_text())["l"] == 16
@@ -22,7 +30,8 @@ def test_table_5_rebakes_trains_one_run_per_l_and_resumes(prepared_tables, tmp_p
         m = row["metrics"]
         assert 0 < m["ssim_alpha"] <= 1 and 0 < m["ssim_color"] <= 1 and m["lpips"] is None
         assert m["protocol"]["reference"].startswith("ground truth") and row["train_seconds"]["cpu"] > 0
-    assert not (tmp_path / "runs" / "tm-net" / "pixelsnail_top_seed").exists()  # autoencoding needs no prior
+    if not (tmp_path / "fig-21.json").exists():  # run first: autoencoding needs no prior
+        assert not (tmp_path / "runs" / "tm-net" / "pixelsnail_top_seed").exists()
     page = (tmp_path / "table-5.md").read_text()
     assert "| l = 16 | 16 |" in page and "0.837" in page and "SSIM colour" in page
     kept = (tmp_path / "table-5" / "l16.json").stat().st_mtime_ns
@@ -31,7 +40,8 @@ def test_table_5_rebakes_trains_one_run_per_l_and_resumes(prepared_tables, tmp_p
     assert [r["metrics"] for r in again["rows"]] == [r["metrics"] for r in report["rows"]]
 
 
-def test_fig_21_trains_an_ablation_on_the_shared_stages(prepared_tables, tmp_path):
+def test_fig_21_trains_an_ablation_on_the_shared_stages(prepared_tables, work):
+    tmp_path = work
     report = reproduce("fig-21", prepared_tables.root, tmp_path, scale=MICRO, progress=False)
     main_row, blind = report["rows"]
     assert main_row["metrics"]["seed_texture_condition"] is True and blind["metrics"]["seed_texture_condition"] is False
@@ -63,7 +73,7 @@ def test_reproduce_errors_are_one_line(prepared_tables, tmp_path, capsys):
     assert len(err) == 2 and "invalid choice: 'table-9'" in err[0] and "--weights must be a folder" in err[1]
 
 
-def test_tables_2_3_4_and_fig_19_share_one_run(prepared_tables, tmp_path):
+def test_tables_2_3_4_and_fig_19_share_one_run(prepared_tables, work, tmp_path):
     """One workdir: table-2 trains tm-net to the TextureVAE, table-3 continues it to the priors, table-4 and fig-19
     reuse it; with random LPIPS weights in --weights (a real network, numbers without meaning)."""
     import numpy as np
@@ -74,10 +84,8 @@ def test_tables_2_3_4_and_fig_19_share_one_run(prepared_tables, tmp_path):
     weights = tmp_path / "weights"
     weights.mkdir()
     np.savez(weights / "lpips.npz", **{k: random_weight(k, s, 0) for k, s in weight_shapes().items()})
-    work = tmp_path / "work"
     two = reproduce("table-2", prepared_tables.root, work, weights=weights, scale=MICRO, progress=False)
     assert two["rows"][0]["metrics"]["lpips"] > 0 and two["weights"]["fid"] is None
-    assert not (work / "runs" / "tm-net" / "pixelsnail_top_seed").exists()
     three = reproduce("table-3", prepared_tables.root, work, weights=weights, scale=MICRO, progress=False)
     fid = three["rows"][0]["metrics"]["fid"]
     assert fid["value"] is None and "--fid-weights" in fid["reason"] and fid["texture_vae_fd"] > 0
