@@ -46,7 +46,7 @@ def test_fig_21_trains_an_ablation_on_the_shared_stages(prepared_tables, work):
     main_row, blind = report["rows"]
     assert main_row["metrics"]["seed_texture_condition"] is True and blind["metrics"]["seed_texture_condition"] is False
     runs = tmp_path / "runs"
-    for stage in ("part_vae/surface", "sp_vae", "texture_vae"):  # copied, not trained again
+    for stage in ("part_vae/surface", "sp_vae", "texture_vae", "pixelsnail_top_seed"):  # copied, not trained again
         trained = (runs / "tm-net" / stage / "metrics.jsonl").read_text()
         assert (runs / "no-seed-texture" / stage / "metrics.jsonl").read_text() == trained
     cond = {

@@ -42,7 +42,8 @@ PRIOR_PARTS = ("seed", "others")  # the prior keys of a run with shared priors (
 # Fields that may change between a stage and its resumption (train longer, log differently).
 _RESUMABLE_FIELDS = {"steps", "log_every", "checkpoint_every", "keep_checkpoints"}
 # Fields that only the priors read: the other stages of an ablation's runs (another seed part, no seed-texture
-# condition, per-part priors) are the same stages, and may be shared by copying them
+# condition, per-part priors) are the same stages, and may be shared by copying them (and the seed part's priors
+# too, when only the other parts' priors differ)
 _PRIOR_ONLY_FIELDS = {"seed_part", "others_priors", "seed_texture_condition"}
 
 
@@ -125,6 +126,8 @@ class RunLayout:
             # a field added to RunConfig after the stage was written reads back as its default
             old = _with_defaults(json.loads(path.read_text()), to_dict(RunConfig()))
             ignore = _RESUMABLE_FIELDS | (set() if stage.startswith("pixelsnail_") else _PRIOR_ONLY_FIELDS)
+            if stage.startswith("pixelsnail_") and stage.endswith("_seed"):
+                ignore |= _PRIOR_ONLY_FIELDS - {"seed_part"}  # the seed part's priors do not see the others
             changed = differences(old, new, ignore=frozenset(ignore))
             if changed:
                 raise ConfigError(
