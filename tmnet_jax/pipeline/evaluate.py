@@ -263,7 +263,7 @@ def evaluate_run(
     )
     report["texture"] = evaluate_texture_vae(textures.texture_vae, dataset, "test")
     priors = {}
-    for level, part in textures.plan.order():
+    for level, part in (k for k in textures.plan.order() if k in textures.priors):  # per-part priors may be missing
         model, config, _ = load_prior(workdir, level, part)
         _, train, held_out = prior_sources(workdir, dataset, level, part, config=config)
         priors[f"{level}_{part}"] = evaluate_prior(model, train, held_out) if held_out is not None else None

@@ -230,13 +230,11 @@ class Reproduction:
     @staticmethod
     def add_time(path: Path, seconds: dict[str, float]) -> dict[str, float]:
         """Add this command's seconds to those a run's earlier (killed, resumed) commands recorded in `path`."""
-        total = dict(seconds)
-        if path.exists():
-            try:
-                old = json.loads(path.read_text())
-                total = {k: round(float(old.get(k, 0.0)) + v, 1) for k, v in seconds.items()}
-            except (ValueError, TypeError, AttributeError):
-                pass
+        try:
+            old = json.loads(path.read_text()) if path.exists() else {}
+            total = {k: round(float(old.get(k, 0.0)) + v, 1) for k, v in seconds.items()}
+        except (ValueError, TypeError, AttributeError):
+            total = dict(seconds)  # a damaged record starts again
         atomic_write_json(path, total)
         return total
 
