@@ -101,3 +101,39 @@ def test_tables_2_3_4_and_fig_19_share_one_run(prepared_tables, work, tmp_path):
     assert (work / "fig-19" / "seed-left_leg1.png").exists()
     for table in ("table-2", "table-3", "table-4", "fig-19"):
         assert (work / f"{table}.md").read_text().startswith("# ")
+
+
+KILLABLE = """
+import sys
+sys.path.insert(0, sys.argv[3])
+from test_reproduce import MICRO
+from tmnet_jax.pipeline.reproduce import reproduce
+reproduce("table-2", sys.argv[1], sys.argv[2], scale=MICRO, progress=False)
+"""
+
+
+def test_a_killed_reproduce_resumes_without_redoing_finished_stages(prepared_tables, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    work = tmp_path / "work"
+    args = [sys.executable, "-c", KILLABLE, str(prepared_tables.root), str(work), str(Path(__file__).parent)]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    sp_vae = work / "runs" / "tm-net" / "sp_vae" / "config.json"
+    deadline = time.time() + 300
+    while time.time() < deadline and not sp_vae.exists() and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert sp_vae.exists() and not (work / "table-2.json").exists()
+    part_vae = (work / "runs" / "tm-net" / "part_vae" / "surface" / "metrics.jsonl").read_text()
+    finished = subprocess.run(args, env=env, capture_output=True, text=True)
+    assert finished.returncode == 0, finished.stderr[-2000:]
+    report = json.loads((work / "table-2.json").read_text())
+    assert 0 < report["rows"][0]["metrics"]["ssim_alpha"] <= 1
+    assert (work / "runs" / "tm-net" / "part_vae" / "surface" / "metrics.jsonl").read_text() == part_vae
