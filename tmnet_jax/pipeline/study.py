@@ -60,8 +60,21 @@ def study_image(path: Path, size: int) -> np.ndarray:
     raise StudyError(f"{path}: neither a PNG, a result folder with preview.png, nor a mesh shape")
 
 
+def fit(image: np.ndarray, size: int) -> np.ndarray:
+    """`image` scaled down (area averaging) so that its longer side is at most `size` pixels: the page shows
+    renders at that size and inlines every image."""
+    import cv2
+
+    h, w = image.shape[:2]
+    if max(h, w) <= size:
+        return image
+    scale = size / max(h, w)
+    return cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+
+
 def study_images(folder: str | Path, size: int = 256) -> tuple[dict[str, bytes], list[dict[str, str]]]:
-    """({name: PNG bytes} of the usable entries of a folder, sorted; [{"path", "reason"}] of the skipped)."""
+    """({name: PNG bytes} of the usable entries of a folder, sorted, each at most `size` pixels on its longer side;
+    [{"path", "reason"}] of the skipped)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise StudyError(f"{folder}: not a folder of images or shapes")
@@ -70,7 +83,7 @@ def study_images(folder: str | Path, size: int = 256) -> tuple[dict[str, bytes],
         if path.suffix.lower() in (".mtl", ".jpg", ".jpeg") or (path.is_file() and path.suffix == ".json"):
             continue  # companions of shapes and results, not entries
         try:
-            images[shape_name(path)] = encode_png(study_image(path, size))
+            images[shape_name(path)] = encode_png(fit(study_image(path, size), size))
         except TmnetError as exc:
             skipped.append({"path": str(path), "reason": str(exc)})
         if len(images) > MAX_IMAGES:
