@@ -33,13 +33,13 @@ def _write_csv(path, rows):
 
 
 def test_large_images_are_scaled_to_the_study_size(tmp_path):
+    import cv2
+
     from tmnet_jax.pipeline.study import study_images
 
     save_png(tmp_path / "big.png", np.full((600, 300, 3), 90, np.uint8))
     save_png(tmp_path / "small.png", np.full((20, 40, 3), 90, np.uint8))
     images, skipped = study_images(tmp_path, size=100)
-    import cv2
-
     shapes = {n: cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_UNCHANGED).shape[:2] for n, b in images.items()}
     assert shapes == {"big": (100, 50), "small": (20, 40)} and not skipped
 
