@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
-import jax
 import numpy as np
 from flax import nnx
 
@@ -66,17 +65,19 @@ def render_shape(meshes: list[TexturedMesh], protocol: RenderProtocol) -> list[n
     return render_views(meshes, views=protocol.views, size=protocol.size, normalization=norm)
 
 
+@nnx.jit
+def _inception(model: nnx.Module, images):
+    return model(images)
+
+
 def inception_features(model: nnx.Module, images: Sequence[np.ndarray], batch: int = 16) -> np.ndarray:
     """(N, 2048) pool features of the FID Inception for N (H, W, 3) uint8 images, `batch` at a time
-    (one compiled function; the last batch is padded)."""
-    graphdef, state = nnx.split(model)
-    forward = jax.jit(lambda s, x: nnx.merge(graphdef, s)(x))
-    images = np.stack(images).astype(np.float32) / 255.0
+    (one compiled function for every call; the last batch is padded)."""
     out = []
     for start in range(0, len(images), batch):
-        chunk = images[start : start + batch]
+        chunk = np.stack(images[start : start + batch]).astype(np.float32) / 255.0
         padded = np.concatenate([chunk, np.repeat(chunk[-1:], batch - len(chunk), 0)]) if len(chunk) < batch else chunk
-        out.append(np.asarray(forward(state, padded))[: len(chunk)])
+        out.append(np.asarray(_inception(model, padded))[: len(chunk)])
     return np.concatenate(out)
 
 
@@ -100,11 +101,11 @@ def fid_kid(
     bar = Progress(len(generated) + len(reference), label="FID renders", enabled=progress)
     features = []
     for shapes in (generated, reference):
-        images = []
+        rows = []  # features shape by shape: the renders of thousands of shapes would not fit in memory
         for meshes in shapes:
-            images.extend(render_shape(meshes, protocol))
+            rows.append(inception_features(inception, render_shape(meshes, protocol)))
             bar.update(1)
-        features.append(inception_features(inception, images))
+        features.append(np.concatenate(rows))
     bar.close()
     d = distances(*features)
     return {"fid": d["fd"], "kid": d["kid"], "images": {"generated": len(features[0]), "reference": len(features[1])}}
