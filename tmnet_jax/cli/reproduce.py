@@ -45,8 +45,8 @@ def register(sub) -> None:
     p.add_argument(
         "--weights",
         metavar="DIR",
-        help=f"folder of feature-network weights: {', '.join(WEIGHT_FILES.values())} (FID / KID, LPIPS); without "
-        "them those numbers are n/a",
+        help=f"folder of feature-network weights: {WEIGHT_FILES['fid']} (FID / KID) and {WEIGHT_FILES['lpips']} "
+        "(LPIPS); the numbers whose weights are missing are n/a",
     )
     p.add_argument(
         "--scale",
