@@ -144,12 +144,12 @@ def _eval_texture_vae(args: argparse.Namespace) -> int:
     from tmnet_jax.pipeline.stage_eval import evaluate_texture_vae
     from tmnet_jax.pipeline.stages import texture_vae_line
     from tmnet_jax.runs.config import check_dataset
-    from tmnet_jax.runs.restore import load_texture_vae
+    from tmnet_jax.runs.restore import load_texture_vaes
 
     dataset = Dataset.open(args.data)
-    model, config, step = load_texture_vae(args.workdir)
+    vaes, config = load_texture_vaes(args.workdir)
     check_dataset(config, dataset)
-    result = evaluate_texture_vae(model, dataset, args.split) | {"checkpoint_step": step}
+    result = evaluate_texture_vae(vaes, dataset, args.split) | {"checkpoint_step": vaes.checkpoint_step}
     if args.json:
         atomic_write_json(args.json, result)
     print(texture_vae_line(result))

@@ -47,16 +47,19 @@ class Interpolation:
     """Two shapes encoded for interpolation. Geometry is blended in the SP-VAE latent space (posterior means
     of the shapes' PartVAE latents and structure); each part's texture in the TextureVAE's continuous z_e
     maps, quantised to the nearest codes and decoded. A part only one shape has keeps that shape's texture;
-    a decoded part neither has takes the blended seed-part texture."""
+    a decoded part neither has takes the blended texture of the first part."""
 
     def __init__(self, run: Run, ends: list[dict[str, Any]]):
         self.run, self.ends = run, ends
-        vaes, self._graph = run.geometry.part_vaes, split_model(run.texture_vae)
+        vaes, self._textures = run.geometry.part_vaes, run.texture_vaes
         self.z = []
         for shape in ends:
             latents = vaes.encode(vaes.normalizer.normalize(shape["features"]).astype(np.float32), shape["exists"])
             self.z.append(run.geometry.encode(latents[None], shape["structure"][None].astype(np.float32))[0])
-        self.maps = [{p: _z_e(*self._graph, jnp.asarray(x)) for p, x in shape["patches"].items()} for shape in ends]
+        self.maps = [{p: _z_e(*self._graph(p), jnp.asarray(x)) for p, x in shape["patches"].items()} for shape in ends]
+
+    def _graph(self, part: int):
+        return split_model(self._textures.of(part))
 
     @property
     def latent_distance(self) -> float:
@@ -68,16 +71,17 @@ class Interpolation:
         sample = self.run.geometry.decode(((1 - t) * self.z[0] + t * self.z[1])[None])[0]
         maps, textures = self.maps, {}
         for p in np.flatnonzero(sample.exists):
-            p = int(p)
+            p = src = int(p)
             if p in maps[0] and p in maps[1]:
                 have = (maps[0][p], maps[1][p])
             elif p in maps[0] or p in maps[1]:
                 one = (maps[0] if p in maps[0] else maps[1])[p]
                 have = (one, one)
             else:
-                have = (maps[0][0], maps[1][0])  # neither shape has it: the blended seed texture
+                src = 0  # neither shape has it: the blended first part's texture, through that part's model
+                have = (maps[0][src], maps[1][src])
             z_top = (1 - t) * have[0][0] + t * have[1][0]
             z_bottom = (1 - t) * have[0][1] + t * have[1][1]
-            textures[p] = {"patches": np.asarray(_decode_z_e(*self._graph, z_top, z_bottom))}
+            textures[p] = {"patches": np.asarray(_decode_z_e(*self._graph(src), z_top, z_bottom))}
         parts = textured_parts(sample.shape.vertices, textures, self.run.category.name, self.run.l)
         return TexturedShape(step_name(k), parts, structure_record(sample, self.run.part_names), textures, sample)

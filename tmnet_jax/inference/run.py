@@ -17,31 +17,31 @@ from tmnet_jax.geometry.shape import build_box_shape
 from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.inference.interpolation import Interpolation, read_prepared_shape
 from tmnet_jax.inference.shapes import BoxedInput, TexturedShape
-from tmnet_jax.models.texture_vae import TextureVAE
+from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.pipeline.results import sample_name, structure_record
 from tmnet_jax.runs.encoded import INDEX
 from tmnet_jax.runs.layout import TEXTURE_VAE, RunLayout, prior_stage
 from tmnet_jax.runs.priors import SEED, PriorPlan
-from tmnet_jax.runs.restore import load_texture_vae
+from tmnet_jax.runs.restore import load_texture_vaes
 from tmnet_jax.sampling.geometry import GeneratedGeometry, GeometryModel
 from tmnet_jax.sampling.textures import TextureModel, geometry_vectors, textured_parts, transparent_fractions
 
 
 class Run:
     """A trained run's models (see `load_run`). geometry: the PartVAEs and the SP-VAE; textures: the
-    TextureVAE and the four priors (None when the run has no trained priors); texture_vae: the
-    TextureVAE (also without priors, for interpolation)."""
+    TextureVAEs and the priors (None when the run has no trained priors); texture_vaes: the
+    TextureVAEs (also without priors, for interpolation)."""
 
     def __init__(
         self,
         workdir: str | Path,
         geometry: GeometryModel,
         textures: TextureModel | None = None,
-        texture_vae: TextureVAE | None = None,
+        texture_vaes: TextureVAEs | None = None,
         l: int | None = None,
     ):
         self.workdir, self.geometry, self.textures = Path(workdir), geometry, textures
-        self.texture_vae = textures.texture_vae if textures is not None else texture_vae
+        self.texture_vaes = textures.texture_vaes if textures is not None else texture_vaes
         self.l = textures.config.l if textures is not None else l  # atlas patch size in texels
         self.category = get_category(geometry.config.category)
 
@@ -183,7 +183,7 @@ class Run:
     # -- interpolation ----------------------------------------------------------------------------
     def interpolation(self, a: str | Path, b: str | Path) -> Interpolation:
         """The two ends of an interpolation: prepared shape folders (DATASET/shapes/<name>)."""
-        if self.texture_vae is None:
+        if self.texture_vaes is None:
             raise TmnetError(f"{self.workdir}: no trained TextureVAE; run `tmnet train texture-vae`")
         return Interpolation(self, [read_prepared_shape(p, self.part_names) for p in (a, b)])
 
@@ -220,6 +220,6 @@ def load_run(workdir: str | Path, *, vgg16: str | Path | None = None, priors: bo
     if priors and all(layout.has_stage(s) for s in stages) and (layout.encoded_dir / INDEX).exists():
         return Run(workdir, geometry, TextureModel.load(workdir, vgg16=vgg16))
     if layout.has_stage(TEXTURE_VAE):
-        texture_vae, config, _ = load_texture_vae(workdir)
-        return Run(workdir, geometry, texture_vae=texture_vae, l=config.l)
+        texture_vaes, config = load_texture_vaes(workdir)
+        return Run(workdir, geometry, texture_vaes=texture_vaes, l=config.l)
     return Run(workdir, geometry)

@@ -33,7 +33,7 @@ from tmnet_jax.fileio import atomic_write_json
 from tmnet_jax.geometry.render import render_views, unit_cube_normalization
 from tmnet_jax.models.fid_inception import load_fid_inception
 from tmnet_jax.models.lpips import load_lpips
-from tmnet_jax.models.texture_vae import reconstruct
+from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.pipeline.generation_eval import (
     NOT_COMPARABLE,
     fid_kid,
@@ -75,7 +75,7 @@ def reference_shapes(dataset: Dataset, reference: str | Path | None = None):
 
 def autoencoding(
     geometry: GeometryModel,
-    texture_vae,
+    texture_vaes: TextureVAEs,
     dataset: Dataset,
     workdir,
     names: list[str],
@@ -95,7 +95,8 @@ def autoencoding(
         z = geometry.encode(latents[name][None], g["structure"][None].astype(np.float32))
         decoded = geometry.decode(z)[0]
         patches = training_patches(dataset, name)
-        recon = dict(zip(np.flatnonzero(g["exists"]).tolist(), reconstruct(texture_vae, patches)[0]))
+        present = np.flatnonzero(g["exists"])
+        recon = dict(zip(present.tolist(), texture_vaes.reconstruct(patches, present)[0]))
         first = next(iter(recon.values()))  # a part the decoder adds has no input texture: the first part's
         drawn = {int(p): {"patches": recon.get(int(p), first)} for p in np.flatnonzero(decoded.exists)}
         rebuilt = list(textured_parts(decoded.shape.vertices, drawn, dataset.category, dataset.l).values())
@@ -204,9 +205,9 @@ def generation(
         [list(s.parts.values()) for s in shapes], [reference_of(n) for n in train], protocol, inception, progress
     )
     own = texture_vae_distances(
-        textures.texture_vae,
-        [np.stack([t["patches"] for t in s.textures.values()]) for s in shapes],
-        [training_patches(dataset, n) for n in train],
+        textures.texture_vaes,
+        [(np.stack([t["patches"] for t in s.textures.values()]), np.array(list(s.textures))) for s in shapes],
+        [(training_patches(dataset, n), np.flatnonzero(dataset.geometry(n)["exists"])) for n in train],
     )
     fid = {"value": None if scores is None else scores["fid"], "protocol": fid_protocol, "texture_vae_fd": own["fd"]}
     kid = {"value": None, "protocol": fid_protocol, "texture_vae_kid": own["kid"]}
@@ -259,9 +260,9 @@ def evaluate_run(
     test = dataset.split("test")[: max_shapes or None]
     report: dict[str, Any] = {"workdir": str(workdir), "data": str(dataset.root), "split": "test", "views": views}
     report["autoencoding"] = autoencoding(
-        geometry, textures.texture_vae, dataset, workdir, test, protocol, reference, lpips_model, progress
+        geometry, textures.texture_vaes, dataset, workdir, test, protocol, reference, lpips_model, progress
     )
-    report["texture"] = evaluate_texture_vae(textures.texture_vae, dataset, "test")
+    report["texture"] = evaluate_texture_vae(textures.texture_vaes, dataset, "test")
     priors = {}
     for level, part in (k for k in textures.plan.order() if k in textures.priors):  # per-part priors may be missing
         model, config, _ = load_prior(workdir, level, part)

@@ -26,7 +26,7 @@ from tmnet_jax.geometry.export import box_part_mesh
 from tmnet_jax.geometry.metrics import render_ssim
 from tmnet_jax.geometry.render import render_views, unit_cube_normalization
 from tmnet_jax.geometry.textured import TexturedMesh
-from tmnet_jax.models.texture_features import seed_features
+from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.pipeline.geometry_eval import describe
 from tmnet_jax.pipeline.render_compare import RenderProtocol
 from tmnet_jax.progress import Progress
@@ -111,11 +111,16 @@ def fid_kid(
     return {"fid": d["fd"], "kid": d["kid"], "images": {"generated": len(features[0]), "reference": len(features[1])}}
 
 
-def texture_vae_distances(texture_vae, generated: list[np.ndarray], reference: list[np.ndarray]) -> dict[str, Any]:
-    """FD and KID between the TextureVAE features (pooled z_e) of generated and reference part patches, each a
-    list of (P, 6, l, l, 4) arrays in [-1, 1] per shape; {"fd", "kid", "parts": {"generated", "reference"},
-    "note"}."""
-    feats = [seed_features(texture_vae, np.concatenate(p)) for p in (generated, reference)]
+def texture_vae_distances(
+    vaes: TextureVAEs, generated: list[tuple[np.ndarray, np.ndarray]], reference: list[tuple[np.ndarray, np.ndarray]]
+) -> dict[str, Any]:
+    """FD and KID between the TextureVAE features (pooled z_e, each part's by its model) of generated and reference
+    part patches, each a list per shape of (patches (P, 6, l, l, 4) in [-1, 1], part indices (P,));
+    {"fd", "kid", "parts": {"generated", "reference"}, "note"}."""
+    feats = [
+        vaes.features(np.concatenate([x for x, _ in p]), np.concatenate([ids for _, ids in p]))
+        for p in (generated, reference)
+    ]
     d = distances(*feats)
     return d | {"parts": {"generated": len(feats[0]), "reference": len(feats[1])}, "note": NOT_COMPARABLE}
 

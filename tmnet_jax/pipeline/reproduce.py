@@ -281,10 +281,11 @@ class Reproduction:
         test = data.split("test")
         self.say(f"evaluating {variant.name}")
         if self.table in ("table-2", "table-5"):
-            from tmnet_jax.runs.restore import load_texture_vae
+            from tmnet_jax.runs.restore import load_texture_vaes
 
-            texture_vae = load_texture_vae(run)[0]
-            auto = E.autoencoding(geometry, texture_vae, data, run, test, protocol, None, lpips, self.progress)
+            auto = E.autoencoding(
+                geometry, load_texture_vaes(run)[0], data, run, test, protocol, None, lpips, self.progress
+            )
             return {k: auto[k] for k in ("shapes", "ssim_alpha", "ssim_color", "lpips", "protocol")}
         textures = TextureModel.load(run)
         if self.table == "table-4":

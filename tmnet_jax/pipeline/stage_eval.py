@@ -27,7 +27,8 @@ from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.models.part_vaes import PartVAEs
 from tmnet_jax.models.pixelsnail import PixelSNAIL, token_nll
 from tmnet_jax.models.sp_vae import SPVAE, decode_shapes, encode_shapes
-from tmnet_jax.models.texture_vae import TextureVAE, perplexity, reconstruct
+from tmnet_jax.models.texture_vae import TextureVAE, perplexity
+from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.runs.config import ConfigError
 
 
@@ -112,30 +113,34 @@ def evaluate_sp_vae(model: SPVAE, source: StructureSource) -> dict[str, Any]:
 
 
 def evaluate_texture_vae(
-    model: TextureVAE, dataset: Dataset, split: str = "test", batch_size: int = 8
+    vaes: TextureVAEs | TextureVAE, dataset: Dataset, split: str = "test", batch_size: int = 8
 ) -> dict[str, Any]:
-    """Held-out reconstruction quality of the parts of `split`.
+    """Held-out reconstruction quality of the parts of `split`, each part through the run's model for it
+    (`TextureVAEs`; a bare TextureVAE serves every part).
 
     psnr: dB over RGB of texels whose input alpha is 1 (values in [0, 1], pooled MSE);
     alpha_accuracy: fraction of texels whose decoded alpha (thresholded at 0.5) matches;
     hole_recall: fraction of the input's transparent texels decoded transparent (None
     when the split has none); hole_precision: fraction of the decoded transparent
     texels that are transparent in the input (None when none is decoded);
-    perplexity_top / _bottom: effective codes used over the split, also as fractions of
-    the codebook; seam / seam_input: mean seam consistency of decoded / input atlases
-    (mean |RGBA difference| in [0, 1] over the 12 seam pairs).
+    perplexity_top / _bottom: effective codes used over the split (with one model per part, the mean
+    over the models of each one's), also as fractions of the codebook; seam / seam_input: mean seam
+    consistency of decoded / input atlases (mean |RGBA difference| in [0, 1] over the 12 seam pairs).
     """
+    if isinstance(vaes, TextureVAE):
+        vaes = TextureVAEs.shared(vaes, dataset.parts)
     source = TexturePatchSource(dataset, split)
     if len(source) == 0:
         raise ConfigError(f"{dataset.root}: split {split!r} has no parts to evaluate")
-    k = model.config.n_codes
+    k = vaes.config.n_codes
     sq_err, opaque, alpha_ok, texels = 0.0, 0, 0, 0
     holes, decoded_holes, holes_kept = 0, 0, 0
-    counts_t, counts_b = np.zeros(k), np.zeros(k)
+    counts: dict[str, np.ndarray] = {}
     seams, seams_in = [], []
     for start in range(0, len(source), batch_size):
-        patches = np.stack([source[i]["patches"] for i in range(start, min(start + batch_size, len(source)))])
-        recon, top, bottom = reconstruct(model, patches)
+        items = [source[i] for i in range(start, min(start + batch_size, len(source)))]
+        patches, part_ids = np.stack([x["patches"] for x in items]), [int(x["part"]) for x in items]
+        recon, top, bottom = vaes.reconstruct(patches, part_ids)
         target_alpha = patches[..., 3] > 0
         decoded_alpha = recon[..., 3] > 0
         rgb_err = ((recon[..., :3] - patches[..., :3]) / 2.0) ** 2
@@ -146,16 +151,22 @@ def evaluate_texture_vae(
         holes += int((~target_alpha).sum())
         decoded_holes += int((~decoded_alpha).sum())
         holes_kept += int((~target_alpha & ~decoded_alpha).sum())
-        counts_t += np.bincount(top.ravel(), minlength=k)
-        counts_b += np.bincount(bottom.ravel(), minlength=k)
+        top, bottom = top.reshape(len(items), -1), bottom.reshape(len(items), -1)
+        for key, rows in vaes.groups(part_ids):
+            c = counts.setdefault(key, np.zeros((2, k)))
+            c[0] += np.bincount(top[rows].ravel(), minlength=k)
+            c[1] += np.bincount(bottom[rows].ravel(), minlength=k)
         for decoded, original in zip(recon, patches):
             seams.append(seam_consistency((decoded + 1.0) / 2.0))
             seams_in.append(seam_consistency((original + 1.0) / 2.0))
     mse = sq_err / max(opaque, 1)
-    p_top, p_bottom = float(perplexity(jnp.asarray(counts_t))), float(perplexity(jnp.asarray(counts_b)))
+    p_top, p_bottom = (
+        float(np.mean([float(perplexity(jnp.asarray(c[level]))) for c in counts.values()])) for level in (0, 1)
+    )
     return {
         "split": split,
         "parts": len(source),
+        "models": len(counts),
         "psnr": float(10 * np.log10(1.0 / max(mse, 1e-12))),
         "alpha_accuracy": alpha_ok / max(texels, 1),
         "hole_recall": holes_kept / holes if holes else None,

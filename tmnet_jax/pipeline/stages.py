@@ -27,7 +27,7 @@ from tmnet_jax.pipeline.stage_eval import evaluate_part_vaes, evaluate_prior, ev
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.layout import PART_VAE, SP_VAE, TEXTURE_VAE, RunLayout, prior_stage
 from tmnet_jax.runs.priors import PriorPlan
-from tmnet_jax.runs.restore import load_part_vaes, load_prior, load_texture_vae
+from tmnet_jax.runs.restore import load_part_vaes, load_prior, load_texture_vaes
 from tmnet_jax.runs.sources import prior_sources
 from tmnet_jax.sampling.geometry import GeometryModel
 
@@ -123,8 +123,8 @@ def _train_texture_vae(ctx: StageContext) -> dict[str, Any]:
 
 
 def _eval_texture_vae(ctx: StageContext, summary: dict[str, Any]) -> dict[str, Any]:
-    model, _, step = load_texture_vae(ctx.workdir)
-    return evaluate_texture_vae(model, ctx.dataset, "test") | {"checkpoint_step": step}
+    vaes = load_texture_vaes(ctx.workdir)[0]
+    return evaluate_texture_vae(vaes, ctx.dataset, "test") | {"checkpoint_step": vaes.checkpoint_step}
 
 
 def texture_vae_line(result: dict) -> str:

@@ -29,7 +29,7 @@ from tmnet_jax.models.part_vae import PartVAEConfig
 from tmnet_jax.models.pixelsnail import PixelSNAILConfig, preset_config
 from tmnet_jax.models.sp_vae import SPVAEConfig
 from tmnet_jax.models.texture_vae import TextureVAEConfig
-from tmnet_jax.runs.priors import OTHERS_PRIORS
+from tmnet_jax.runs.priors import OTHERS_PRIORS, TEXTURE_VAES
 
 if TYPE_CHECKING:
     from tmnet_jax.data.dataset import Dataset
@@ -97,7 +97,9 @@ class RunConfig:
     seed_part: the part sampled first, whose texture conditions the others ("" = the category's
         first part); others_priors: "shared" (one prior for every other part) or "per_part" (one per
         part, the authors'); seed_texture_condition: False conditions the other parts on their
-        geometry alone (Fig 21).
+        geometry alone (Fig 21); texture_vaes: "shared" (one TextureVAE for every part) or "per_part"
+        (one per part, the paper's Algorithm 1; needs others_priors "per_part": each part's index maps
+        are in its own codebook).
     """
 
     name: str = "run"
@@ -122,6 +124,7 @@ class RunConfig:
     seed_part: str = ""
     others_priors: str = "shared"
     seed_texture_condition: bool = True
+    texture_vaes: str = "shared"
 
 
 def paper_config(category: str, channels: int = 4) -> RunConfig:
@@ -215,6 +218,7 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "l": _between(8, 2048),
         "prior_geometry": _one_of("part_latent", "descriptor"),
         "others_priors": _one_of(*OTHERS_PRIORS),
+        "texture_vaes": _one_of(*TEXTURE_VAES),
     },
     "StageConfig": {
         "batch_size": _POSITIVE,
@@ -315,6 +319,11 @@ def validate(config: RunConfig) -> RunConfig:
     parts = get_category(config.category).parts
     if config.seed_part and config.seed_part not in parts:
         raise ConfigError(f"seed_part: {config.seed_part!r} is not a {config.category} part ({', '.join(parts)})")
+    if config.texture_vaes == "per_part" and config.others_priors != "per_part":
+        raise ConfigError(
+            'texture_vaes: "per_part" needs others_priors "per_part" (each part\'s index maps use its own '
+            "codebook, so one prior cannot draw several parts)"
+        )
     tex = config.texture_vae
     bottom, top = tex.grid(config.l)
     if bottom * 2 ** len(tex.hidden) != config.l or top < 1 or bottom % 2**tex.top_downsamples:

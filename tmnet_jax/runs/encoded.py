@@ -5,10 +5,11 @@ RUN/encoded/<shape>.npz, one per shape:
     top (P, 6 Ht, Wt) int16       top index maps of the six patches, stacked vertically (patch 0 on top)
     bottom (P, 6 Hb, Wb) int16    bottom index maps, stacked the same way
     texture_features (P, F) f32   seed-texture features (`tmnet_jax.models.texture_features.seed_features`)
-    checkpoint_step () int64      the TextureVAE checkpoint that encoded them
+    checkpoint_step () int64      the TextureVAE checkpoint that encoded them (one model per part: the newest step)
     settings () str               fingerprint of what made them (checkpoint, feature kind, the shape's data files)
 
-RUN/encoded/index.json: {"format", "checkpoint_step", "top_shape", "bottom_shape", "n_codes",
+RUN/encoded/index.json: {"format", "checkpoint_step" (part -> step with one TextureVAE per part),
+"top_shape", "bottom_shape", "n_codes",
 "feature_dim", "texture_features" ("texture_vae" or "vgg16"), "parts", "splits", "encoded",
 "skipped", "failed"}. Files are written atomically.
 """
@@ -51,7 +52,7 @@ def write_encoded_shape(
     top: np.ndarray,
     bottom: np.ndarray,
     texture_features: np.ndarray,
-    checkpoint_step: int,
+    checkpoint_step: int | dict[str, int],
     settings: str = "",
 ) -> Path:
     """Write one shape's maps: parts (P,), top (6P, Ht, Wt) and bottom (6P, Hb, Wb) per-patch maps, texture_features
@@ -63,7 +64,9 @@ def write_encoded_shape(
         top=stack_patch_maps(np.asarray(top)).astype(np.int16),
         bottom=stack_patch_maps(np.asarray(bottom)).astype(np.int16),
         texture_features=np.asarray(texture_features).astype(np.float32),
-        checkpoint_step=np.int64(checkpoint_step),
+        checkpoint_step=np.int64(
+            max(checkpoint_step.values()) if isinstance(checkpoint_step, dict) else checkpoint_step
+        ),
         settings=np.array(settings),
     )
     return path

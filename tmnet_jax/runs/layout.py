@@ -10,10 +10,12 @@
     RUN/part_vae/groups.json       group -> parts, the trained and the skipped groups
     RUN/part_vae/normalizer.json   the data set's ACAP feature ranges
     RUN/part_vae/latents.npz       shape name -> (n, d) part latents (the SP-VAE's input)
+    RUN/texture_vae/<part>/, parts.json   one TextureVAE per part: a stage per part, and which had data
     RUN/encoded/index.json, <shape>.npz   TextureVAE index maps (`tmnet_jax.runs.encoded`)
 
-Stages: part_vae/<group>, sp_vae, texture_vae, pixelsnail_{top,bottom}_{seed,others} (with per-part priors:
-pixelsnail_{top,bottom}_<part> for every part but the seed).
+Stages: part_vae/<group>, sp_vae, texture_vae (texture_vae/<part> with one per part),
+pixelsnail_{top,bottom}_{seed,others} (with per-part priors: pixelsnail_{top,bottom}_<part> for every part but
+the seed).
 docs/runs.md describes every file.
 """
 
@@ -45,11 +47,18 @@ _RESUMABLE_FIELDS = {"steps", "log_every", "checkpoint_every", "keep_checkpoints
 # condition, per-part priors) are the same stages, and may be shared by copying them (and the seed part's priors
 # too, when only the other parts' priors differ)
 _PRIOR_ONLY_FIELDS = {"seed_part", "others_priors", "seed_texture_condition"}
+# Fields the geometry stages (PartVAEs, SP-VAE) do not read: a run with one TextureVAE per part shares them
+_TEXTURE_FIELDS = {"texture_vaes"}
 
 
 def group_stage(group: str) -> str:
     """part_vae/<group>: the stage folder of one part group's PartVAE."""
     return f"{PART_VAE}/{group}"
+
+
+def texture_vae_stage(part: str | None = None) -> str:
+    """texture_vae (one TextureVAE for every part), or texture_vae/<part> (one per part)."""
+    return TEXTURE_VAE if part is None else f"{TEXTURE_VAE}/{part}"
 
 
 def prior_stage(level: str, part: str) -> str:
@@ -126,6 +135,8 @@ class RunLayout:
             # a field added to RunConfig after the stage was written reads back as its default
             old = _with_defaults(json.loads(path.read_text()), to_dict(RunConfig()))
             ignore = _RESUMABLE_FIELDS | (set() if stage.startswith("pixelsnail_") else _PRIOR_ONLY_FIELDS)
+            if stage.startswith((PART_VAE, SP_VAE)):
+                ignore |= _TEXTURE_FIELDS
             if stage.startswith("pixelsnail_") and stage.endswith("_seed"):
                 ignore |= _PRIOR_ONLY_FIELDS - {"seed_part"}  # the seed part's priors do not see the others
             changed = differences(old, new, ignore=frozenset(ignore))
@@ -204,6 +215,18 @@ class RunLayout:
     def write_part_latents(self, latents: dict[str, np.ndarray]) -> Path:
         atomic_write_npz(self.latents_path, **latents)
         return self.latents_path
+
+    # -- one TextureVAE per part ---------------------------------------------------------------------
+    @property
+    def texture_parts_path(self) -> Path:
+        return self.root / TEXTURE_VAE / "parts.json"
+
+    def read_texture_parts(self) -> dict[str, Any]:
+        """RUN/texture_vae/parts.json: {"trained": [parts with their own TextureVAE], "skipped": {part: why}}."""
+        return read_json(self.texture_parts_path, "missing; train the TextureVAEs first (tmnet train texture-vae)")
+
+    def write_texture_parts(self, trained: list[str], skipped: dict[str, str]) -> None:
+        atomic_write_json(self.texture_parts_path, {"trained": trained, "skipped": skipped})
 
     # -- encoded index maps ------------------------------------------------------------------------
     @property

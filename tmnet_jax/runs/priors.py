@@ -24,6 +24,7 @@ from tmnet_jax.geometry.categories import get_category
 SEED = "seed"
 OTHERS = "others"
 OTHERS_PRIORS = ("shared", "per_part")
+TEXTURE_VAES = ("shared", "per_part")  # RunConfig.texture_vaes: one TextureVAE for all parts, or one per part
 
 
 @dataclass(frozen=True)

@@ -24,9 +24,11 @@ from tmnet_jax.models.pixelsnail import PixelSNAIL, PixelSNAILConfig
 from tmnet_jax.models.pure import abstract_like, model_of, split_model
 from tmnet_jax.models.sp_vae import SPVAE
 from tmnet_jax.models.texture_vae import TextureVAE
+from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.runs.checkpoints import Checkpoints
 from tmnet_jax.runs.config import RunConfig
-from tmnet_jax.runs.layout import SP_VAE, TEXTURE_VAE, RunLayout, group_stage, prior_stage
+from tmnet_jax.runs.layout import SP_VAE, TEXTURE_VAE, RunLayout, group_stage, prior_stage, texture_vae_stage
+from tmnet_jax.runs.priors import PriorPlan
 
 
 def build_part_vae(config: RunConfig, rngs: nnx.Rngs, mean_features: np.ndarray | None = None) -> PartVAE:
@@ -139,6 +141,28 @@ def load_texture_vae(workdir: str | Path, step: int | None = None) -> tuple[Text
         step,
         hint="train the TextureVAE first (tmnet train texture-vae)",
     )
+
+
+def load_texture_vaes(workdir: str | Path) -> tuple[TextureVAEs, RunConfig]:
+    """(every TextureVAE of RUN, the run config they were trained with): RUN/texture_vae (one for every part) or
+    RUN/texture_vae/<part> (one per part, with RUN/texture_vae/parts.json naming the parts that had training data)."""
+    layout = RunLayout(workdir)
+    hint = "train the TextureVAE first (tmnet train texture-vae)"
+    config = layout.read_stage_config(TEXTURE_VAE, hint)
+    if config.texture_vaes == "shared":
+        model, config, step = load_texture_vae(workdir)
+        return TextureVAEs.shared(model, get_category(config.category).parts, step), config
+    info = layout.read_texture_parts()
+    models, steps = {}, {}
+    for part in info["trained"]:
+        models[part], config, steps[part] = load_stage_model(
+            workdir, texture_vae_stage(part), lambda c: build_texture_vae(c, nnx.Rngs(0)), hint=hint
+        )
+    if not models:
+        raise TmnetError(f"{layout.texture_parts_path}: no part's TextureVAE was trained")
+    parts = get_category(config.category).parts
+    seed = PriorPlan.of(config).seed_name
+    return TextureVAEs(models, parts, seed if seed in models else next(iter(models)), steps), config
 
 
 def load_prior(

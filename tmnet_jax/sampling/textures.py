@@ -1,6 +1,6 @@
 """Sampling part textures: the seed part first, then every other part conditioned on it.
 
-`TextureModel.load(RUN)` reads RUN/texture_vae, RUN/encoded/index.json and the
+`TextureModel.load(RUN)` reads RUN/texture_vae (one model, or one per part), RUN/encoded/index.json and the
 prior stages of the run's `PriorPlan` (model parameters only). For one shape, given
 each present part's geometry vector (`tmnet_jax.data.conditions.part_geometry`):
 
@@ -42,13 +42,12 @@ from tmnet_jax.geometry.export import box_part_mesh
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.models.pixelsnail import PixelSNAIL
 from tmnet_jax.models.pure import model_of, split_model
-from tmnet_jax.models.texture_features import seed_features
-from tmnet_jax.models.texture_vae import TextureVAE
+from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.encoded import read_index, unstack_patch_maps
 from tmnet_jax.runs.layout import RunLayout, prior_stage
 from tmnet_jax.runs.priors import SEED, PriorPlan
-from tmnet_jax.runs.restore import load_prior, load_texture_vae
+from tmnet_jax.runs.restore import load_prior, load_texture_vaes
 from tmnet_jax.sampling import sample
 
 
@@ -61,9 +60,9 @@ def _decode(graphdef, params, extra, top, bottom):
 
 @dataclass
 class TextureModel:
-    """The TextureVAE and the priors of a run: priors[(level, key)] for every (level, key) of `plan.order()`."""
+    """The TextureVAEs and the priors of a run: priors[(level, key)] for every (level, key) of `plan.order()`."""
 
-    texture_vae: TextureVAE
+    texture_vaes: TextureVAEs
     priors: dict[tuple[str, str], PixelSNAIL]
     config: RunConfig
     feature_kind: str
@@ -76,7 +75,7 @@ class TextureModel:
     @classmethod
     def load(cls, workdir: str | Path, vgg16: str | Path | None = None) -> "TextureModel":
         """Every texture stage of RUN (parameters only); vgg16: the weights file the run was encoded with, if any."""
-        texture_vae, _, _ = load_texture_vae(workdir)
+        texture_vaes = load_texture_vaes(workdir)[0]
         index = read_index(RunLayout(workdir).encoded_dir)
         config = load_prior(workdir, "top", SEED)[1]
         layout = RunLayout(workdir)
@@ -95,7 +94,7 @@ class TextureModel:
             from tmnet_jax.models.vgg16 import VGG16Config, load_vgg16
 
             extractor = load_vgg16(vgg16, VGG16Config())
-        return cls(texture_vae, priors, config, kind, extractor)
+        return cls(texture_vaes, priors, config, kind, extractor)
 
     def has_prior(self, part: int) -> bool:
         """Whether the run has the priors that draw part index `part` (a per-part prior is not trained for a part
@@ -103,13 +102,21 @@ class TextureModel:
         key = self.plan.key_of(part)
         return ("top", key) in self.priors and ("bottom", key) in self.priors
 
-    def decode(self, top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
-        """Stacked index maps (P, 6 Ht, Wt), (P, 6 Hb, Wb) -> patches (P, 6, l, l, C) in [-1, 1]."""
-        return np.asarray(_decode(*split_model(self.texture_vae), jnp.asarray(top), jnp.asarray(bottom)))
+    def decode(self, top: np.ndarray, bottom: np.ndarray, parts) -> np.ndarray:
+        """Stacked index maps (P, 6 Ht, Wt), (P, 6 Hb, Wb) of part indices `parts` (P,) -> patches
+        (P, 6, l, l, C) in [-1, 1], each part by its TextureVAE."""
+        out = None
+        for key, rows in self.texture_vaes.groups(parts):
+            graph = split_model(self.texture_vaes.models[key])
+            patches = np.asarray(_decode(*graph, jnp.asarray(top[rows]), jnp.asarray(bottom[rows])))
+            out = np.empty((len(top),) + patches.shape[1:], patches.dtype) if out is None else out
+            out[rows] = patches
+        return out
 
-    def seed_features(self, patches: np.ndarray) -> np.ndarray:
-        """Seed texture features (P, F) of patches (P, 6, l, l, C) in [-1, 1], as the priors were trained on."""
-        return seed_features(self.texture_vae, patches, self.vgg16)
+    def seed_features(self, patches: np.ndarray, part: int) -> np.ndarray:
+        """Seed texture features (P, F) of patches (P, 6, l, l, C) in [-1, 1] of part index `part`, as the priors
+        were trained on."""
+        return self.texture_vaes.features(patches, [part] * len(patches), self.vgg16)
 
     def _draw(self, key_name: str, cond: np.ndarray, key, temperature: float) -> tuple[np.ndarray, np.ndarray]:
         top_model, bottom_model = self.priors["top", key_name], self.priors["bottom", key_name]
@@ -144,17 +151,17 @@ class TextureModel:
         seed_top, seed_bottom = self._draw(
             SEED, prior_condition(geometry[seed])[None], jax.random.fold_in(key, 0), temperature
         )
-        seed_patches = self.decode(seed_top, seed_bottom)
+        seed_patches = self.decode(seed_top, seed_bottom, [seed])
         out = {seed: {"patches": seed_patches[0], "top": seed_top[0], "bottom": seed_bottom[0]}}
         others = sorted(p for p in geometry if p != seed and p not in shared)
-        feature = self.seed_features(seed_patches)[0] if others and plan.seed_texture else None
+        feature = self.seed_features(seed_patches, seed)[0] if others and plan.seed_texture else None
         # one batch per prior: the shared prior draws every other part at once, with key fold_in(key, 1)
         for n, prior_key in enumerate(dict.fromkeys(plan.key_of(p) for p in others)):
             parts = [p for p in others if plan.key_of(p) == prior_key]
             texture = None if feature is None else np.broadcast_to(feature, (len(parts),) + feature.shape)
             cond = prior_condition(np.stack([geometry[p] for p in parts]), texture)
             top, bottom = self._draw(prior_key, cond, jax.random.fold_in(key, 1 + n), temperature)
-            patches = self.decode(top, bottom)
+            patches = self.decode(top, bottom, parts)
             for k, p in enumerate(parts):
                 out[p] = {"patches": patches[k], "top": top[k], "bottom": bottom[k]}
         for target, source in shared.items():

@@ -23,19 +23,36 @@ from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import read_json
 from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
 from tmnet_jax.models.pure import model_of, split_model
-from tmnet_jax.models.texture_features import seed_features
+from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.progress import Progress
 from tmnet_jax.resume import fingerprint
 from tmnet_jax.runs.config import check_dataset
 from tmnet_jax.runs.encoded import FORMAT, encoded_settings, write_encoded_shape, write_index
 from tmnet_jax.runs.layout import RunLayout
-from tmnet_jax.runs.restore import load_texture_vae
+from tmnet_jax.runs.restore import load_texture_vaes
 
 
 @partial(jax.jit, static_argnums=0)
-def _index_maps(graphdef, params, extra, patches):
+def _encode(graphdef, params, extra, patches):
     codes = model_of(graphdef, params, extra).encode(patches)
     return codes.top, codes.bottom
+
+
+def _index_maps(vaes: TextureVAEs, patches: np.ndarray, part_ids) -> tuple[np.ndarray, np.ndarray]:
+    """Index maps (P*6, Ht, Wt), (P*6, Hb, Wb) of parts' patches (P, 6, l, l, C), each part by its own model."""
+    top = bottom = None
+    for key, rows in vaes.groups(part_ids):
+        flat = patches[rows].reshape((-1,) + patches.shape[2:])
+        t, b = (
+            np.asarray(x).reshape((len(rows), 6) + x.shape[1:]) for x in _encode(*split_model(vaes.models[key]), flat)
+        )
+        if top is None:
+            top, bottom = (
+                np.empty((len(patches),) + t.shape[1:], t.dtype),
+                np.empty((len(patches),) + b.shape[1:], b.dtype),
+            )
+        top[rows], bottom[rows] = t, b
+    return top.reshape((-1,) + top.shape[2:]), bottom.reshape((-1,) + bottom.shape[2:])
 
 
 def _shape_settings(dataset: Dataset, shape: str, index: dict[str, Any]) -> str:
@@ -61,7 +78,8 @@ def encode_dataset(
     vgg16_config=None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Encode every shape of the data set (all splits) with RUN/texture_vae's newest checkpoint.
+    """Encode every shape of the data set (all splits) with RUN/texture_vae's newest checkpoint (with one
+    TextureVAE per part, each part with its own; `checkpoint_step` is then part -> step).
 
     vgg16: a local VGG16 weights file (.npz of torchvision's state_dict, see
     `tmnet_jax.models.vgg16`): `texture_features` are then the authors' 6000 ImageNet
@@ -72,7 +90,8 @@ def encode_dataset(
     {"format", "checkpoint_step", "top_shape", "bottom_shape", "n_codes", "feature_dim",
     "texture_features", "parts", "splits", "encoded", "skipped", "failed": [{"shape", "reason"}]}.
     """
-    model, config, step = load_texture_vae(workdir)
+    vaes, config = load_texture_vaes(workdir)
+    step = vaes.checkpoint_step
     extractor = None
     if vgg16 is not None:
         from tmnet_jax.models.vgg16 import VGG16Config, load_vgg16
@@ -81,7 +100,6 @@ def encode_dataset(
     check_dataset(config, dataset)
     out = Path(out) if out is not None else RunLayout(workdir).encoded_dir
     out.mkdir(parents=True, exist_ok=True)
-    graphdef, params, extra = split_model(model)
     hb, ht = config.texture_vae.grid(dataset.l)
     splits = {name: dataset.split(name) for name in ("train", "test")}
     index: dict[str, Any] = {
@@ -116,10 +134,8 @@ def encode_dataset(
             index["failed"].append({"shape": shape, "reason": f"{type(exc).__name__}: {exc}"})
             bar.update(1)
             continue
-        top, bottom = (
-            np.asarray(x) for x in _index_maps(graphdef, params, extra, patches.reshape((-1,) + patches.shape[2:]))
-        )
-        features = seed_features(model, patches, extractor)
+        top, bottom = _index_maps(vaes, patches, part_ids)
+        features = vaes.features(patches, part_ids, extractor)
         write_encoded_shape(out, shape, part_ids, top, bottom, features, step, settings)
         index["encoded"] += 1
         bar.update(1)

@@ -24,7 +24,7 @@ from tmnet_jax.data.loaders import TexturePatchSource
 from tmnet_jax.models.pure import model_of, split_model
 from tmnet_jax.models.texture_vae import LevelStats, apply_codebook_updates, perplexity, texture_losses
 from tmnet_jax.runs.config import RunConfig, check_dataset
-from tmnet_jax.runs.layout import TEXTURE_VAE
+from tmnet_jax.runs.layout import TEXTURE_VAE, RunLayout, texture_vae_stage
 from tmnet_jax.runs.restore import build_texture_vae
 from tmnet_jax.train.loop import Stage, run_stage
 from tmnet_jax.train.mesh import DATA_AXIS
@@ -65,14 +65,27 @@ def make_texture_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, 
     return data_parallel_step(per_device, mesh, ("patches",))
 
 
-def texture_stage(config: RunConfig) -> Stage:
-    """The shared loop's description of this stage."""
+def _reused_step(make_step):
+    """make_step, returning one compiled step per (model structure, mesh): the parts' stages of a run with one
+    TextureVAE per part have the same model and optimizer settings, so they share one compilation."""
+    steps = {}
+
+    def make(graphdef, tx, mesh):
+        if (graphdef, mesh) not in steps:
+            steps[graphdef, mesh] = make_step(graphdef, tx, mesh)
+        return steps[graphdef, mesh]
+
+    return make
+
+
+def texture_stage(config: RunConfig, part: str | None = None, make_step=make_texture_step) -> Stage:
+    """The shared loop's description of the TextureVAE of every part (part None) or of one part."""
     return Stage(
-        name=TEXTURE_VAE,
+        name=texture_vae_stage(part),
         train=config.texture_train,
         optimizer=config.texture_optimizer,
         init_model=lambda rngs: build_texture_vae(config, rngs),
-        make_step=make_texture_step,
+        make_step=make_step,
         examples_per_item=6,
         unit="patches",
     )
@@ -81,8 +94,30 @@ def texture_stage(config: RunConfig) -> Stage:
 def train_texture_vae(
     config: RunConfig, dataset: Dataset, workdir: str | Path, *, mesh=None, progress: bool = True
 ) -> dict:
-    """Train (or resume) the TextureVAE on the data set's training parts; see `run_stage` for what it returns."""
+    """Train (or resume) the TextureVAE on the data set's training parts; see `run_stage` for what it returns.
+
+    With `texture_vaes` "per_part" (the paper's Algorithm 1), one TextureVAE per part, each on that part's
+    training patches only, under RUN/texture_vae/<part>/ (RUN/texture_vae/config.json holds the run config); a part
+    no training shape has is skipped. Returns
+    {"parts": {part: run_stage's summary}, "trained": [...], "skipped": {part: why}} and writes
+    RUN/texture_vae/parts.json."""
     check_dataset(config, dataset)
-    return run_stage(
-        texture_stage(config), config, TexturePatchSource(dataset, "train"), workdir, mesh=mesh, progress=progress
-    )
+    if config.texture_vaes == "shared":
+        return run_stage(
+            texture_stage(config), config, TexturePatchSource(dataset, "train"), workdir, mesh=mesh, progress=progress
+        )
+    layout = RunLayout(workdir)
+    if jax.process_index() == 0:
+        layout.write_stage_config(TEXTURE_VAE, config)  # says which kind the run's TextureVAEs are
+    summaries, skipped, make_step = {}, {}, _reused_step(make_texture_step)
+    for part in dataset.parts:
+        source = TexturePatchSource(dataset, "train", [part])
+        if len(source) == 0:
+            skipped[part] = "no training shape has this part"
+            continue
+        summaries[part] = run_stage(
+            texture_stage(config, part, make_step), config, source, workdir, mesh=mesh, progress=progress
+        )
+    if jax.process_index() == 0:
+        layout.write_texture_parts(list(summaries), skipped)
+    return {"parts": summaries, "trained": list(summaries), "skipped": skipped}
