@@ -60,6 +60,11 @@ def _report(args: argparse.Namespace, dataset, devices: int):
                 )
             if summary["latents"]:
                 print(f"part latents of {len(dataset.shapes)} shapes in {summary['latents']}")
+        elif spec.name == "texture_vae" and "parts" in summary:  # one TextureVAE per part
+            for part in summary["parts"].values():
+                print(_stage_line(part, args.workdir, devices))
+            for part, why in summary["skipped"].items():
+                print(f"texture_vae/{part}: skipped ({why}); the seed part's model serves it", file=sys.stderr)
         elif spec.name == "encoded":
             print(
                 f"encode: {summary['encoded']} shapes encoded, {summary['skipped']} already there, "
@@ -167,7 +172,9 @@ def register(sub) -> None:
             "Train the two-level TextureVAE on the training split's part atlases, data-parallel over all devices "
             "(or --devices N). Writes RUN/texture_vae/{config.json, metrics.jsonl, tensorboard/, checkpoints/}; "
             "running the same command again resumes from the newest checkpoint. Then evaluates the test split "
-            "(RUN/texture_vae/eval.json). Multi-host: see launch/README.md."
+            "(RUN/texture_vae/eval.json). With --set texture_vaes=per_part (and others_priors=per_part): one "
+            "TextureVAE per part, each on its part's patches, in RUN/texture_vae/<part>/. "
+            "Multi-host: see launch/README.md."
         ),
     )
     p.set_defaults(func=_train_one("texture_vae"))
