@@ -76,11 +76,11 @@ def test_per_part_texture_vaes_train_on_their_part_and_serve_encoding_and_decodi
     source = TexturePatchSource(prepared_tables, "train")
     patches = {int(x["part"]): x["patches"] for x in (source[i] for i, (s, _) in enumerate(source.items) if s == name)}
     for k, part in enumerate(parts):
-        own = reconstruct(vaes.of(part), patches[part][None])[1]
-        np.testing.assert_array_equal(top[k], own.reshape(top[k].shape))
+        own = reconstruct(vaes.of(part), patches[part][None])[1][0][0]
+        np.testing.assert_array_equal(top[k], own)
     other = next(p for p in parts if vaes.key_of(p) != vaes.key_of(parts[0]))
     k = parts.index(other)
-    wrong = reconstruct(vaes.of(parts[0]), patches[other][None])[1].reshape(top[k].shape)
+    wrong = reconstruct(vaes.of(parts[0]), patches[other][None])[1][0][0]
     assert not np.array_equal(top[k], wrong)
 
     index = json.loads((run / "encoded" / "index.json").read_text())
@@ -94,6 +94,6 @@ def test_per_part_texture_vaes_train_on_their_part_and_serve_encoding_and_decodi
     # generation decodes each part's sampled maps with that part's model (`TextureModel.decode`)
     textures = TextureModel(vaes, {}, config, "texture_vae")
     maps = top[k][None], data_bottom[k][None]
-    decoded = textures.decode(*maps, [other])[0]
+    decoded = textures.decode(maps, [other])[0]
     np.testing.assert_allclose(decoded, reconstruct(vaes.of(other), patches[other][None])[0][0], atol=1e-5)
-    assert not np.allclose(decoded, textures.decode(*maps, [parts[0]])[0], atol=1e-3)
+    assert not np.allclose(decoded, textures.decode(maps, [parts[0]])[0], atol=1e-3)

@@ -296,7 +296,7 @@ def test_encode_writes_index_maps_for_the_priors(prepared_tables, tmp_path):
     part = int(example["part"])
     patches = TexturePatchSource(prepared_tables, "train" if shape in prepared_tables.split("train") else "test")
     original = next(patches[i]["patches"] for i, item in enumerate(patches.items) if item == (shape, part))
-    _, top, bottom = reconstruct(model, original[None])
+    _, (top, bottom) = reconstruct(model, original[None])
     np.testing.assert_array_equal(top.reshape(6 * ht, ht), example["top"])
     np.testing.assert_array_equal(bottom.reshape(6 * hb, hb), example["bottom"])
     again = encode_dataset(tmp_path, prepared_tables, progress=False)

@@ -231,12 +231,15 @@ def register(sub) -> None:
             "Train one conditional PixelSNAIL prior on RUN/encoded (tmnet encode): --level top (conditioned on the "
             "part's "
             "geometry, and for --part others also the seed part's texture features) or --level bottom (conditioned on "
-            "the part's top map). Writes RUN/pixelsnail_<level>_<part>/ like every stage, resumes, then reports "
+            "the part's top map; with texture_vae.layout=atlas also --level middle, and the bottom is then conditioned "
+            "on the middle map). Writes RUN/pixelsnail_<level>_<part>/ like every stage, resumes, then reports "
             "held-out "
             "negative log-likelihood in bits per token against a unigram baseline (eval.json)."
         ),
     )
-    p.add_argument("--level", required=True, choices=("top", "bottom"), help="which index map")
+    p.add_argument(
+        "--level", required=True, choices=("top", "middle", "bottom"), help="which index map (middle: whole atlases)"
+    )
     p.add_argument(
         "--part",
         required=True,

@@ -24,13 +24,15 @@ if TYPE_CHECKING:
 
 @partial(jax.jit, static_argnums=0)
 def _z_e(graphdef, params, extra, patches):
-    encoded = model_of(graphdef, params, extra).encode(patches)
-    return encoded.z_e_top, encoded.z_e_bottom
+    """One part's patches (6, l, l, C) -> its z_e maps per level (H, W, D)."""
+    return tuple(z[0] for z in model_of(graphdef, params, extra).encode_parts(patches[None]).z_e)
 
 
 @partial(jax.jit, static_argnums=0)
-def _decode_z_e(graphdef, params, extra, z_top, z_bottom):
-    return jnp.clip(model_of(graphdef, params, extra).decode_z_e(z_top, z_bottom), -1.0, 1.0)
+def _decode_z_e(graphdef, params, extra, z_e):
+    """z_e maps per level (H, W, D) -> one part's patches (6, l, l, C), each map quantised to its nearest codes."""
+    patches = model_of(graphdef, params, extra).decode_parts(tuple(z[None] for z in z_e), quantise=True)
+    return jnp.clip(patches[0], -1.0, 1.0)
 
 
 def read_prepared_shape(folder: str | Path, parts: tuple[str, ...]) -> dict[str, Any]:
@@ -80,8 +82,7 @@ class Interpolation:
             else:
                 src = 0  # neither shape has it: the blended first part's texture, through that part's model
                 have = (maps[0][src], maps[1][src])
-            z_top = (1 - t) * have[0][0] + t * have[1][0]
-            z_bottom = (1 - t) * have[0][1] + t * have[1][1]
-            textures[p] = {"patches": np.asarray(_decode_z_e(*self._graph(src), z_top, z_bottom))}
+            blend = tuple((1 - t) * a + t * b for a, b in zip(*have))
+            textures[p] = {"patches": np.asarray(_decode_z_e(*self._graph(src), blend))}
         parts = textured_parts(sample.shape.vertices, textures, self.run.category.name, self.run.l)
         return TexturedShape(step_name(k), parts, structure_record(sample, self.run.part_names), textures, sample)

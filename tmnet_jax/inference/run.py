@@ -204,7 +204,7 @@ def texture_stages(layout: RunLayout, config) -> list[str]:
         config = layout.read_stage_config(seed_prior)
     plan = PriorPlan.of(config)
     keys = [SEED] if plan.per_part else list(plan.keys)
-    return [TEXTURE_VAE, *(prior_stage(level, key) for key in keys for level in ("top", "bottom"))]
+    return [TEXTURE_VAE, *(prior_stage(level, key) for key in keys for level in plan.levels)]
 
 
 def load_run(workdir: str | Path, *, vgg16: str | Path | None = None, priors: bool = True) -> Run:

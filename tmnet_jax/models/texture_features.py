@@ -37,7 +37,7 @@ from flax import nnx
 
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.models.pure import model_of, split_model
-from tmnet_jax.models.texture_vae import TextureVAE, texture_features
+from tmnet_jax.models.texture_vae import TextureVAE, part_texture_features
 
 
 class ImageFeatureExtractor(Protocol):
@@ -97,8 +97,8 @@ def vgg_features(extractor: nnx.Module, patches) -> jax.Array:
 
 @partial(jax.jit, static_argnums=0)
 def _pooled_z_e(graphdef, params, extra, patches):
-    flat = patches.reshape((-1,) + patches.shape[2:])
-    return texture_features(model_of(graphdef, params, extra).encode(flat))
+    model = model_of(graphdef, params, extra)
+    return part_texture_features(model, model.encode_parts(patches))
 
 
 def seed_features(texture_vae: TextureVAE, patches, vgg16: nnx.Module | None = None) -> np.ndarray:

@@ -48,6 +48,10 @@ class TextureVAEConfig:
         below this are re-seeded from encoder outputs of the batch.
     dead_fraction: also re-seed codes used less than this fraction of the mean
         code's EMA count (0 = off): moves rarely used codes to where the data is.
+    layout: "patches" (the six patches encoded one by one, two levels) or "atlas" (the
+        whole (3l, 4l) atlas as one image with a three-level hierarchy, the paper's Fig 18
+        ablation: `tmnet_jax.models.atlas_vae`). Each further level is `top_downsamples`
+        stride-2 convolutions above the one below.
     """
 
     channels: int = 4
@@ -64,11 +68,27 @@ class TextureVAEConfig:
     hole_weight: float = 0.0
     dead_threshold: float = 1.0
     dead_fraction: float = 0.0
+    layout: str = "patches"
+
+    @property
+    def levels(self) -> tuple[str, ...]:
+        """The index-map levels, coarsest first."""
+        return ("top", "bottom") if self.layout == "patches" else ("top", "middle", "bottom")
 
     def grid(self, l: int) -> tuple[int, int]:
-        """(bottom, top) index-map size for patches of l x l texels."""
+        """(bottom, top) index-map size (per patch side) for patches of l x l texels."""
         bottom = l // 2 ** len(self.hidden)
-        return bottom, bottom // 2**self.top_downsamples
+        return bottom, bottom // 2 ** (self.top_downsamples * (len(self.levels) - 1))
+
+    def map_shapes(self, l: int) -> dict[str, tuple[int, int]]:
+        """Level -> the (H, W) of one part's index map as stored: the six patches' maps stacked
+        vertically (6 h, h), or the atlas's (3 h, 4 h), h the level's size per patch side."""
+        h = l // 2 ** len(self.hidden)
+        sizes = {}
+        for level in reversed(self.levels):
+            sizes[level] = (6 * h, h) if self.layout == "patches" else (3 * h, 4 * h)
+            h //= 2**self.top_downsamples
+        return {level: sizes[level] for level in self.levels}
 
 
 # ReLU networks keep their activation scale with He initialisation; with the default
@@ -242,6 +262,18 @@ class Encoded:
 jax.tree_util.register_dataclass(Encoded, data_fields=["top", "bottom", "z_e_top", "z_e_bottom"], meta_fields=[])
 
 
+@dataclass
+class PartCodes:
+    """Encodings of P parts, per level (coarsest first): index maps (P, H, W) int and z_e (P, H, W, D), in the
+    stored layout of `TextureVAEConfig.map_shapes`."""
+
+    maps: tuple[jax.Array, ...]
+    z_e: tuple[jax.Array, ...]
+
+
+jax.tree_util.register_dataclass(PartCodes, data_fields=["maps", "z_e"], meta_fields=[])
+
+
 class TextureVAE(nnx.Module):
     """Two-level VQ-VAE-2 (rosinality's structure): bottom and top encoders, a top
     decoder feeding the bottom quantiser, and a decoder from both levels."""
@@ -292,6 +324,34 @@ class TextureVAE(nnx.Module):
         """Index maps and z_e of patches (N, l, l, C)."""
         return self._encode(patches)[2]
 
+    @property
+    def levels(self) -> tuple[str, ...]:
+        return self.config.levels
+
+    def quantizers(self) -> tuple[Quantizer, ...]:
+        """The quantisers, in `levels` order."""
+        return self.quant_t, self.quant_b
+
+    def encode_parts(self, patches) -> PartCodes:
+        """Parts' patches (P, 6, l, l, C) -> their index maps and z_e per level, as stored (`map_shapes`)."""
+        e = self.encode(patches.reshape((-1,) + patches.shape[2:]))
+        p = patches.shape[0]
+        stack = lambda x: x.reshape((p, 6 * x.shape[1]) + x.shape[2:])  # noqa: E731
+        return PartCodes((stack(e.top), stack(e.bottom)), (stack(e.z_e_top), stack(e.z_e_bottom)))
+
+    def decode_parts(self, maps, quantise: bool = False):
+        """Parts' patches (P, 6, l, l, C) from their index maps per level (P, H, W) as stored, or (quantise) from
+        continuous maps z_e (P, H, W, D) (quantised to their nearest codes first)."""
+        p = maps[0].shape[0]
+        unstack = lambda x: x.reshape((p * 6, x.shape[1] // 6) + x.shape[2:])  # noqa: E731
+        top, bottom = (unstack(m) for m in maps)
+        out = self.decode_z_e(top, bottom) if quantise else self.decode_codes(top, bottom)
+        return out.reshape((p, 6) + out.shape[1:])
+
+    def patch_means(self, z) -> jax.Array:
+        """Stored-layout maps (P, H, W, D) -> the spatial mean over each of the six patches (P, 6, D)."""
+        return z.reshape((z.shape[0], 6, z.shape[1] // 6) + z.shape[2:]).mean(axis=(2, 3))
+
     def __call__(self, patches):
         """patches (B, 6, l, l, C) -> (reconstruction (B, 6, l, l, C), commitment loss, (top, bottom) LevelStats)."""
         x = patches.reshape((-1,) + patches.shape[2:])
@@ -325,11 +385,12 @@ def texture_losses(recon, target, commitment, config: TextureVAEConfig) -> dict[
 
 
 def apply_codebook_updates(model: TextureVAE, stats, key, reseed: bool = True, axis_name: str | None = None) -> None:
-    """EMA-update both codebooks in place from LevelStats whose counts and sums are
+    """EMA-update every level's codebook in place from LevelStats whose counts and sums are
     already reduced over devices; optionally re-seed dead codes from `level.z`
     (this device's encoder outputs; `axis_name` names the data axis in shard_map)."""
     c = model.config
-    for quant, level, k in zip((model.quant_t, model.quant_b), stats, jax.random.split(key, 2)):
+    quantizers = model.quantizers()
+    for quant, level, k in zip(quantizers, stats, jax.random.split(key, len(quantizers))):
         n, m, e = ema_update(quant.cluster_size[...], quant.embed_avg[...], level.counts, level.sums, c.decay, c.eps)
         if reseed:
             fresh = pick_candidates(level.z, k, c.n_codes, axis_name)
@@ -346,6 +407,14 @@ def perplexity(counts) -> jax.Array:
     return jnp.exp(-jnp.sum(jnp.where(p > 0, p * jnp.log(jnp.where(p > 0, p, 1.0)), 0.0)))
 
 
+def part_texture_features(model: TextureVAE, codes: PartCodes) -> jax.Array:
+    """Parts' texture descriptors (P, 6 * 2 * D) from their encodings (`encode_parts`): per patch, the spatial
+    means of z_e at the top and the bottom level (for patches, the same as `texture_features`)."""
+    top, bottom = model.patch_means(codes.z_e[0]), model.patch_means(codes.z_e[-1])
+    per_patch = jnp.concatenate([top, bottom], axis=-1)
+    return per_patch.reshape(per_patch.shape[0], -1)
+
+
 def texture_features(encoded: Encoded) -> jax.Array:
     """A part's texture descriptor from the encodings of its six patches (6N patches in
     part order) -> (N, 6 * 2 * D): per patch, the spatial means of z_e at the top and
@@ -359,14 +428,12 @@ def texture_features(encoded: Encoded) -> jax.Array:
 @partial(jax.jit, static_argnums=0)
 def _reconstruct(graphdef, params, extra, patches):
     model = model_of(graphdef, params, extra)
-    flat = patches.reshape((-1,) + patches.shape[2:])
-    codes = model.encode(flat)
-    recon = jnp.clip(model.decode_codes(codes.top, codes.bottom), -1.0, 1.0)
-    return recon.reshape(patches.shape), codes.top, codes.bottom
+    codes = model.encode_parts(patches)
+    return jnp.clip(model.decode_parts(codes.maps), -1.0, 1.0), codes.maps
 
 
-def reconstruct(model: TextureVAE, patches: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """patches (B, 6, l, l, C) in [-1, 1] -> (decoded patches clipped to [-1, 1], top (B*6, Ht, Wt),
-    bottom (B*6, Hb, Wb))."""
-    out = _reconstruct(*split_model(model), jnp.asarray(patches))
-    return tuple(np.asarray(x) for x in out)
+def reconstruct(model: TextureVAE, patches: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """patches (B, 6, l, l, C) in [-1, 1] -> (decoded patches clipped to [-1, 1], the index maps per level
+    (B, H, W) in the stored layout of `TextureVAEConfig.map_shapes`, coarsest first)."""
+    recon, maps = _reconstruct(*split_model(model), jnp.asarray(patches))
+    return np.asarray(recon), tuple(np.asarray(m) for m in maps)

@@ -66,20 +66,17 @@ class TextureVAEs:
         keys = [self.key_of(int(p)) for p in part_ids]
         return [(k, np.array([i for i, x in enumerate(keys) if x == k])) for k in dict.fromkeys(keys)]
 
-    def reconstruct(self, patches: np.ndarray, part_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def reconstruct(self, patches: np.ndarray, part_ids) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """patches (P, 6, l, l, C) in [-1, 1] of parts `part_ids` (P,), each through its own model ->
-        (decoded patches, top (P*6, Ht, Wt), bottom (P*6, Hb, Wb)) as `texture_vae.reconstruct`."""
-        recon = np.empty(patches.shape, np.float32)
-        top = bottom = None
+        (decoded patches, index maps per level (P, H, W)) as `texture_vae.reconstruct`."""
+        recon, maps = np.empty(patches.shape, np.float32), None
         for key, rows in self.groups(part_ids):
-            r, t, b = reconstruct(self.models[key], patches[rows])
-            if top is None:
-                top = np.empty((len(patches), 6) + t.shape[1:], t.dtype)
-                bottom = np.empty((len(patches), 6) + b.shape[1:], b.dtype)
+            r, m = reconstruct(self.models[key], patches[rows])
+            maps = maps or tuple(np.empty((len(patches),) + x.shape[1:], x.dtype) for x in m)
             recon[rows] = r
-            top[rows] = t.reshape((len(rows), 6) + t.shape[1:])
-            bottom[rows] = b.reshape((len(rows), 6) + b.shape[1:])
-        return recon, top.reshape((-1,) + top.shape[2:]), bottom.reshape((-1,) + bottom.shape[2:])
+            for out, x in zip(maps, m):
+                out[rows] = x
+        return recon, maps
 
     def features(self, patches: np.ndarray, part_ids, vgg16: nnx.Module | None = None) -> np.ndarray:
         """Seed-texture features (P, F) of patches (P, 6, l, l, C) of parts `part_ids`, each part's by its own

@@ -215,13 +215,14 @@ class Reproduction:
                 [PART_VAES, SP_VAES, TEXTURE_VAES, ENCODE],
                 StageContext(self.config(base), data, base_dir, progress=self.progress),
             )
-            same_seed = PriorPlan.of(config).seed == PriorPlan.of(self.config(base)).seed
+            base_plan = PriorPlan.of(self.config(base))
+            same_seed = PriorPlan.of(config).seed == base_plan.seed
             if same_seed:  # the seed priors are the base's too: train them there
                 run_stages(
-                    prior_specs(self.config(base))[:2],
+                    prior_specs(self.config(base))[: len(base_plan.levels)],
                     StageContext(self.config(base), data, base_dir, progress=self.progress),
                 )
-            copy_shared_stages(base_dir, self.run_dir(variant), seed_priors=same_seed)
+            copy_shared_stages(base_dir, self.run_dir(variant), seed_priors=base_plan.levels if same_seed else ())
         specs = [PART_VAES, SP_VAES, TEXTURE_VAES] if variant.through == "texture_vae" else all_stages(config)
         self.say(f"training {variant.name} ({', '.join(s.name for s in specs)})")
         run_stages(specs, StageContext(config, data, self.run_dir(variant), progress=self.progress))
@@ -393,16 +394,16 @@ def write_previews(shapes, path: Path, size: int) -> None:
     save_png(path, contact_sheet(images, columns=min(8, len(images))))
 
 
-def copy_shared_stages(base: Path, run: Path, seed_priors: bool = False) -> None:
+def copy_shared_stages(base: Path, run: Path, seed_priors: tuple[str, ...] = ()) -> None:
     """Copy the stages an ablation shares with its base run (PartVAEs, SP-VAE, TextureVAE, encoded maps, the data
-    set record, and with `seed_priors` the seed part's two priors) into `run`, each atomically and only when `run`
-    lacks it."""
+    set record, and the seed part's priors of the levels `seed_priors`) into `run`, each atomically and only when
+    `run` lacks it."""
     from tmnet_jax.runs.layout import ENCODED, PART_VAE, SP_VAE, TEXTURE_VAE, prior_stage
     from tmnet_jax.runs.priors import SEED
 
     run.mkdir(parents=True, exist_ok=True)
     names = [PART_VAE, SP_VAE, TEXTURE_VAE, ENCODED]
-    names += [prior_stage(level, SEED) for level in ("top", "bottom")] if seed_priors else []
+    names += [prior_stage(level, SEED) for level in seed_priors]
     for name in names:
         target = run / name
         if target.exists():

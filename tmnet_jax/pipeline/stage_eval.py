@@ -123,9 +123,9 @@ def evaluate_texture_vae(
     hole_recall: fraction of the input's transparent texels decoded transparent (None
     when the split has none); hole_precision: fraction of the decoded transparent
     texels that are transparent in the input (None when none is decoded);
-    perplexity_top / _bottom: effective codes used over the split (with one model per part, the mean
-    over the models of each one's), also as fractions of the codebook; seam / seam_input: mean seam
-    consistency of decoded / input atlases (mean |RGBA difference| in [0, 1] over the 12 seam pairs).
+    perplexity_top / _bottom (and _middle for atlases): effective codes used over the split (with one model
+    per part, the mean over the models of each one's), also as fractions of the codebook; seam / seam_input:
+    mean seam consistency of decoded / input atlases (mean |RGBA difference| in [0, 1] over the 12 seam pairs).
     """
     if isinstance(vaes, TextureVAE):
         vaes = TextureVAEs.shared(vaes, dataset.parts)
@@ -140,7 +140,7 @@ def evaluate_texture_vae(
     for start in range(0, len(source), batch_size):
         items = [source[i] for i in range(start, min(start + batch_size, len(source)))]
         patches, part_ids = np.stack([x["patches"] for x in items]), [int(x["part"]) for x in items]
-        recon, top, bottom = vaes.reconstruct(patches, part_ids)
+        recon, maps = vaes.reconstruct(patches, part_ids)
         target_alpha = patches[..., 3] > 0
         decoded_alpha = recon[..., 3] > 0
         rgb_err = ((recon[..., :3] - patches[..., :3]) / 2.0) ** 2
@@ -151,18 +151,18 @@ def evaluate_texture_vae(
         holes += int((~target_alpha).sum())
         decoded_holes += int((~decoded_alpha).sum())
         holes_kept += int((~target_alpha & ~decoded_alpha).sum())
-        top, bottom = top.reshape(len(items), -1), bottom.reshape(len(items), -1)
         for key, rows in vaes.groups(part_ids):
-            c = counts.setdefault(key, np.zeros((2, k)))
-            c[0] += np.bincount(top[rows].ravel(), minlength=k)
-            c[1] += np.bincount(bottom[rows].ravel(), minlength=k)
+            c = counts.setdefault(key, np.zeros((len(maps), k)))
+            for level, m in enumerate(maps):
+                c[level] += np.bincount(m[rows].ravel(), minlength=k)
         for decoded, original in zip(recon, patches):
             seams.append(seam_consistency((decoded + 1.0) / 2.0))
             seams_in.append(seam_consistency((original + 1.0) / 2.0))
     mse = sq_err / max(opaque, 1)
-    p_top, p_bottom = (
-        float(np.mean([float(perplexity(jnp.asarray(c[level]))) for c in counts.values()])) for level in (0, 1)
-    )
+    levels = {
+        name: float(np.mean([float(perplexity(jnp.asarray(c[i]))) for c in counts.values()]))
+        for i, name in enumerate(vaes.config.levels)
+    }
     return {
         "split": split,
         "parts": len(source),
@@ -171,10 +171,8 @@ def evaluate_texture_vae(
         "alpha_accuracy": alpha_ok / max(texels, 1),
         "hole_recall": holes_kept / holes if holes else None,
         "hole_precision": holes_kept / decoded_holes if decoded_holes else None,
-        "perplexity_top": p_top,
-        "perplexity_bottom": p_bottom,
-        "perplexity_top_fraction": p_top / k,
-        "perplexity_bottom_fraction": p_bottom / k,
+        **{f"perplexity_{name}": v for name, v in levels.items()},
+        **{f"perplexity_{name}_fraction": v / k for name, v in levels.items()},
         "seam": float(np.mean(seams)),
         "seam_input": float(np.mean(seams_in)),
     }

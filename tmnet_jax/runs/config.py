@@ -255,6 +255,7 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "latent_weight": _NON_NEGATIVE,
     },
     "TextureVAEConfig": {
+        "layout": _one_of("patches", "atlas"),
         "channels": _one_of(3, 4),
         "hidden": _SIZES,
         "top_downsamples": _POSITIVE,
@@ -326,11 +327,11 @@ def validate(config: RunConfig) -> RunConfig:
         )
     tex = config.texture_vae
     bottom, top = tex.grid(config.l)
-    if bottom * 2 ** len(tex.hidden) != config.l or top < 1 or bottom % 2**tex.top_downsamples:
+    above = tex.top_downsamples * (len(tex.levels) - 1)
+    if bottom * 2 ** len(tex.hidden) != config.l or top < 1 or bottom % 2**above:
         raise ConfigError(
             f"l: {config.l} px patches do not divide into the TextureVAE's grids ({len(tex.hidden)} downsamplings to "
-            f"the bottom map, {tex.top_downsamples} more to the top): use a multiple of "
-            f"{2 ** (len(tex.hidden) + tex.top_downsamples)}"
+            f"the bottom map, {above} more to the top): use a multiple of {2 ** (len(tex.hidden) + above)}"
         )
     return config
 

@@ -2,14 +2,16 @@
 
 RUN/encoded/<shape>.npz, one per shape:
     parts (P,) int32              part indices of the shape's present parts
-    top (P, 6 Ht, Wt) int16       top index maps of the six patches, stacked vertically (patch 0 on top)
-    bottom (P, 6 Hb, Wb) int16    bottom index maps, stacked the same way
+    top (P, 6 Ht, Wt) int16       top index maps of the six patches, stacked vertically (patch 0 on top);
+                                  with `texture_vae.layout = "atlas"`, the whole atlas's map (P, 3 Ht, 4 Ht)
+    middle (P, 3 Hm, 4 Hm) int16  atlases only: the middle level's maps
+    bottom (P, 6 Hb, Wb) int16    bottom index maps, stacked the same way (atlases: (P, 3 Hb, 4 Hb))
     texture_features (P, F) f32   seed-texture features (`tmnet_jax.models.texture_features.seed_features`)
     checkpoint_step () int64      the TextureVAE checkpoint that encoded them (one model per part: the newest step)
     settings () str               fingerprint of what made them (checkpoint, feature kind, the shape's data files)
 
 RUN/encoded/index.json: {"format", "checkpoint_step" (part -> step with one TextureVAE per part),
-"top_shape", "bottom_shape", "n_codes",
+"levels" (coarsest first), "top_shape", ("middle_shape"), "bottom_shape", "n_codes",
 "feature_dim", "texture_features" ("texture_vae" or "vgg16"), "parts", "splits", "encoded",
 "skipped", "failed"}. Files are written atomically.
 """
@@ -28,18 +30,6 @@ FORMAT = 1
 INDEX = "index.json"
 
 
-def stack_patch_maps(maps: np.ndarray) -> np.ndarray:
-    """(6P, H, W) per-patch maps -> (P, 6H, W), the six patches of a part stacked vertically."""
-    six = maps.reshape(-1, 6, *maps.shape[1:])
-    return six.reshape(six.shape[0], 6 * maps.shape[1], maps.shape[2])
-
-
-def unstack_patch_maps(maps):
-    """(P, 6H, W) stacked maps -> (6P, H, W) per patch (NumPy or JAX arrays)."""
-    p, h6, w = maps.shape
-    return maps.reshape(p * 6, h6 // 6, w)
-
-
 def shape_path(encoded: str | Path, shape: str) -> Path:
     """ENCODED/<shape>.npz."""
     return Path(encoded) / f"{shape}.npz"
@@ -49,24 +39,21 @@ def write_encoded_shape(
     encoded: str | Path,
     shape: str,
     parts: np.ndarray,
-    top: np.ndarray,
-    bottom: np.ndarray,
+    maps: dict[str, np.ndarray],
     texture_features: np.ndarray,
     checkpoint_step: int | dict[str, int],
     settings: str = "",
 ) -> Path:
-    """Write one shape's maps: parts (P,), top (6P, Ht, Wt) and bottom (6P, Hb, Wb) per-patch maps, texture_features
-    (P, F); settings: the fingerprint a resume compares (`encoded_settings`)."""
+    """Write one shape's maps: parts (P,), maps level -> (P, H, W) in the stored layout (top and bottom, and middle
+    for atlases), texture_features (P, F); settings: the fingerprint a resume compares (`encoded_settings`)."""
     path = shape_path(encoded, shape)
+    step = max(checkpoint_step.values()) if isinstance(checkpoint_step, dict) else checkpoint_step
     atomic_write_npz(
         path,
         parts=np.asarray(parts).astype(np.int32),
-        top=stack_patch_maps(np.asarray(top)).astype(np.int16),
-        bottom=stack_patch_maps(np.asarray(bottom)).astype(np.int16),
+        **{level: np.asarray(m).astype(np.int16) for level, m in maps.items()},
         texture_features=np.asarray(texture_features).astype(np.float32),
-        checkpoint_step=np.int64(
-            max(checkpoint_step.values()) if isinstance(checkpoint_step, dict) else checkpoint_step
-        ),
+        checkpoint_step=np.int64(step),
         settings=np.array(settings),
     )
     return path

@@ -38,7 +38,7 @@ PART_VAE = "part_vae"
 SP_VAE = "sp_vae"
 TEXTURE_VAE = "texture_vae"
 ENCODED = "encoded"
-PRIOR_LEVELS = ("top", "bottom")
+PRIOR_LEVELS = ("top", "middle", "bottom")  # "middle": runs over whole atlases (texture_vae.layout = "atlas")
 PRIOR_PARTS = ("seed", "others")  # the prior keys of a run with shared priors (`tmnet_jax.runs.priors.PriorPlan`)
 
 # Fields that may change between a stage and its resumption (train longer, log differently).

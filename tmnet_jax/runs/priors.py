@@ -10,8 +10,8 @@ paper's Fig 21), on the seed texture's features. Three settings of the run confi
   "per_part", one prior per non-seed part, as the authors' code trains them;
 - `seed_texture_condition`: whether the non-seed priors see the seed texture.
 
-Each prior key has a top and a bottom stage: "seed", then "others" (shared) or each non-seed
-part's name (per part).
+Each prior key has a top and a bottom stage (and a middle one between them for whole atlases): "seed",
+then "others" (shared) or each non-seed part's name (per part).
 """
 
 from __future__ import annotations
@@ -30,19 +30,22 @@ TEXTURE_VAES = ("shared", "per_part")  # RunConfig.texture_vaes: one TextureVAE 
 @dataclass(frozen=True)
 class PriorPlan:
     """parts: the category's part names; seed: the seed part's index; per_part: one prior per non-seed part;
-    seed_texture: the non-seed priors are conditioned on the seed texture's features."""
+    seed_texture: the non-seed priors are conditioned on the seed texture's features; levels: the index-map
+    levels, coarsest first (a prior per level and key; a third, "middle", for whole atlases)."""
 
     parts: tuple[str, ...]
     seed: int = 0
     per_part: bool = False
     seed_texture: bool = True
+    levels: tuple[str, ...] = ("top", "bottom")
 
     @classmethod
     def of(cls, config) -> "PriorPlan":
         """The plan of a RunConfig (its category, seed_part, others_priors, seed_texture_condition)."""
         category = get_category(config.category)
         seed = category.part_index(config.seed_part) if config.seed_part else 0
-        return cls(category.parts, seed, config.others_priors == "per_part", config.seed_texture_condition)
+        per_part = config.others_priors == "per_part"
+        return cls(category.parts, seed, per_part, config.seed_texture_condition, config.texture_vae.levels)
 
     @property
     def seed_name(self) -> str:
@@ -55,8 +58,13 @@ class PriorPlan:
         return (SEED, *others)
 
     def order(self) -> list[tuple[str, str]]:
-        """(level, key) of every prior stage in training order: each key's top prior, then its bottom prior."""
-        return [(level, key) for key in self.keys for level in ("top", "bottom")]
+        """(level, key) of every prior stage in training order: each key's top prior, then the ones below."""
+        return [(level, key) for key in self.keys for level in self.levels]
+
+    def condition_level(self, level: str) -> str | None:
+        """The level whose map conditions `level`'s prior (the one above it); None for the top."""
+        k = self.levels.index(level)
+        return self.levels[k - 1] if k else None
 
     def key_of(self, part: int) -> str:
         """The prior key that draws part index `part`."""

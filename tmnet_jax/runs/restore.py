@@ -18,6 +18,7 @@ from flax import nnx
 
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.geometry.categories import get_category
+from tmnet_jax.models.atlas_vae import make_texture_vae
 from tmnet_jax.models.part_vae import PartVAE
 from tmnet_jax.models.part_vaes import PartVAEs
 from tmnet_jax.models.pixelsnail import PixelSNAIL, PixelSNAILConfig
@@ -45,30 +46,35 @@ def build_sp_vae(config: RunConfig, rngs: nnx.Rngs, stats: dict[str, np.ndarray]
 
 
 def build_texture_vae(config: RunConfig, rngs: nnx.Rngs) -> TextureVAE:
-    return TextureVAE(config.texture_vae, rngs)
+    """The run's TextureVAE: over the six patches, or over the whole atlas (`texture_vae.layout`)."""
+    return make_texture_vae(config.texture_vae, rngs)
 
 
 def prior_config(config: RunConfig, level: str) -> PixelSNAILConfig:
-    """The PixelSNAILConfig of a level ("top" or "bottom")."""
+    """The PixelSNAILConfig of a level: "top", or a map-conditioned level ("bottom", and "middle" for whole atlases,
+    which has the bottom prior's sizes)."""
     return config.prior_top if level == "top" else config.prior_bottom
 
 
 def resolve_prior(config: RunConfig, index: dict, level: str, cond_dim: int) -> RunConfig:
-    """The run config with the level's PixelSNAILConfig fitted to the encoded maps (RUN/encoded/index.json)."""
-    (th, tw), (bh, bw) = index["top_shape"], index["bottom_shape"]
+    """The run config with the level's PixelSNAILConfig fitted to the encoded maps (RUN/encoded/index.json): the
+    top prior conditioned on a vector of cond_dim, a lower level on the map of the level above it."""
+    levels = index.get("levels", ["top", "bottom"])
+    h, w = index[f"{level}_shape"]
     if level == "top":
         prior = dataclasses.replace(
-            config.prior_top, height=th, width=tw, n_codes=index["n_codes"], cond_kind="vector", cond_dim=cond_dim
+            config.prior_top, height=h, width=w, n_codes=index["n_codes"], cond_kind="vector", cond_dim=cond_dim
         )
         return dataclasses.replace(config, prior_top=prior)
+    ah, aw = index[f"{levels[levels.index(level) - 1]}_shape"]
     prior = dataclasses.replace(
         config.prior_bottom,
-        height=bh,
-        width=bw,
+        height=h,
+        width=w,
         n_codes=index["n_codes"],
         cond_kind="top_map",
-        top_height=th,
-        top_width=tw,
+        top_height=ah,
+        top_width=aw,
     )
     return dataclasses.replace(config, prior_bottom=prior)
 

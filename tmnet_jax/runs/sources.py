@@ -21,12 +21,13 @@ from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import NPZ_LOCK
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.encoded import read_encoded_shape, read_index
-from tmnet_jax.runs.layout import PRIOR_LEVELS, RunLayout
+from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.runs.priors import PriorPlan
 
 
 class IndexMapSource:
-    """TextureVAE index maps of single parts: {"top" (6 Ht, Wt), "bottom" (6 Hb, Wb) int32, "part" () int32}.
+    """TextureVAE index maps of single parts: {"top" (6 Ht, Wt), "bottom" (6 Hb, Wb) int32, "part" () int32}
+    (whole atlases: "top", "middle", "bottom" of (3 H, 4 H)).
 
     encoded: an ENCODED folder; shapes: the names to read (default: every .npz there);
     parts: restrict to these part indices (e.g. [0], the seed part).
@@ -50,11 +51,8 @@ class IndexMapSource:
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
         name, k = self.items[index]
         data = read_encoded_shape(self.root, name)
-        return {
-            "top": data["top"][k].astype(np.int32),
-            "bottom": data["bottom"][k].astype(np.int32),
-            "part": np.int32(data["parts"][k]),
-        }
+        maps = {level: data[level][k].astype(np.int32) for level in ("top", "middle", "bottom") if level in data}
+        return maps | {"part": np.int32(data["parts"][k])}
 
 
 class PriorSource:
@@ -63,7 +61,8 @@ class PriorSource:
     level "top": {"codes": (6 Ht, Wt) int32, "cond": (C,) float32}, the condition of
     `tmnet_jax.data.conditions.prior_condition` (seed: geometry; others: geometry and,
     when the plan says so, the seed part's texture features). level "bottom": {"codes":
-    (6 Hb, Wb) int32, "cond": (6 Ht, Wt) int32}, conditioned on the part's top map.
+    (6 Hb, Wb) int32, "cond": (6 Ht, Wt) int32}, conditioned on the part's top map (whole
+    atlases: "middle" on the top map, "bottom" on the middle map; maps (3 H, 4 H)).
     part: a prior key of `plan` (`tmnet_jax.runs.priors.PriorPlan`, default: the
     category's first part as the seed, one shared prior for the others): "seed", "others"
     or a part name; it takes the present parts that key draws, of shapes whose seed part
@@ -84,9 +83,9 @@ class PriorSource:
         plan: PriorPlan | None = None,
     ):
         plan = plan if plan is not None else PriorPlan(tuple(dataset.parts))
-        if level not in PRIOR_LEVELS or part not in plan.keys:
+        if level not in plan.levels or part not in plan.keys:
             raise DatasetError(
-                f"prior level must be one of {PRIOR_LEVELS} and part one of {plan.keys}, got {level!r}, {part!r}"
+                f"prior level must be one of {plan.levels} and part one of {plan.keys}, got {level!r}, {part!r}"
             )
         self.plan, members = plan, plan.members(part)
         if geometry not in GEOMETRY_CONDITIONS:
@@ -130,8 +129,9 @@ class PriorSource:
         name, k = self.items[index]
         data = read_encoded_shape(self.root, name)
         part_ids = data["parts"].astype(np.int64)
-        if self.level == "bottom":
-            return {"codes": data["bottom"][k].astype(np.int32), "cond": data["top"][k].astype(np.int32)}
+        above = self.plan.condition_level(self.level)
+        if above is not None:
+            return {"codes": data[self.level][k].astype(np.int32), "cond": data[above][k].astype(np.int32)}
         codes = data["top"][k].astype(np.int32)
         seed_texture = None
         if self.plan.conditioned_on_seed(self.part):

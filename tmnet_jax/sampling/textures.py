@@ -44,7 +44,7 @@ from tmnet_jax.models.pixelsnail import PixelSNAIL
 from tmnet_jax.models.pure import model_of, split_model
 from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.runs.config import RunConfig
-from tmnet_jax.runs.encoded import read_index, unstack_patch_maps
+from tmnet_jax.runs.encoded import read_index
 from tmnet_jax.runs.layout import RunLayout, prior_stage
 from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_prior, load_texture_vaes
@@ -52,10 +52,8 @@ from tmnet_jax.sampling import sample
 
 
 @partial(jax.jit, static_argnums=0)
-def _decode(graphdef, params, extra, top, bottom):
-    patches = model_of(graphdef, params, extra).decode_codes(unstack_patch_maps(top), unstack_patch_maps(bottom))
-    patches = jnp.clip(patches, -1.0, 1.0)
-    return patches.reshape((top.shape[0], 6) + patches.shape[1:])
+def _decode(graphdef, params, extra, maps):
+    return jnp.clip(model_of(graphdef, params, extra).decode_parts(maps), -1.0, 1.0)
 
 
 @dataclass
@@ -100,16 +98,21 @@ class TextureModel:
         """Whether the run has the priors that draw part index `part` (a per-part prior is not trained for a part
         that no training shape has; `sample_shape` needs such a part in `shared`)."""
         key = self.plan.key_of(part)
-        return ("top", key) in self.priors and ("bottom", key) in self.priors
+        return all((level, key) in self.priors for level in self.levels)
 
-    def decode(self, top: np.ndarray, bottom: np.ndarray, parts) -> np.ndarray:
-        """Stacked index maps (P, 6 Ht, Wt), (P, 6 Hb, Wb) of part indices `parts` (P,) -> patches
-        (P, 6, l, l, C) in [-1, 1], each part by its TextureVAE."""
+    @property
+    def levels(self) -> tuple[str, ...]:
+        """The index-map levels, coarsest first (top, bottom; top, middle, bottom for atlases)."""
+        return self.texture_vaes.config.levels
+
+    def decode(self, maps: tuple[np.ndarray, ...], parts) -> np.ndarray:
+        """Index maps per level (P, H, W) as stored (`TextureVAEConfig.map_shapes`) of part indices `parts` (P,)
+        -> patches (P, 6, l, l, C) in [-1, 1], each part by its TextureVAE."""
         out = None
         for key, rows in self.texture_vaes.groups(parts):
             graph = split_model(self.texture_vaes.models[key])
-            patches = np.asarray(_decode(*graph, jnp.asarray(top[rows]), jnp.asarray(bottom[rows])))
-            out = np.empty((len(top),) + patches.shape[1:], patches.dtype) if out is None else out
+            patches = np.asarray(_decode(*graph, tuple(jnp.asarray(m[rows]) for m in maps)))
+            out = np.empty((len(parts),) + patches.shape[1:], patches.dtype) if out is None else out
             out[rows] = patches
         return out
 
@@ -118,17 +121,22 @@ class TextureModel:
         were trained on."""
         return self.texture_vaes.features(patches, [part] * len(patches), self.vgg16)
 
-    def _draw(self, key_name: str, cond: np.ndarray, key, temperature: float) -> tuple[np.ndarray, np.ndarray]:
-        top_model, bottom_model = self.priors["top", key_name], self.priors["bottom", key_name]
-        top = sample(top_model, jnp.asarray(cond), jax.random.fold_in(key, 0), temperature=temperature, batch=len(cond))
-        bottom = sample(bottom_model, top, jax.random.fold_in(key, 1), temperature=temperature, batch=len(cond))
-        return np.asarray(top), np.asarray(bottom)
+    def _draw(self, key_name: str, cond: np.ndarray, key, temperature: float) -> tuple[np.ndarray, ...]:
+        """Index maps per level of len(cond) parts: each level's prior conditioned on the level above (the top
+        on `cond`); level n draws from fold_in(key, n)."""
+        maps, cond = [], jnp.asarray(cond)
+        for n, level in enumerate(self.levels):
+            k = jax.random.fold_in(key, n)
+            cond = sample(self.priors[level, key_name], cond, k, temperature=temperature, batch=len(cond))
+            maps.append(np.asarray(cond))
+        return tuple(maps)
 
     def sample_shape(
         self, geometry: dict[int, np.ndarray], key, temperature: float = 1.0, shared: Mapping[int, int] | None = None
     ) -> dict[int, dict]:
         """Textures of one shape: geometry maps present part index -> geometry vector (G,) (the run's seed
-        part, `plan.seed`, must be present). Returns part -> {"patches" (6, l, l, C) in [-1, 1], "top", "bottom"}.
+        part, `plan.seed`, must be present). Returns part -> {"patches" (6, l, l, C) in [-1, 1],
+        and each level's index map: "top", "bottom" ("middle" too for atlases)}.
 
         shared: part -> another present part whose texture it reuses instead of sampling its own
         (the mirror partner of a symmetric pair, so that both legs of a pair match)."""
@@ -148,11 +156,9 @@ class TextureModel:
         untrained = [p for p in geometry if p not in shared and not self.has_prior(p)]
         if untrained:
             raise TmnetError(f"parts {untrained} have no trained prior: give them another part's texture (shared)")
-        seed_top, seed_bottom = self._draw(
-            SEED, prior_condition(geometry[seed])[None], jax.random.fold_in(key, 0), temperature
-        )
-        seed_patches = self.decode(seed_top, seed_bottom, [seed])
-        out = {seed: {"patches": seed_patches[0], "top": seed_top[0], "bottom": seed_bottom[0]}}
+        seed_maps = self._draw(SEED, prior_condition(geometry[seed])[None], jax.random.fold_in(key, 0), temperature)
+        seed_patches = self.decode(seed_maps, [seed])
+        out = {seed: {"patches": seed_patches[0]} | {lv: m[0] for lv, m in zip(self.levels, seed_maps)}}
         others = sorted(p for p in geometry if p != seed and p not in shared)
         feature = self.seed_features(seed_patches, seed)[0] if others and plan.seed_texture else None
         # one batch per prior: the shared prior draws every other part at once, with key fold_in(key, 1)
@@ -160,10 +166,10 @@ class TextureModel:
             parts = [p for p in others if plan.key_of(p) == prior_key]
             texture = None if feature is None else np.broadcast_to(feature, (len(parts),) + feature.shape)
             cond = prior_condition(np.stack([geometry[p] for p in parts]), texture)
-            top, bottom = self._draw(prior_key, cond, jax.random.fold_in(key, 1 + n), temperature)
-            patches = self.decode(top, bottom, parts)
+            maps = self._draw(prior_key, cond, jax.random.fold_in(key, 1 + n), temperature)
+            patches = self.decode(maps, parts)
             for k, p in enumerate(parts):
-                out[p] = {"patches": patches[k], "top": top[k], "bottom": bottom[k]}
+                out[p] = {"patches": patches[k]} | {lv: m[k] for lv, m in zip(self.levels, maps)}
         for target, source in shared.items():
             out[target] = out[source]
         return out

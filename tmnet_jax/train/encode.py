@@ -34,25 +34,18 @@ from tmnet_jax.runs.restore import load_texture_vaes
 
 @partial(jax.jit, static_argnums=0)
 def _encode(graphdef, params, extra, patches):
-    codes = model_of(graphdef, params, extra).encode(patches)
-    return codes.top, codes.bottom
+    return model_of(graphdef, params, extra).encode_parts(patches).maps
 
 
-def _index_maps(vaes: TextureVAEs, patches: np.ndarray, part_ids) -> tuple[np.ndarray, np.ndarray]:
-    """Index maps (P*6, Ht, Wt), (P*6, Hb, Wb) of parts' patches (P, 6, l, l, C), each part by its own model."""
-    top = bottom = None
+def _index_maps(vaes: TextureVAEs, patches: np.ndarray, part_ids) -> tuple[np.ndarray, ...]:
+    """Index maps per level (P, H, W), as stored, of parts' patches (P, 6, l, l, C), each part by its own model."""
+    maps = None
     for key, rows in vaes.groups(part_ids):
-        flat = patches[rows].reshape((-1,) + patches.shape[2:])
-        t, b = (
-            np.asarray(x).reshape((len(rows), 6) + x.shape[1:]) for x in _encode(*split_model(vaes.models[key]), flat)
-        )
-        if top is None:
-            top, bottom = (
-                np.empty((len(patches),) + t.shape[1:], t.dtype),
-                np.empty((len(patches),) + b.shape[1:], b.dtype),
-            )
-        top[rows], bottom[rows] = t, b
-    return top.reshape((-1,) + top.shape[2:]), bottom.reshape((-1,) + bottom.shape[2:])
+        m = [np.asarray(x) for x in _encode(*split_model(vaes.models[key]), patches[rows])]
+        maps = maps or tuple(np.empty((len(patches),) + x.shape[1:], x.dtype) for x in m)
+        for out, x in zip(maps, m):
+            out[rows] = x
+    return maps
 
 
 def _shape_settings(dataset: Dataset, shape: str, index: dict[str, Any]) -> str:
@@ -87,7 +80,7 @@ def encode_dataset(
     `VGG16Config` (default torchvision's).
 
     Returns the index (also written to OUT/index.json, OUT defaulting to RUN/encoded):
-    {"format", "checkpoint_step", "top_shape", "bottom_shape", "n_codes", "feature_dim",
+    {"format", "checkpoint_step", "levels", "top_shape", ("middle_shape",) "bottom_shape", "n_codes", "feature_dim",
     "texture_features", "parts", "splits", "encoded", "skipped", "failed": [{"shape", "reason"}]}.
     """
     vaes, config = load_texture_vaes(workdir)
@@ -100,13 +93,13 @@ def encode_dataset(
     check_dataset(config, dataset)
     out = Path(out) if out is not None else RunLayout(workdir).encoded_dir
     out.mkdir(parents=True, exist_ok=True)
-    hb, ht = config.texture_vae.grid(dataset.l)
+    grids = config.texture_vae.map_shapes(dataset.l)
     splits = {name: dataset.split(name) for name in ("train", "test")}
     index: dict[str, Any] = {
         "format": FORMAT,
         "checkpoint_step": step,
-        "top_shape": [6 * ht, ht],
-        "bottom_shape": [6 * hb, hb],
+        "levels": list(grids),
+        **{f"{level}_shape": list(hw) for level, hw in grids.items()},
         "n_codes": config.texture_vae.n_codes,
         "feature_dim": 6 * extractor.config.classes if extractor else 12 * config.texture_vae.code_dim,
         "texture_features": "vgg16" if extractor else "texture_vae",
@@ -134,9 +127,9 @@ def encode_dataset(
             index["failed"].append({"shape": shape, "reason": f"{type(exc).__name__}: {exc}"})
             bar.update(1)
             continue
-        top, bottom = _index_maps(vaes, patches, part_ids)
+        maps = dict(zip(grids, _index_maps(vaes, patches, part_ids)))
         features = vaes.features(patches, part_ids, extractor)
-        write_encoded_shape(out, shape, part_ids, top, bottom, features, step, settings)
+        write_encoded_shape(out, shape, part_ids, maps, features, step, settings)
         index["encoded"] += 1
         bar.update(1)
     bar.close()

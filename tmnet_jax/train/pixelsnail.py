@@ -4,7 +4,8 @@ Each trains one conditional PixelSNAIL with cross-entropy on the index maps of
 `tmnet encode` (RUN/encoded/): the top prior of the seed part conditioned on
 its geometry, the top prior of the other parts conditioned on geometry and the
 seed part's texture features, and the bottom priors conditioned on the part's
-top map (`tmnet_jax.runs.sources.PriorSource`). The step is data-parallel
+top map (whole atlases: a middle prior on the top map, the bottom on the middle map;
+`tmnet_jax.runs.sources.PriorSource`). The step is data-parallel
 (`jax.shard_map`, mean gradient, per-device dropout keys); the grid, codebook
 size and condition size of the config are resolved from the encoded maps and
 written to RUN/<stage>/config.json. The held-out evaluation (NLL in bits per

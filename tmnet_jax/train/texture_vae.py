@@ -54,12 +54,8 @@ def make_texture_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, 
         model = model_of(graphdef, params, state.extra)
         apply_codebook_updates(model, stats, key, axis_name=DATA_AXIS)
         _, _, extra = split_model(model)
-        metrics = dict(
-            losses,
-            grad_norm=optax.tree.norm(grads),
-            perplexity_top=perplexity(stats[0].counts),
-            perplexity_bottom=perplexity(stats[1].counts),
-        )
+        levels = {f"perplexity_{name}": perplexity(s.counts) for name, s in zip(config.levels, stats)}
+        metrics = dict(losses, grad_norm=optax.tree.norm(grads), **levels)
         return TrainState(state.step + 1, params, extra, opt_state, rng), metrics
 
     return data_parallel_step(per_device, mesh, ("patches",))
