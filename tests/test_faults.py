@@ -155,7 +155,8 @@ def test_import_tmnet_refuses_another_patch_size_and_rewrites_damage(prepared_ta
 
 def test_encoded_maps_are_redone_when_damaged(tmp_path):
     rng = np.random.default_rng(0)
-    args = (np.arange(2), rng.integers(0, 64, (12, 4, 4)), rng.integers(0, 64, (12, 8, 8)), rng.random((2, 8)), 7)
+    maps = {"top": rng.integers(0, 64, (2, 24, 4)), "bottom": rng.integers(0, 64, (2, 48, 8))}
+    args = (np.arange(2), maps, rng.random((2, 8)), 7)
     write_encoded_shape(tmp_path, "a", *args, settings="abc")
     assert encoded_settings(tmp_path, "a") == "abc"
     path = tmp_path / "a.npz"
