@@ -9,10 +9,14 @@ training data has no model of its own and is served by the seed part's (`fallbac
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from tmnet_jax.models.pure import model_of, split_model
 from tmnet_jax.models.texture_features import seed_features
 from tmnet_jax.models.texture_vae import TextureVAE, TextureVAEConfig, reconstruct
 
@@ -66,24 +70,38 @@ class TextureVAEs:
         keys = [self.key_of(int(p)) for p in part_ids]
         return [(k, np.array([i for i, x in enumerate(keys) if x == k])) for k in dict.fromkeys(keys)]
 
+    def _by_model(self, run, patches: np.ndarray, part_ids) -> tuple[np.ndarray, ...]:
+        """run(model, patches of its parts) -> a tuple of per-part arrays, for every model serving some of
+        `part_ids`, put back into the order of `patches`."""
+        out = None
+        for key, rows in self.groups(part_ids):
+            arrays = [np.asarray(x) for x in run(self.models[key], patches[rows])]
+            out = out or tuple(np.empty((len(patches),) + x.shape[1:], x.dtype) for x in arrays)
+            for whole, x in zip(out, arrays):
+                whole[rows] = x
+        return out
+
     def reconstruct(self, patches: np.ndarray, part_ids) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """patches (P, 6, l, l, C) in [-1, 1] of parts `part_ids` (P,), each through its own model ->
         (decoded patches, index maps per level (P, H, W)) as `texture_vae.reconstruct`."""
-        recon, maps = np.empty(patches.shape, np.float32), None
-        for key, rows in self.groups(part_ids):
-            r, m = reconstruct(self.models[key], patches[rows])
-            maps = maps or tuple(np.empty((len(patches),) + x.shape[1:], x.dtype) for x in m)
-            recon[rows] = r
-            for out, x in zip(maps, m):
-                out[rows] = x
-        return recon, maps
+        recon, *maps = self._by_model(_reconstructed, patches, part_ids)
+        return recon, tuple(maps)
+
+    def index_maps(self, patches: np.ndarray, part_ids) -> tuple[np.ndarray, ...]:
+        """Index maps per level (P, H, W), as stored, of parts' patches (P, 6, l, l, C), each part by its own model."""
+        return self._by_model(lambda m, x: _index_maps(*split_model(m), jnp.asarray(x)), patches, part_ids)
 
     def features(self, patches: np.ndarray, part_ids, vgg16: nnx.Module | None = None) -> np.ndarray:
         """Seed-texture features (P, F) of patches (P, 6, l, l, C) of parts `part_ids`, each part's by its own
         model (`seed_features`; with `vgg16` the models are not used)."""
-        out = None
-        for key, rows in self.groups(part_ids):
-            f = seed_features(self.models[key], patches[rows], vgg16)
-            out = np.empty((len(patches), f.shape[1]), f.dtype) if out is None else out
-            out[rows] = f
-        return out
+        return self._by_model(lambda m, x: (seed_features(m, x, vgg16),), patches, part_ids)[0]
+
+
+@partial(jax.jit, static_argnums=0)
+def _index_maps(graphdef, params, extra, patches):
+    return model_of(graphdef, params, extra).encode_parts(patches).maps
+
+
+def _reconstructed(model: TextureVAE, patches: np.ndarray) -> tuple[np.ndarray, ...]:
+    recon, maps = reconstruct(model, patches)
+    return (recon, *maps)

@@ -11,41 +11,21 @@ and data files (its fingerprint); any other is encoded again.
 
 from __future__ import annotations
 
-from functools import partial
 from pathlib import Path
 from typing import Any
 
-import jax
 import numpy as np
 
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import read_json
 from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
-from tmnet_jax.models.pure import model_of, split_model
-from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.progress import Progress
 from tmnet_jax.resume import fingerprint
 from tmnet_jax.runs.config import check_dataset
 from tmnet_jax.runs.encoded import FORMAT, encoded_settings, write_encoded_shape, write_index
 from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.runs.restore import load_texture_vaes
-
-
-@partial(jax.jit, static_argnums=0)
-def _encode(graphdef, params, extra, patches):
-    return model_of(graphdef, params, extra).encode_parts(patches).maps
-
-
-def _index_maps(vaes: TextureVAEs, patches: np.ndarray, part_ids) -> tuple[np.ndarray, ...]:
-    """Index maps per level (P, H, W), as stored, of parts' patches (P, 6, l, l, C), each part by its own model."""
-    maps = None
-    for key, rows in vaes.groups(part_ids):
-        m = [np.asarray(x) for x in _encode(*split_model(vaes.models[key]), patches[rows])]
-        maps = maps or tuple(np.empty((len(patches),) + x.shape[1:], x.dtype) for x in m)
-        for out, x in zip(maps, m):
-            out[rows] = x
-    return maps
 
 
 def _shape_settings(dataset: Dataset, shape: str, index: dict[str, Any]) -> str:
@@ -127,7 +107,7 @@ def encode_dataset(
             index["failed"].append({"shape": shape, "reason": f"{type(exc).__name__}: {exc}"})
             bar.update(1)
             continue
-        maps = dict(zip(grids, _index_maps(vaes, patches, part_ids)))
+        maps = dict(zip(grids, vaes.index_maps(patches, part_ids)))
         features = vaes.features(patches, part_ids, extractor)
         write_encoded_shape(out, shape, part_ids, maps, features, step, settings)
         index["encoded"] += 1
