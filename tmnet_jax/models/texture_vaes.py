@@ -70,13 +70,14 @@ class TextureVAEs:
         keys = [self.key_of(int(p)) for p in part_ids]
         return [(k, np.array([i for i, x in enumerate(keys) if x == k])) for k in dict.fromkeys(keys)]
 
-    def _by_model(self, run, patches: np.ndarray, part_ids) -> tuple[np.ndarray, ...]:
-        """run(model, patches of its parts) -> a tuple of per-part arrays, for every model serving some of
-        `part_ids`, put back into the order of `patches`."""
+    def _by_model(self, run, inputs, part_ids) -> tuple[np.ndarray, ...]:
+        """run(model, per-part input of its parts) -> a tuple of per-part arrays, for every model serving some of
+        `part_ids`, put back into part order. inputs: an array (P, ...) or a tuple of them."""
         out = None
         for key, rows in self.groups(part_ids):
-            arrays = [np.asarray(x) for x in run(self.models[key], patches[rows])]
-            out = out or tuple(np.empty((len(patches),) + x.shape[1:], x.dtype) for x in arrays)
+            mine = tuple(x[rows] for x in inputs) if isinstance(inputs, tuple) else inputs[rows]
+            arrays = [np.asarray(x) for x in run(self.models[key], mine)]
+            out = out or tuple(np.empty((len(part_ids),) + x.shape[1:], x.dtype) for x in arrays)
             for whole, x in zip(out, arrays):
                 whole[rows] = x
         return out
@@ -91,10 +92,20 @@ class TextureVAEs:
         """Index maps per level (P, H, W), as stored, of parts' patches (P, 6, l, l, C), each part by its own model."""
         return self._by_model(lambda m, x: _index_maps(*split_model(m), jnp.asarray(x)), patches, part_ids)
 
+    def decode(self, maps: tuple[np.ndarray, ...], part_ids) -> np.ndarray:
+        """Index maps per level (P, H, W), as stored, of parts `part_ids` -> their patches (P, 6, l, l, C) in
+        [-1, 1], each part by its own model."""
+        return self._by_model(lambda m, x: (_decode(*split_model(m), tuple(map(jnp.asarray, x))),), maps, part_ids)[0]
+
     def features(self, patches: np.ndarray, part_ids, vgg16: nnx.Module | None = None) -> np.ndarray:
         """Seed-texture features (P, F) of patches (P, 6, l, l, C) of parts `part_ids`, each part's by its own
         model (`seed_features`; with `vgg16` the models are not used)."""
         return self._by_model(lambda m, x: (seed_features(m, x, vgg16),), patches, part_ids)[0]
+
+
+@partial(jax.jit, static_argnums=0)
+def _decode(graphdef, params, extra, maps):
+    return jnp.clip(model_of(graphdef, params, extra).decode_parts(maps), -1.0, 1.0)
 
 
 @partial(jax.jit, static_argnums=0)

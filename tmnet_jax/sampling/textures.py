@@ -26,7 +26,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 
 import jax
@@ -41,7 +40,6 @@ from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import box_part_mesh
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.models.pixelsnail import PixelSNAIL
-from tmnet_jax.models.pure import model_of, split_model
 from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.encoded import read_index
@@ -49,11 +47,6 @@ from tmnet_jax.runs.layout import RunLayout, prior_stage
 from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_prior, load_texture_vaes
 from tmnet_jax.sampling import sample
-
-
-@partial(jax.jit, static_argnums=0)
-def _decode(graphdef, params, extra, maps):
-    return jnp.clip(model_of(graphdef, params, extra).decode_parts(maps), -1.0, 1.0)
 
 
 @dataclass
@@ -108,13 +101,7 @@ class TextureModel:
     def decode(self, maps: tuple[np.ndarray, ...], parts) -> np.ndarray:
         """Index maps per level (P, H, W) as stored (`TextureVAEConfig.map_shapes`) of part indices `parts` (P,)
         -> patches (P, 6, l, l, C) in [-1, 1], each part by its TextureVAE."""
-        out = None
-        for key, rows in self.texture_vaes.groups(parts):
-            graph = split_model(self.texture_vaes.models[key])
-            patches = np.asarray(_decode(*graph, tuple(jnp.asarray(m[rows]) for m in maps)))
-            out = np.empty((len(parts),) + patches.shape[1:], patches.dtype) if out is None else out
-            out[rows] = patches
-        return out
+        return self.texture_vaes.decode(maps, parts)
 
     def seed_features(self, patches: np.ndarray, part: int) -> np.ndarray:
         """Seed texture features (P, F) of patches (P, 6, l, l, C) in [-1, 1] of part index `part`, as the priors
