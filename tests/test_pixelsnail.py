@@ -152,6 +152,7 @@ def test_presets_build_and_parameter_counts():
         cond = {
             "none": None,
             "vector": jax.ShapeDtypeStruct((1, c.cond_dim), jnp.float32),
+            "quantized_vector": jax.ShapeDtypeStruct((1, c.cond_dim), jnp.float32),
             "top_map": jax.ShapeDtypeStruct((1, c.top_height, c.top_width), jnp.int32),
         }[c.cond_kind]
         graphdef = nnx.graphdef(model)

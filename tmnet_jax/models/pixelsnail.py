@@ -12,6 +12,12 @@ Conditioning (`PixelSNAILConfig.cond_kind`):
   positions;
 - "top_map" (the bottom prior): the top index map (B, Ht, Wt) -> one-hot ->
   conditioning ResNet (3x3 conv + gated blocks) -> nearest 2x upsampling;
+- "quantized_vector" (the authors' top prior, `python/networks/networks_pixelsnail.py`
+  `PixelSNAILTop`): cond (B, cond_dim) -> fully connected ReLU layers (BatchNorm after
+  all but the last with `cond_batchnorm`; none when `cond_hidden` is empty) -> split
+  into tokens of `cond_sub_dim` values -> each token replaced by the index of its
+  nearest code in a `cond_codes` x `cond_sub_dim` codebook -> the row of tokens tiled
+  over the (H/2, W/2) grid -> one-hot -> conditioning ResNet -> 2x upsampling;
 - "none".
 The conditioning features reach every causal residual block of every PixelBlock
 through a 1x1 projection (no bias) added to its second convolution before the
@@ -40,7 +46,7 @@ from flax import nnx
 
 from tmnet_jax.errors import ShapeError
 
-COND_KINDS = ("none", "vector", "top_map")
+COND_KINDS = ("none", "vector", "top_map", "quantized_vector")
 
 
 @dataclass(frozen=True)
@@ -53,11 +59,16 @@ class PixelSNAILConfig:
     attention: causal attention in every PixelBlock, n_head heads over channel // 2.
     dropout: in every residual block and on the attention weights (training only).
     n_out_res_block: 1x1 gated blocks before the output layer.
-    cond_kind: "none" | "vector" | "top_map".
+    cond_kind: "none" | "vector" | "top_map" | "quantized_vector" (the module docstring).
     cond_dim, cond_hidden: vector condition size and its fully connected layers
-        (the last entry is the feature size the residual blocks see).
+        (the last entry is the feature size the residual blocks see, or for
+        "quantized_vector" the size that is cut into tokens).
+    cond_batchnorm: BatchNorm (running statistics) after every fully connected
+        layer but the last ("quantized_vector" only, as the authors' code).
+    cond_sub_dim, cond_codes: token size and codebook size of "quantized_vector".
     top_height, top_width: the top map of a "top_map" model (half the grid);
-    n_cond_res_block, cond_res_channel, cond_res_kernel: its conditioning ResNet.
+    n_cond_res_block, cond_res_channel, cond_res_kernel: the conditioning ResNet of
+        "top_map" and "quantized_vector".
     torch_inplace_elu: reproduce a side effect of the PyTorch code, whose
         in-place ELU overwrites a residual block's input: the block returns
         elu(x) + gate instead of x + gate, and attention keys see elu(block
@@ -84,6 +95,9 @@ class PixelSNAILConfig:
     n_cond_res_block: int = 0
     cond_res_channel: int = 0
     cond_res_kernel: int = 3
+    cond_batchnorm: bool = False
+    cond_sub_dim: int = 16
+    cond_codes: int = 256
     torch_inplace_elu: bool = False
 
     def __post_init__(self):
@@ -109,6 +123,15 @@ class PixelSNAILConfig:
                 f"a vector condition needs cond_dim >= 1 and non-empty cond_hidden, got {self.cond_dim}, "
                 f"{self.cond_hidden}"
             )
+        if self.cond_kind == "quantized_vector":
+            out = self.cond_hidden[-1] if self.cond_hidden else self.cond_dim
+            if self.cond_dim < 1 or self.cond_sub_dim < 1 or out % self.cond_sub_dim:
+                bad(f"a quantized_vector condition of {out} values cannot be cut into tokens of {self.cond_sub_dim}")
+            tokens = out // self.cond_sub_dim
+            if self.height % 2 or self.width % (2 * tokens):
+                bad(f"the grid {self.height}x{self.width} must tile the condition's {tokens} tokens on its half grid")
+            if self.cond_res_channel < 1 or self.cond_res_kernel % 2 == 0 or self.cond_codes < 1:
+                bad("a quantized_vector condition needs cond_codes >= 1, cond_res_channel >= 1, an odd cond_res_kernel")
         if self.cond_kind == "top_map":
             if (2 * self.top_height, 2 * self.top_width) != (self.height, self.width):
                 top, grid = f"{self.top_height}x{self.top_width}", f"{self.height}x{self.width}"
@@ -121,7 +144,17 @@ class PixelSNAILConfig:
         """Channels of the conditioning features the residual blocks see (0 = none)."""
         if self.cond_kind == "vector":
             return self.cond_hidden[-1]
-        return self.cond_res_channel if self.cond_kind == "top_map" else 0
+        return self.cond_res_channel if self.cond_on_half_grid else 0
+
+    @property
+    def cond_is_vector(self) -> bool:
+        """The condition is a vector (B, cond_dim) ("vector", "quantized_vector")."""
+        return self.cond_kind in ("vector", "quantized_vector")
+
+    @property
+    def cond_on_half_grid(self) -> bool:
+        """The conditioning features are a map on the half grid, upsampled 2x ("top_map", "quantized_vector")."""
+        return self.cond_kind in ("top_map", "quantized_vector")
 
 
 PRESETS: dict[str, PixelSNAILConfig] = {
@@ -201,6 +234,21 @@ PRESETS: dict[str, PixelSNAILConfig] = {
         cond_res_channel=256,
     ),
 }
+# The authors' priors (IGLICT/TM-NET python/yaml: six stacked patch maps of 16 / 32), for their weights: the seed
+# part's top prior quantises its 64-value geometry code directly, the other parts' priors first run their geometry
+# + VGG condition (64 + 6000) through three fully connected layers with BatchNorm; the bottom has no dropout.
+PRESETS["tmnet-pytorch-top-seed"] = dataclasses.replace(
+    PRESETS["tmnet-top"],
+    cond_kind="quantized_vector",
+    cond_hidden=(),
+    n_cond_res_block=3,
+    cond_res_channel=256,
+    torch_inplace_elu=True,
+)
+PRESETS["tmnet-pytorch-top-others"] = dataclasses.replace(
+    PRESETS["tmnet-pytorch-top-seed"], cond_dim=6064, cond_hidden=(256, 128, 64), cond_batchnorm=True
+)
+PRESETS["tmnet-pytorch-bottom"] = dataclasses.replace(PRESETS["tmnet-bottom"], dropout=0.0, torch_inplace_elu=True)
 
 
 def preset_config(name: str, **overrides) -> PixelSNAILConfig:
@@ -215,8 +263,9 @@ def preset_config(name: str, **overrides) -> PixelSNAILConfig:
 
 
 def from_preset(name: str, seed: int = 0, **overrides) -> PixelSNAIL:
-    """A randomly initialised PixelSNAIL of a preset ("tiny", "tmnet-top", "tmnet-bottom",
-    "rosinality-top", "rosinality-bottom"); overrides replace config fields."""
+    """A randomly initialised PixelSNAIL of a preset (a key of `PRESETS`: "tiny", "tmnet-top", "tmnet-bottom",
+    "rosinality-top", "rosinality-bottom", "tmnet-pytorch-top-seed", "tmnet-pytorch-top-others",
+    "tmnet-pytorch-bottom"); overrides replace config fields."""
     return PixelSNAIL(preset_config(name, **overrides), nnx.Rngs(seed))
 
 
@@ -438,12 +487,12 @@ class PixelBlock(nnx.Module):
 
 
 class CondResNet(nnx.Module):
-    """The bottom prior's conditioning network on the one-hot top map: a same-padded conv
-    and non-causal gated residual blocks."""
+    """The conditioning network on a one-hot map (the bottom prior's top map, or the tokens of a
+    quantized_vector condition): a same-padded conv and non-causal gated residual blocks."""
 
-    def __init__(self, c: PixelSNAILConfig, rngs: nnx.Rngs):
+    def __init__(self, c: PixelSNAILConfig, in_ch: int, rngs: nnx.Rngs):
         k = self.kernel_size = c.cond_res_kernel
-        self.conv = WNConv(c.n_codes, c.cond_res_channel, (k, k), rngs)
+        self.conv = WNConv(in_ch, c.cond_res_channel, (k, k), rngs)
         self.res = nnx.List(
             [
                 GatedResBlock(
@@ -468,18 +517,45 @@ class CondResNet(nnx.Module):
 
 
 class CondMLP(nnx.Module):
-    """The vector condition's fully connected ReLU layers (TM-NET: -> 256 -> 128 -> 64)."""
+    """The vector condition's fully connected ReLU layers (TM-NET: -> 256 -> 128 -> 64), with
+    `batchnorm` a BatchNorm (running statistics, PyTorch's eps) after each layer but the last."""
 
-    def __init__(self, cond_dim: int, hidden: tuple[int, ...], rngs: nnx.Rngs):
+    def __init__(self, cond_dim: int, hidden: tuple[int, ...], rngs: nnx.Rngs, batchnorm: bool = False):
         dims = (cond_dim,) + tuple(hidden)
         self.layers = nnx.List(
             [nnx.Linear(a, b, kernel_init=_he_uniform, rngs=rngs) for a, b in zip(dims[:-1], dims[1:])]
         )
+        norms = [nnx.BatchNorm(d, epsilon=1e-5, use_running_average=True, rngs=rngs) for d in dims[1:-1]]
+        self.norms = nnx.List(norms if batchnorm else [])
 
     def __call__(self, x):
-        for layer in self.layers:
-            x = jax.nn.relu(layer(x))
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            x = jax.nn.relu(self.norms[i](x) if i < len(self.norms) else x)
         return x
+
+
+class CondCodebook(nnx.Variable):
+    """The codebook of a quantized_vector condition (not a gradient-trained parameter)."""
+
+
+class CondTokens(nnx.Module):
+    """A quantized_vector condition (B, cond_dim) -> its token map (B, H/2, W/2) int: the (MLP'd) vector cut
+    into tokens of cond_sub_dim, each the index of its nearest code, the row of tokens tiled over the grid."""
+
+    def __init__(self, c: PixelSNAILConfig, rngs: nnx.Rngs):
+        self.mlp = CondMLP(c.cond_dim, c.cond_hidden, rngs, c.cond_batchnorm) if c.cond_hidden else None
+        self.embed = CondCodebook(jax.random.normal(rngs.params(), (c.cond_codes, c.cond_sub_dim)))
+        self.grid = (c.height // 2, c.width // 2)
+
+    def __call__(self, cond):
+        x = self.mlp(cond) if self.mlp is not None else cond
+        embed = self.embed[...]
+        tokens = x.reshape(x.shape[0], -1, embed.shape[1])  # (B, T, sub_dim)
+        dist = (tokens**2).sum(-1, keepdims=True) - 2 * tokens @ embed.T + (embed**2).sum(1)
+        idx = jnp.argmin(dist, axis=-1)  # (B, T)
+        h, w = self.grid
+        return jnp.tile(idx[:, None, :], (1, h, w // idx.shape[1]))
 
 
 class PixelSNAIL(nnx.Module):
@@ -495,7 +571,9 @@ class PixelSNAIL(nnx.Module):
         self.vertical = WNConv(c.n_codes, c.channel, ((k + 1) // 2, k // 2), rngs)
         self.blocks = nnx.List([PixelBlock(c, rngs) for _ in range(c.n_block)])
         self.cond_mlp = CondMLP(c.cond_dim, c.cond_hidden, rngs) if c.cond_kind == "vector" else None
-        self.cond_net = CondResNet(c, rngs) if c.cond_kind == "top_map" else None
+        self.cond_tokens = CondTokens(c, rngs) if c.cond_kind == "quantized_vector" else None
+        map_codes = c.cond_codes if c.cond_kind == "quantized_vector" else c.n_codes
+        self.cond_net = CondResNet(c, map_codes, rngs) if c.cond_on_half_grid else None
         self.out_res = nnx.List(
             [
                 GatedResBlock(
@@ -519,8 +597,8 @@ class PixelSNAIL(nnx.Module):
             if cond is not None:
                 raise ShapeError("this PixelSNAIL is unconditioned (cond_kind 'none'); pass cond=None")
             return
-        want = (c.cond_dim,) if c.cond_kind == "vector" else (c.top_height, c.top_width)
-        if c.cond_kind == "vector":
+        want = (c.cond_dim,) if c.cond_is_vector else (c.top_height, c.top_width)
+        if c.cond_is_vector:
             what = f"a condition vector of size {c.cond_dim}"
         else:
             what = f"a {c.top_height}x{c.top_width} top index map"
@@ -537,13 +615,17 @@ class PixelSNAIL(nnx.Module):
 
     def cond_features(self, cond, deterministic: bool = True, rngs: nnx.Rngs | None = None):
         """Conditioning features the residual blocks see: None, (B, 1, 1, C) for a vector,
-        (B, Ht, Wt, C) at the top map's resolution for a top map (upsample with `upsample`)."""
+        (B, H/2, W/2, C) on the half grid for a top map or a quantized vector (upsample with `upsample`)."""
         c = self.config
         if c.cond_kind == "none":
             return None
         if c.cond_kind == "vector":
             return self.cond_mlp(jnp.asarray(cond, jnp.float32))[:, None, None, :]
-        return self.cond_net(jax.nn.one_hot(cond, c.n_codes), deterministic=deterministic, rngs=rngs)
+        if c.cond_kind == "quantized_vector":
+            onehot = jax.nn.one_hot(self.cond_tokens(jnp.asarray(cond, jnp.float32)), c.cond_codes)
+        else:
+            onehot = jax.nn.one_hot(cond, c.n_codes)
+        return self.cond_net(onehot, deterministic=deterministic, rngs=rngs)
 
     @staticmethod
     def upsample(features):
@@ -572,7 +654,7 @@ class PixelSNAIL(nnx.Module):
             raise ShapeError(f"codes must be integer, got dtype {jnp.asarray(codes).dtype}")
         self.check_cond(cond, batch=shape[0])
         feats = self.cond_features(cond, deterministic, rngs)
-        if c.cond_kind == "top_map":
+        if c.cond_on_half_grid:
             feats = self.upsample(feats)
         out = self.input_layer(jax.nn.one_hot(codes, c.n_codes))
         bg = jnp.broadcast_to(background(c.height, c.width), (shape[0], c.height, c.width, 2))

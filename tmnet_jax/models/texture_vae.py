@@ -16,7 +16,7 @@ one 16 x 16 per patch.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 
 import jax
@@ -36,7 +36,12 @@ class TextureVAEConfig:
     hidden: channels of the bottom encoder's stride-2 convolutions, one per
         downsampling (the authors': 32, 64, 128 -> 256 px becomes 32 x 32).
     top_downsamples: stride-2 convolutions from the bottom to the top level.
+    top_hidden: their widths (() = the bottom's last width each; rosinality's and the
+        authors' code: half of it, (64,) for 128, then a 3x3 conv back to the full width).
     res_channels, res_blocks: the residual blocks after each encoder.
+    torch_inplace_relu: reproduce a side effect of the authors' PyTorch code, whose in-place
+        ReLU overwrites a residual block's input: blocks return relu(x) + branch instead of
+        x + branch. Only for running weights converted from the authors' code.
     n_codes, code_dim: codebook size and dimension (both levels).
     decay, eps: EMA codebook decay and Laplace smoothing.
     beta: commitment loss weight. seam_weight: weight of the seam loss.
@@ -57,6 +62,7 @@ class TextureVAEConfig:
     channels: int = 4
     hidden: tuple[int, ...] = (32, 64, 128)
     top_downsamples: int = 1
+    top_hidden: tuple[int, ...] = ()
     res_channels: int = 32
     res_blocks: int = 2
     n_codes: int = 256
@@ -69,6 +75,19 @@ class TextureVAEConfig:
     dead_threshold: float = 1.0
     dead_fraction: float = 0.0
     layout: str = "patches"
+    torch_inplace_relu: bool = False
+
+    def __post_init__(self):
+        if self.top_hidden and len(self.top_hidden) != self.top_downsamples:
+            raise ValueError(
+                f"TextureVAEConfig: top_hidden {self.top_hidden} needs one width per top downsampling "
+                f"({self.top_downsamples})"
+            )
+
+    @property
+    def top_widths(self) -> tuple[int, ...]:
+        """Widths of the top encoder's stride-2 convolutions."""
+        return tuple(self.top_hidden) or (self.hidden[-1],) * self.top_downsamples
 
     @property
     def levels(self) -> tuple[str, ...]:
@@ -91,6 +110,23 @@ class TextureVAEConfig:
         return {level: sizes[level] for level in self.levels}
 
 
+# The reference networks, for their weights (`tmnet_jax.models.convert.vqvae`): rosinality's VQVAE defaults
+# (RGB, channel 128, bottom stride 4, 512 codes) and the authors' (RGBA, channel 128, bottom stride 8, 256 codes,
+# residual blocks with an in-place ReLU).
+TEXTURE_VAE_PRESETS: dict[str, TextureVAEConfig] = {
+    "tmnet": TextureVAEConfig(),
+    "rosinality": TextureVAEConfig(channels=3, hidden=(64, 128), top_hidden=(64,), n_codes=512),
+    "tmnet-pytorch": TextureVAEConfig(top_hidden=(64,), torch_inplace_relu=True),
+}
+
+
+def texture_vae_preset(name: str, **overrides) -> TextureVAEConfig:
+    """The TextureVAEConfig of a preset ("tmnet", "rosinality", "tmnet-pytorch") with some fields replaced."""
+    if name not in TEXTURE_VAE_PRESETS:
+        raise ValueError(f"unknown TextureVAE preset {name!r}; expected one of: {', '.join(TEXTURE_VAE_PRESETS)}")
+    return replace(TEXTURE_VAE_PRESETS[name], **overrides)
+
+
 # ReLU networks keep their activation scale with He initialisation; with the default
 # LeCun init the encoder output shrinks ~16x through the stack and every vector
 # falls into one code at the start (codebook collapse).
@@ -111,24 +147,37 @@ class Codebook(nnx.Variable):
 
 
 class ResBlock(nnx.Module):
-    """x + conv1x1(relu(conv3x3(relu(x))))."""
+    """x + conv1x1(relu(conv3x3(relu(x)))) (relu(x) + ... with `inplace_relu`, the authors' code)."""
 
-    def __init__(self, channels: int, res_channels: int, rngs: nnx.Rngs):
+    def __init__(self, channels: int, res_channels: int, rngs: nnx.Rngs, inplace_relu: bool = False):
         self.conv1 = _conv(channels, res_channels, 3, rngs)
         self.conv2 = _conv(res_channels, channels, 1, rngs)
+        self.inplace_relu = inplace_relu
 
     def __call__(self, x):
-        return x + self.conv2(jax.nn.relu(self.conv1(jax.nn.relu(x))))
+        r = jax.nn.relu(x)
+        return (r if self.inplace_relu else x) + self.conv2(jax.nn.relu(self.conv1(r)))
 
 
 class Encoder(nnx.Module):
-    """Stride-2 4x4 convolutions (one per entry of `widths`), a 3x3 conv, residual blocks."""
+    """Stride-2 4x4 convolutions (one per entry of `widths`), a 3x3 conv to `out` channels (default: the
+    last width), residual blocks."""
 
-    def __init__(self, in_ch: int, widths: tuple[int, ...], res_channels: int, res_blocks: int, rngs: nnx.Rngs):
+    def __init__(
+        self,
+        in_ch: int,
+        widths: tuple[int, ...],
+        res_channels: int,
+        res_blocks: int,
+        rngs: nnx.Rngs,
+        out: int | None = None,
+        inplace_relu: bool = False,
+    ):
         chans = (in_ch,) + tuple(widths)
+        out = chans[-1] if out is None else out
         self.down = nnx.List([_conv(a, b, 4, rngs, stride=2, padding=1) for a, b in zip(chans[:-1], chans[1:])])
-        self.conv = _conv(chans[-1], chans[-1], 3, rngs)
-        self.res = nnx.List([ResBlock(chans[-1], res_channels, rngs) for _ in range(res_blocks)])
+        self.conv = _conv(chans[-1], out, 3, rngs)
+        self.res = nnx.List([ResBlock(out, res_channels, rngs, inplace_relu) for _ in range(res_blocks)])
 
     def __call__(self, x):
         for conv in self.down:
@@ -143,10 +192,18 @@ class Decoder(nnx.Module):
     """3x3 conv, residual blocks, then stride-2 transposed convolutions up to `out_ch`."""
 
     def __init__(
-        self, in_ch: int, width: int, out_ch: int, ups: int, res_channels: int, res_blocks: int, rngs: nnx.Rngs
+        self,
+        in_ch: int,
+        width: int,
+        out_ch: int,
+        ups: int,
+        res_channels: int,
+        res_blocks: int,
+        rngs: nnx.Rngs,
+        inplace_relu: bool = False,
     ):
         self.conv = _conv(in_ch, width, 3, rngs)
-        self.res = nnx.List([ResBlock(width, res_channels, rngs) for _ in range(res_blocks)])
+        self.res = nnx.List([ResBlock(width, res_channels, rngs, inplace_relu) for _ in range(res_blocks)])
         widths = [max(width // 2**k, 8) for k in range(ups)] + [out_ch]
         self.up = nnx.List([_up(a, b, rngs) for a, b in zip(widths[:-1], widths[1:])])
 
@@ -282,15 +339,16 @@ class TextureVAE(nnx.Module):
         c = config
         self.config = c
         top_width = c.hidden[-1]
-        self.enc_b = Encoder(c.channels, c.hidden, c.res_channels, c.res_blocks, rngs)
-        self.enc_t = Encoder(top_width, (top_width,) * c.top_downsamples, c.res_channels, c.res_blocks, rngs)
+        res = dict(res_channels=c.res_channels, res_blocks=c.res_blocks, rngs=rngs, inplace_relu=c.torch_inplace_relu)
+        self.enc_b = Encoder(c.channels, c.hidden, **res)
+        self.enc_t = Encoder(top_width, c.top_widths, out=top_width, **res)
         self.pre_t = _conv(top_width, c.code_dim, 1, rngs)
         self.quant_t = Quantizer(c.n_codes, c.code_dim, rngs)
-        self.dec_t = Decoder(c.code_dim, top_width, c.code_dim, c.top_downsamples, c.res_channels, c.res_blocks, rngs)
+        self.dec_t = Decoder(c.code_dim, top_width, c.code_dim, c.top_downsamples, **res)
         self.pre_b = _conv(top_width + c.code_dim, c.code_dim, 1, rngs)
         self.quant_b = Quantizer(c.n_codes, c.code_dim, rngs)
         self.up_t = nnx.List([_up(c.code_dim, c.code_dim, rngs) for _ in range(c.top_downsamples)])
-        self.dec = Decoder(2 * c.code_dim, top_width, c.channels, len(c.hidden), c.res_channels, c.res_blocks, rngs)
+        self.dec = Decoder(2 * c.code_dim, top_width, c.channels, len(c.hidden), **res)
 
     def _encode(self, x):
         h_b = self.enc_b(x)

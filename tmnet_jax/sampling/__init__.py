@@ -71,9 +71,9 @@ def _batched_cond(model: PixelSNAIL, cond, batch: int):
     if c.cond_kind == "none" or cond is None:
         model.check_cond(cond)
         return None, batch
-    dtype = jnp.float32 if c.cond_kind == "vector" else None
+    dtype = jnp.float32 if c.cond_is_vector else None
     cond = jnp.asarray(cond, dtype)
-    per_sample = 1 if c.cond_kind == "vector" else 2
+    per_sample = 1 if c.cond_is_vector else 2
     if cond.ndim == per_sample:
         cond = jnp.broadcast_to(cond, (batch,) + cond.shape)
     elif cond.ndim == per_sample + 1 and batch not in (1, cond.shape[0]):

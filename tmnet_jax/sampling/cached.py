@@ -242,7 +242,7 @@ def step(model: PixelSNAIL, w: dict, feats, pre, rows, attn, padded, i, j):
     p = i * c.width + j
     batch = padded.shape[0]
     out = _input_step(w, padded, i, j, k)
-    if c.cond_kind == "top_map":
+    if c.cond_on_half_grid:
         cond = feats[:, i // 2, j // 2]
     else:
         cond = feats  # (B, C) or None
