@@ -25,7 +25,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
-from parity_weights import reference_weights  # noqa: E402
+from parity_weights import pixels_to_images, reference_weights  # noqa: E402
 
 # Small widths, every layer type: causal and plain gated blocks, attention, out residual blocks, weight norm,
 # the conditioning ResNet on a top map and the authors' quantised vector condition (with and without the
@@ -116,6 +116,123 @@ CASES = [
         size=64,
     ),
 ]
+
+
+# The reference networks at the sizes of our presets, batch 1. Their state dicts (85 M values for rosinality's
+# top prior) are not stored: the tests regenerate them from the key list and the seed, plus the codebooks the
+# script moved (`overrides`); only summaries of the outputs are stored.
+_ROS = dict(channel=256, kernel_size=5, n_block=4, n_res_block=4, res_channel=256, dropout=0.1)
+_AUTHORS = dict(
+    channel=256,
+    kernel_size=5,
+    n_block=4,
+    n_res_block=4,
+    n_cond_res_block=3,
+    cond_res_channel=256,
+    cond_res_kernel=3,
+    n_out_res_block=0,
+    n_class=256,
+)
+PRESET_CASES = [
+    _prior("preset_rosinality_top", "rosinality", "pixelsnail-top", batch=1, shape=[32, 32], n_class=512, **_ROS),
+    _prior(
+        "preset_rosinality_bottom",
+        "rosinality",
+        "pixelsnail-bottom",
+        batch=1,
+        shape=[64, 64],
+        n_class=512,
+        attention=False,
+        n_cond_res_block=3,
+        cond_res_channel=256,
+        **_ROS,
+    ),
+    _prior(
+        "preset_tmnet_top_seed",
+        "tmnet-pytorch",
+        "pixelsnail-top",
+        batch=1,
+        shape=[96, 16],
+        res_channel=128,
+        attention=True,
+        dropout=0.1,
+        n_condition_dim=64,
+        n_condition_class=256,
+        n_condition_sub_dim=16,
+        **_AUTHORS,
+    ),
+    _prior(
+        "preset_tmnet_top_others",
+        "tmnet-pytorch",
+        "pixelsnail-top",
+        batch=2,
+        shape=[96, 16],
+        res_channel=128,
+        attention=True,
+        dropout=0.1,
+        n_condition_dim=6064,
+        n_condition_class=256,
+        n_condition_sub_dim=16,
+        **_AUTHORS,
+    ),
+    _prior(
+        "preset_tmnet_bottom",
+        "tmnet-pytorch",
+        "pixelsnail-bottom",
+        batch=1,
+        shape=[192, 32],
+        res_channel=256,
+        attention=False,
+        dropout=0.0,
+        **_AUTHORS,
+    ),
+    dict(
+        name="preset_rosinality_vqvae",
+        source="rosinality",
+        kind="vqvae",
+        batch=1,
+        size=256,
+        ctor=dict(in_channel=3, channel=128, n_res_block=2, n_res_channel=32, embed_dim=64, n_embed=512),
+    ),
+    dict(
+        name="preset_tmnet_vqvae",
+        source="tmnet-pytorch",
+        kind="vqvae",
+        batch=1,
+        size=256,
+        ctor=dict(in_channel=4, channel=128, n_res_block=2, n_res_channel=32, embed_dim=64, n_embed=256, stride=8),
+    ),
+]
+SUMMARY_POSITIONS = 96  # full logit vectors kept per preset case; every position keeps max, logsumexp, argmax, margin
+
+
+def summarise(io: dict, rng) -> dict:
+    """A preset case's outputs, small enough to commit: per-position statistics of the logits (all positions)
+    and the whole vectors at sampled positions; z_e and decodes at sampled positions."""
+    out = {k: v for k, v in io.items() if k in ("codes", "cond", "cond_tokens", "cond_token_margins", "pixels")}
+    if "logits" in io:
+        logits = io["logits"].astype(np.float64)
+        flat = logits.reshape(-1, logits.shape[-1])
+        top2 = np.sort(flat, axis=1)[:, -2:]
+        lse = top2[:, 1] + np.log(np.exp(flat - top2[:, 1:]).sum(1))
+        pick = np.sort(rng.choice(len(flat), SUMMARY_POSITIONS, replace=False))
+        shape = logits.shape[:-1]
+        out |= {
+            "logit_max": top2[:, 1].reshape(shape).astype(np.float32),
+            "logit_logsumexp": lse.reshape(shape).astype(np.float32),
+            "logit_argmax": flat.argmax(1).reshape(shape).astype(np.int32),
+            "logit_margin": (top2[:, 1] - top2[:, 0]).reshape(shape).astype(np.float32),
+            "logits_at": flat[pick].astype(np.float32),
+            "logit_positions": pick.astype(np.int32),
+        }
+        return out
+    out |= {k: io[k] for k in ("top", "bottom", "top_margins", "bottom_margins")}
+    for key in ("z_e_top", "z_e_bottom", "decoded", "decoded_codes"):
+        flat = io[key].reshape(-1, io[key].shape[-1])
+        pick = np.sort(rng.choice(len(flat), min(len(flat), 4 * SUMMARY_POSITIONS), replace=False))
+        out[f"{key}_at"], out[f"{key}_positions"] = flat[pick], pick.astype(np.int32)
+        out[f"{key}_absmax"] = np.float32(np.abs(io[key]).max())
+    return out
 
 
 def import_reference(source: str, rosinality: Path, tmnet: Path):
@@ -226,7 +343,9 @@ def run_vqvae(case, classes, rng, seed):
     model = classes["vqvae"](**c).eval()
     fill(model, seed)
     b, size = case["batch"], case["size"]
-    x = torch.from_numpy(rng.uniform(-1.0, 1.0, (b, c["in_channel"], size, size)).astype(np.float32))
+    # 8-bit images (as texture patches are), stored as bytes: x = u / 127.5 - 1.
+    pixels = rng.integers(0, 256, (b, size, size, c["in_channel"]), dtype=np.uint8)
+    x = torch.from_numpy(pixels_to_images(pixels).transpose(0, 3, 1, 2).copy())
     seen_t, seen_b = capture(model.quantize_t), capture(model.quantize_b)
     with torch.no_grad():  # first pass: put the top codebook on the top encoder's outputs, then the bottom's
         model.encode(x)
@@ -237,7 +356,7 @@ def run_vqvae(case, classes, rng, seed):
         dec = model.decode(quant_t, quant_b)
         dec_code = model.decode_code(id_t, id_b)
     io = {
-        "images": x.permute(0, 2, 3, 1).numpy(),
+        "pixels": pixels,
         "z_e_top": seen_t["input"].numpy(),
         "z_e_bottom": seen_b["input"].numpy(),
         "top": id_t.numpy().astype(np.int32),
@@ -256,6 +375,7 @@ def main(argv=None) -> int:
     parser.add_argument("--tmnet", type=Path, required=True, help="checkout of IGLICT/TM-NET")
     parser.add_argument("--out", type=Path, default=ROOT / "tests" / "fixtures" / "parity")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-presets", dest="presets", action="store_false", help="only the small cases")
     args = parser.parse_args(argv)
 
     import torch
@@ -263,16 +383,26 @@ def main(argv=None) -> int:
     torch.manual_seed(args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
     record = {"torch": torch.__version__, "seed": args.seed, "cases": {}}
-    for i, case in enumerate(CASES):
+    for i, case in enumerate(CASES + (PRESET_CASES if args.presets else [])):
+        preset = case in PRESET_CASES
         classes = import_reference(case["source"], args.rosinality, args.tmnet)
         rng = np.random.default_rng(args.seed + 1000 + i)
         run = run_vqvae if case["kind"] == "vqvae" else run_pixelsnail
         model, io = run(case, classes, rng, args.seed + i)
         state = {k: v.numpy() for k, v in model.state_dict().items()}
-        np.savez_compressed(args.out / f"{case['name']}.weights.npz", **state)
+        entry = {k: case[k] for k in ("source", "kind", "ctor")} | {"weights_seed": args.seed + i}
+        entry["parameters"] = int(sum(p.numel() for p in model.parameters()))
+        if preset:
+            entry["keys"] = [[k, list(v.shape)] for k, v in state.items()]
+            # Codebooks were moved onto the network's outputs; embed_avg is embed * cluster_size again.
+            overrides = {k: v for k, v in state.items() if k.endswith(".embed")}
+            np.savez_compressed(args.out / f"{case['name']}.overrides.npz", **overrides)
+            io = summarise(io, rng)
+        else:
+            np.savez_compressed(args.out / f"{case['name']}.weights.npz", **state)
         np.savez_compressed(args.out / f"{case['name']}.io.npz", **io)
-        record["cases"][case["name"]] = {k: case[k] for k in ("source", "kind", "ctor")}
-        print(f"{case['name']}: {len(state)} tensors, outputs {', '.join(io)}")
+        record["cases"][case["name"]] = entry
+        print(f"{case['name']}: {len(state)} tensors, {entry['parameters']:,} parameters, outputs {', '.join(io)}")
     (args.out / "cases.json").write_text(json.dumps(record, indent=1) + "\n")
     total = sum(p.stat().st_size for p in args.out.iterdir())
     print(f"{args.out}: {total / 1e6:.2f} MB")

@@ -46,3 +46,8 @@ def reference_weights(shapes: list[tuple[str, tuple[int, ...]]], seed: int) -> d
             a = rng.normal(0.0, 1.0 / math.sqrt(max(1, math.prod(shape[1:]))), shape)
         out[key] = a.astype(np.float32)
     return out
+
+
+def pixels_to_images(pixels: np.ndarray) -> np.ndarray:
+    """8-bit pixels (..., C) uint8 -> float32 images in [-1, 1] (u / 127.5 - 1), the VQ-VAE fixtures' inputs."""
+    return (pixels.astype(np.float32) / np.float32(127.5) - np.float32(1.0)).astype(np.float32)

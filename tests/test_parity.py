@@ -15,11 +15,12 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from parity_weights import pixels_to_images, reference_weights
 
 from tmnet_jax.models.convert.pixelsnail import convert_pixelsnail
 from tmnet_jax.models.convert.state_dict import ConversionError, read_state_dict
 from tmnet_jax.models.convert.vqvae import convert_vqvae
-from tmnet_jax.models.pixelsnail import PixelSNAILConfig, preset_config
+from tmnet_jax.models.pixelsnail import PixelSNAILConfig, param_count, preset_config
 from tmnet_jax.models.texture_vae import TextureVAEConfig, texture_vae_preset
 from tmnet_jax.sampling import teacher_forced_logits
 
@@ -128,7 +129,7 @@ def test_cached_sampler_conditionals_match_the_reference(name):
 def test_vqvae_matches_the_reference(name):
     case, state, io = _case(name)
     model = convert_vqvae(state, VQVAES[name], case["source"], name)
-    enc = model.encode(jnp.asarray(io["images"]))
+    enc = model.encode(jnp.asarray(pixels_to_images(io["pixels"])))
     _close(enc.z_e_top, io["z_e_top"], f"{name} top z_e")
     scale = float(np.abs(io["z_e_top"]).max()) ** 2
     _same_indices(enc.top, io["top"], io["top_margins"], scale, f"{name} top indices")
@@ -168,3 +169,91 @@ def test_reference_side_effects_must_be_in_the_config():
     plain = TextureVAEConfig(**{**VQVAES["tmnet_vqvae"].__dict__, "torch_inplace_relu": False})
     with pytest.raises(ConversionError, match="torch_inplace_relu must be True"):
         convert_vqvae(state, plain, case["source"])
+
+
+# The reference networks at our presets' sizes (their state dicts are regenerated from the seed and key list).
+PRESET_PRIORS = {
+    "preset_rosinality_top": preset_config("rosinality-top"),
+    "preset_rosinality_bottom": preset_config("rosinality-bottom"),
+    "preset_tmnet_top_seed": preset_config("tmnet-pytorch-top-seed"),
+    "preset_tmnet_top_others": preset_config("tmnet-pytorch-top-others"),
+    "preset_tmnet_bottom": preset_config("tmnet-pytorch-bottom"),
+}
+PRESET_VQVAES = {
+    "preset_rosinality_vqvae": texture_vae_preset("rosinality"),
+    "preset_tmnet_vqvae": texture_vae_preset("tmnet-pytorch"),
+}
+
+
+def preset_case(name: str):
+    """(case record, regenerated state dict, stored output summaries) of a preset-size fixture."""
+    case = json.loads((FIXTURES / "cases.json").read_text())["cases"][name]
+    state = reference_weights([(k, tuple(shape)) for k, shape in case["keys"]], case["weights_seed"])
+    for key, embed in np.load(FIXTURES / f"{name}.overrides.npz").items():
+        state[key] = embed
+        stem = key[: -len("embed")]
+        state[stem + "embed_avg"] = embed * state[stem + "cluster_size"][None]
+    return case, state, dict(np.load(FIXTURES / f"{name}.io.npz"))
+
+
+def compare_logit_summaries(logits, io) -> dict[str, float]:
+    """Our logits (B, H, W, K) against a preset fixture's summaries; returns the largest differences relative to
+    the largest reference magnitude seen (every position: max, logsumexp and argmax; sampled ones: all K)."""
+    flat = np.asarray(logits, np.float64).reshape(-1, np.shape(logits)[-1])
+    scale = max(np.abs(io["logits_at"]).max(), np.abs(io["logit_max"]).max())
+    lse = flat.max(1) + np.log(np.exp(flat - flat.max(1, keepdims=True)).sum(1))
+    diffs = {
+        "sampled logits": np.abs(flat[io["logit_positions"]] - io["logits_at"]).max() / scale,
+        "max": np.abs(flat.max(1) - io["logit_max"].reshape(-1)).max() / scale,
+        "logsumexp": np.abs(lse - io["logit_logsumexp"].reshape(-1)).max() / scale,
+    }
+    for what, rel in diffs.items():
+        assert rel <= RTOL, f"{what}: max |difference| = {rel:.2e} of the largest reference value"
+    decided = io["logit_margin"].reshape(-1) > RTOL * scale
+    assert decided.mean() > 0.9
+    assert np.array_equal(flat.argmax(1)[decided], io["logit_argmax"].reshape(-1)[decided])
+    return {k: float(v) for k, v in diffs.items()}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(PRESET_PRIORS))
+def test_pixelsnail_presets_match_the_reference(name):
+    case, state, io = preset_case(name)
+    model = convert_pixelsnail(state, PRESET_PRIORS[name], case["source"], name)
+    assert param_count(model) == case["parameters"]
+    cond = io.get("cond")
+    logits = model(jnp.asarray(io["codes"]), None if cond is None else jnp.asarray(cond))
+    print(name, compare_logit_summaries(logits, io))
+
+
+@pytest.mark.slow
+def test_cached_sampler_on_rosinality_top_weights_matches_the_reference():
+    """The cached sampler's conditional distribution at every position of a fixed map (teacher forcing) is the
+    reference forward pass's, on converted weights at rosinality's full top-prior size."""
+    case, state, io = preset_case("preset_rosinality_top")
+    model = convert_pixelsnail(state, PRESET_PRIORS["preset_rosinality_top"], case["source"])
+    print(compare_logit_summaries(teacher_forced_logits(model, jnp.asarray(io["codes"])), io))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(PRESET_VQVAES))
+def test_vqvae_presets_match_the_reference(name):
+    case, state, io = preset_case(name)
+    model = convert_vqvae(state, PRESET_VQVAES[name], case["source"], name)
+    enc = model.encode(jnp.asarray(pixels_to_images(io["pixels"])))
+    q_t, q_b = model.quant_t.lookup(jnp.asarray(io["top"])), model.quant_b.lookup(jnp.asarray(io["bottom"]))
+    ours = {
+        "z_e_top": enc.z_e_top,
+        "z_e_bottom": enc.z_e_bottom,
+        "decoded": model.decode(q_t, q_b),
+        "decoded_codes": model.decode_codes(jnp.asarray(io["top"]), jnp.asarray(io["bottom"])),
+    }
+    diffs = {}
+    for key, value in ours.items():
+        flat = np.asarray(value, np.float64).reshape(-1, np.shape(value)[-1])
+        diffs[key] = float(np.abs(flat[io[f"{key}_positions"]] - io[f"{key}_at"]).max() / io[f"{key}_absmax"])
+        assert diffs[key] <= RTOL, (key, diffs[key])
+    for level in ("top", "bottom"):
+        scale = float(np.abs(io[f"z_e_{level}_at"]).max()) ** 2
+        _same_indices(getattr(enc, level), io[level], io[f"{level}_margins"], scale, f"{name} {level} indices")
+    print(name, diffs)

@@ -59,7 +59,7 @@ def check_reference_config(c: PixelSNAILConfig, source: str) -> None:
 def pixelsnail_entries(c: PixelSNAILConfig, source: str) -> list[Entry]:
     """Every tensor of the reference network that `c` describes, with where it goes."""
     check_reference_config(c, source)
-    e = [Entry("background", (), "ignore", (1, 2, c.height, c.width))]
+    e = [Entry("background", (), "ignore", (1, 2, c.height, c.width), optional=True)]  # positions: recomputed
     e += _wn("horizontal.conv.conv", ("horizontal",)) + _wn("vertical.conv.conv", ("vertical",))
     has_cond = c.cond_channels > 0
     for i in range(c.n_block):

@@ -52,6 +52,7 @@ class Entry:
     path: tuple[str | int, ...]
     how: str
     shape: tuple[int, ...] | None = None  # for "ignore": the shape expected
+    optional: bool = False  # may be absent (a buffer the reference recomputes from its sizes)
 
 
 def _to_ours(a: np.ndarray, how: str) -> np.ndarray:
@@ -117,7 +118,8 @@ def apply_entries(model: nnx.Module, entries: list[Entry], state: dict[str, np.n
     for e in entries:
         want = _expected_shape(model, e, state)
         if e.key not in state:
-            problems.append(f"missing {e.key} {want}")
+            if not e.optional:
+                problems.append(f"missing {e.key} {want}")
         elif tuple(np.shape(state[e.key])) != want:
             problems.append(f"{e.key}: file {tuple(np.shape(state[e.key]))}, config {want}")
         elif e.how != "ignore" and not np.issubdtype(np.asarray(state[e.key]).dtype, np.floating):
