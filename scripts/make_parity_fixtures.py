@@ -203,6 +203,11 @@ PRESET_CASES = [
         ctor=dict(in_channel=4, channel=128, n_res_block=2, n_res_channel=32, embed_dim=64, n_embed=256, stride=8),
     ),
 ]
+# The authors' geometry VAEs on our chair template (2,168 vertices) at their sizes, state dicts regenerated.
+GEOMETRY_CASES = [
+    dict(name="tmnet_geovae", source="tmnet-pytorch", kind="geovae", batch=2, ctor=dict(geo_hidden_dim=64)),
+    dict(name="tmnet_spvae", source="tmnet-pytorch", kind="spvae", batch=4, ctor=dict(geo_hidden_dim=64, part_num=8)),
+]
 SUMMARY_POSITIONS = 96  # full logit vectors kept per preset case; every position keeps max, logsumexp, argmax, margin
 
 
@@ -336,6 +341,83 @@ def run_pixelsnail(case, classes, rng, seed):
     return model, io
 
 
+def chair_template():
+    """(vertices (N, 3), faces (F, 3)) of our chair template box, from the project's NumPy geometry code
+    (imported without the package's __init__, which needs the project's whole environment)."""
+    import importlib
+    import types
+
+    for name, path in (("tmnet_jax", ROOT / "tmnet_jax"), ("tmnet_jax.geometry", ROOT / "tmnet_jax" / "geometry")):
+        package = types.ModuleType(name)
+        package.__path__ = [str(path)]
+        sys.modules.setdefault(name, package)
+    box = importlib.import_module("tmnet_jax.geometry.box").template_box("chair")
+    return box.vertices, box.faces
+
+
+def import_geometry(tmnet: Path, workdir: Path):
+    """The authors' GeoVAE and SPVAE classes, run as with the PyTorch Geometric of their requirements (1.4):
+    torch_scatter's scatter_add (a compiled package) is given by torch's index_add, and the graph
+    convolutions propagate over dimension 0 (node_dim, 0 in PyG 1.4, -2 since)."""
+    import importlib
+    import types
+
+    import torch
+
+    def scatter_add(src, index, dim=0, dim_size=None):
+        size = list(src.shape)
+        size[dim] = int(index.max()) + 1 if dim_size is None else dim_size
+        return src.new_zeros(size).index_add_(dim, index, src)
+
+    sys.modules.setdefault("torch_scatter", types.SimpleNamespace(scatter_add=scatter_add))
+    import_reference("tmnet-pytorch", workdir, tmnet)  # registers the `networks` package
+    geovae = importlib.import_module("networks.networks_geovae")
+    spvae = importlib.import_module("networks.networks_spvae")
+
+    def build_geovae(**ctor):
+        import scipy.io
+
+        vertices, faces = chair_template()
+        edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+        edges = np.unique(np.concatenate([edges, edges[:, ::-1]]), axis=0)
+        mat = workdir / "chair_template.mat"
+        scipy.io.savemat(mat, {"V": vertices, "F": faces + 1, "edge_index": edges})
+        model = geovae.GeoVAE(ref_mesh_mat=str(mat), **ctor)
+        for module in model.modules():
+            if hasattr(module, "node_dim"):
+                module.node_dim = 0
+        return model
+
+    del torch
+    return build_geovae, spvae.SPVAE
+
+
+def run_geometry(case, build, rng, seed):
+    """The authors' GeoVAE / SPVAE in eval mode on seeded inputs: posterior mean and log-variance, and the
+    decoding of the mean."""
+    import torch
+
+    model = build(**case["ctor"]).eval()
+    fill(model, seed)
+    b = case["batch"]
+    if case["kind"] == "geovae":
+        levels = rng.integers(0, 256, (b, model.num_point, 9), dtype=np.uint8)  # features in [-0.95, 0.95]
+        x = pixels_to_images(levels) * np.float32(0.95)
+        io = {"feature_levels": levels}
+    else:
+        x = rng.uniform(-1.0, 1.0, (b, model.feat_len)).astype(np.float32)
+        io = {"inputs": x}
+    with torch.no_grad():
+        if case["kind"] == "geovae":
+            mu, logvar = model.encode(torch.from_numpy(x))
+            decoded = model.decode(mu)
+        else:
+            mu, logvar = model.encoder(torch.from_numpy(x))
+            decoded = model.decoder(mu)
+    io |= {"mu": mu.numpy(), "logvar": logvar.numpy(), "decoded": decoded.numpy()}
+    return model, io
+
+
 def run_vqvae(case, classes, rng, seed):
     import torch
 
@@ -383,12 +465,16 @@ def main(argv=None) -> int:
     torch.manual_seed(args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
     record = {"torch": torch.__version__, "seed": args.seed, "cases": {}}
-    for i, case in enumerate(CASES + (PRESET_CASES if args.presets else [])):
-        preset = case in PRESET_CASES
-        classes = import_reference(case["source"], args.rosinality, args.tmnet)
+    geovae, spvae = import_geometry(args.tmnet, args.out)
+    for i, case in enumerate(CASES + (PRESET_CASES if args.presets else []) + GEOMETRY_CASES):
+        preset = case not in CASES  # too large to store: regenerated from the seed
         rng = np.random.default_rng(args.seed + 1000 + i)
-        run = run_vqvae if case["kind"] == "vqvae" else run_pixelsnail
-        model, io = run(case, classes, rng, args.seed + i)
+        if case in GEOMETRY_CASES:
+            model, io = run_geometry(case, geovae if case["kind"] == "geovae" else spvae, rng, args.seed + i)
+        else:
+            classes = import_reference(case["source"], args.rosinality, args.tmnet)
+            run = run_vqvae if case["kind"] == "vqvae" else run_pixelsnail
+            model, io = run(case, classes, rng, args.seed + i)
         state = {k: v.numpy() for k, v in model.state_dict().items()}
         entry = {k: case[k] for k in ("source", "kind", "ctor")} | {"weights_seed": args.seed + i}
         entry["parameters"] = int(sum(p.numel() for p in model.parameters()))
@@ -396,13 +482,16 @@ def main(argv=None) -> int:
             entry["keys"] = [[k, list(v.shape)] for k, v in state.items()]
             # Codebooks were moved onto the network's outputs; embed_avg is embed * cluster_size again.
             overrides = {k: v for k, v in state.items() if k.endswith(".embed")}
-            np.savez_compressed(args.out / f"{case['name']}.overrides.npz", **overrides)
-            io = summarise(io, rng)
+            if overrides:
+                np.savez_compressed(args.out / f"{case['name']}.overrides.npz", **overrides)
+            if case in PRESET_CASES:
+                io = summarise(io, rng)
         else:
             np.savez_compressed(args.out / f"{case['name']}.weights.npz", **state)
         np.savez_compressed(args.out / f"{case['name']}.io.npz", **io)
         record["cases"][case["name"]] = entry
         print(f"{case['name']}: {len(state)} tensors, {entry['parameters']:,} parameters, outputs {', '.join(io)}")
+    (args.out / "chair_template.mat").unlink()
     (args.out / "cases.json").write_text(json.dumps(record, indent=1) + "\n")
     total = sum(p.stat().st_size for p in args.out.iterdir())
     print(f"{args.out}: {total / 1e6:.2f} MB")

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from parity_weights import pixels_to_images, reference_weights
 
+from tmnet_jax.models.convert.geometry import AUTHORS_PART_VAE, AUTHORS_SP_VAE, convert_geovae, convert_spvae
 from tmnet_jax.models.convert.pixelsnail import convert_pixelsnail
 from tmnet_jax.models.convert.state_dict import ConversionError, read_state_dict
 from tmnet_jax.models.convert.vqvae import convert_vqvae
@@ -189,7 +190,8 @@ def preset_case(name: str):
     """(case record, regenerated state dict, stored output summaries) of a preset-size fixture."""
     case = json.loads((FIXTURES / "cases.json").read_text())["cases"][name]
     state = reference_weights([(k, tuple(shape)) for k, shape in case["keys"]], case["weights_seed"])
-    for key, embed in np.load(FIXTURES / f"{name}.overrides.npz").items():
+    moved = FIXTURES / f"{name}.overrides.npz"
+    for key, embed in np.load(moved).items() if moved.exists() else ():
         state[key] = embed
         stem = key[: -len("embed")]
         state[stem + "embed_avg"] = embed * state[stem + "cluster_size"][None]
@@ -257,3 +259,41 @@ def test_vqvae_presets_match_the_reference(name):
         scale = float(np.abs(io[f"z_e_{level}_at"]).max()) ** 2
         _same_indices(getattr(enc, level), io[level], io[f"{level}_margins"], scale, f"{name} {level} indices")
     print(name, diffs)
+
+
+@pytest.mark.parametrize("name", ["tmnet_geovae", "tmnet_spvae"])
+def test_geometry_vaes_match_the_reference(name):
+    """The authors' GeoVAE (graph convolutions with self-loop weight 2, ReLU, on our chair template) and SPVAE
+    (BatchNorm, sigmoid mean, tanh output), on regenerated weights at their sizes."""
+    case, state, io = preset_case(name)
+    if name == "tmnet_geovae":
+        model = convert_geovae(state, AUTHORS_PART_VAE, "chair", name=name)
+        features = pixels_to_images(io["feature_levels"]) * np.float32(0.95)
+        mu, logvar = model.encode(jnp.asarray(features))
+    else:
+        model = convert_spvae(state, AUTHORS_SP_VAE, num_parts=8, part_latent=64, name=name)
+        inputs = jnp.asarray(io["inputs"]).reshape(io["inputs"].shape[0], 8, -1)
+        mu, logvar = model.encode(inputs[..., :64], inputs[..., 64:])
+    diffs = {"mu": _close(mu, io["mu"], f"{name} mu"), "logvar": _close(logvar, io["logvar"], f"{name} logvar")}
+    decoded = (
+        model.decode(jnp.asarray(io["mu"]))
+        if name == "tmnet_geovae"
+        else model.decode_standardised(jnp.asarray(io["mu"]))
+    )
+    diffs["decoded"] = _close(np.asarray(decoded).reshape(io["decoded"].shape), io["decoded"], f"{name} decoded")
+    print(name, diffs)
+
+
+def test_geovae_vertex_order_is_applied():
+    """Weights in another vertex order, with that order given, give the same model."""
+    case, state, io = preset_case("tmnet_geovae")
+    order = np.random.default_rng(0).permutation(2168)  # their vertex i is our vertex order[i]
+    theirs = dict(state)
+    index = (order[:, None] * 9 + np.arange(9)).reshape(-1)  # their feature slot -> ours
+    theirs["geo_encoder.mlp2mu.weight"] = state["geo_encoder.mlp2mu.weight"][:, index]
+    theirs["geo_encoder.mlp2var.weight"] = state["geo_encoder.mlp2var.weight"][:, index]
+    theirs["geo_decoder.mlp1.weight"] = state["geo_decoder.mlp1.weight"][index]
+    a = convert_geovae(state, AUTHORS_PART_VAE, "chair")
+    b = convert_geovae(theirs, AUTHORS_PART_VAE, "chair", vertex_order=order)
+    np.testing.assert_array_equal(np.asarray(a.to_mu.kernel[...]), np.asarray(b.to_mu.kernel[...]))
+    np.testing.assert_array_equal(np.asarray(a.from_latent.kernel[...]), np.asarray(b.from_latent.kernel[...]))

@@ -6,11 +6,15 @@ box's fixed connectivity:
 
 - "sdm" (SDM-NET): y_i = W_self x_i + W_nb mean_{j in N(i)} x_j + b;
 - "graph" (TM-NET's variant, a normalised graph convolution):
-  y_i = W (x_i / d_i + sum_{j in N(i)} x_j / sqrt(d_i d_j)) + b with d = degree + 1.
+  y_i = W (s x_i / d_i + sum_{j in N(i)} x_j / sqrt(d_i d_j)) + b with d = degree + s
+  and self-loop weight s = `graph_self_weight` (1; the authors' code uses 2, the
+  "improved" GCN of PyTorch Geometric).
 
-Encoder: the convolutions (tanh), flatten, dense layers to the latent mean and
-log-variance. Decoder: dense to N x C, the convolutions in reverse (tanh after
-each; the last tanh keeps the output in the normalised feature range). The last
+Encoder: the convolutions (`activation`, tanh by default), flatten, dense layers to the
+latent mean and log-variance. Decoder: dense to N x C, the convolutions in reverse
+(`activation` after each but the last, which is always tanh: it keeps the output in
+the normalised feature range). The authors' GeoVAE is conv "graph", three 9-channel
+convolutions, graph_self_weight 2, activation "relu", latent 64. The last
 convolution starts at zero weights and adds a per-vertex, per-channel bias
 initialised to atanh of the training parts' mean features, so the untrained
 decoder outputs the mean part exactly and training learns the deviations (with Adam's bounded steps a
@@ -45,6 +49,8 @@ class PartVAEConfig:
     latent: latent size (SDM-NET 128, TM-NET 64).
     recon_weight: weight of the squared error summed over the N x 9 features.
     kl_weight: weight of the KL term; kl_anneal_steps: linear warm-up of that weight (0 = off).
+    graph_self_weight: the self-loop weight of the "graph" convolution (the authors': 2).
+    activation: "tanh" or "relu" (the authors') after the convolutions.
     """
 
     conv: str = "sdm"
@@ -53,6 +59,11 @@ class PartVAEConfig:
     recon_weight: float = 1.0
     kl_weight: float = 1e-3
     kl_anneal_steps: int = 0
+    graph_self_weight: float = 1.0
+    activation: str = "tanh"
+
+
+ACTIVATIONS = {"tanh": jnp.tanh, "relu": jax.nn.relu}
 
 
 @lru_cache(maxsize=None)
@@ -77,10 +88,19 @@ def neighbourhood(category: str) -> tuple[np.ndarray, np.ndarray]:
 class MeshConv(nnx.Module):
     """One mesh convolution on the template connectivity: (B, N, C_in) -> (B, N, C_out)."""
 
-    def __init__(self, category: str, c_in: int, c_out: int, kind: str, rngs: nnx.Rngs, zero: bool = False):
+    def __init__(
+        self,
+        category: str,
+        c_in: int,
+        c_out: int,
+        kind: str,
+        rngs: nnx.Rngs,
+        zero: bool = False,
+        self_weight: float = 1.0,
+    ):
         if kind not in CONVS:
             raise ValueError(f"conv must be one of {CONVS}, got {kind!r}")
-        self.category, self.kind = category, kind
+        self.category, self.kind, self.self_weight = category, kind, float(self_weight)
         init = nnx.initializers.zeros_init() if zero else nnx.initializers.glorot_uniform()
         self.w_self = nnx.Param(init(rngs.params(), (c_in, c_out)))
         self.w_nb = nnx.Param(init(rngs.params(), (c_in, c_out))) if kind == "sdm" else None
@@ -93,9 +113,9 @@ class MeshConv(nnx.Module):
         if self.kind == "sdm":
             mean = gathered.sum(2) / degree[None, :, None]
             return x @ self.w_self + mean @ self.w_nb + self.bias
-        d = degree + 1.0
+        d = degree + self.self_weight
         scale = 1.0 / np.sqrt(d[:, None] * d[index])  # (N, K)
-        aggregated = x / d[None, :, None] + (gathered * scale[None, :, :, None]).sum(2)
+        aggregated = x * (self.self_weight / d)[None, :, None] + (gathered * scale[None, :, :, None]).sum(2)
         return aggregated @ self.w_self + self.bias
 
 
@@ -110,9 +130,8 @@ class PartVAE(nnx.Module):
         mean = jnp.zeros((n, NUM_FEATURES)) if mean_features is None else jnp.asarray(mean_features, jnp.float32)
         self.vertex_bias = nnx.Param(jnp.arctanh(jnp.clip(mean, -0.99, 0.99)))
         widths = (NUM_FEATURES,) + tuple(config.channels)
-        self.encoder_convs = nnx.List(
-            [MeshConv(category, a, b, config.conv, rngs) for a, b in zip(widths[:-1], widths[1:])]
-        )
+        conv = dict(kind=config.conv, rngs=rngs, self_weight=config.graph_self_weight)
+        self.encoder_convs = nnx.List([MeshConv(category, a, b, **conv) for a, b in zip(widths[:-1], widths[1:])])
         flat = n * widths[-1]
         self.to_mu = nnx.Linear(flat, config.latent, rngs=rngs)
         self.to_logvar = nnx.Linear(flat, config.latent, kernel_init=nnx.initializers.zeros_init(), rngs=rngs)
@@ -120,26 +139,24 @@ class PartVAE(nnx.Module):
         back = widths[::-1]
         last = len(back) - 2
         self.decoder_convs = nnx.List(
-            [
-                MeshConv(category, a, b, config.conv, rngs, zero=k == last)
-                for k, (a, b) in enumerate(zip(back[:-1], back[1:]))
-            ]
+            [MeshConv(category, a, b, zero=k == last, **conv) for k, (a, b) in enumerate(zip(back[:-1], back[1:]))]
         )
 
     def encode(self, features):
         """features (B, N, 9) -> (mu (B, L), logvar (B, L))."""
-        x = features
+        x, act = features, ACTIVATIONS[self.config.activation]
         for conv in self.encoder_convs:
-            x = jnp.tanh(conv(x))
+            x = act(conv(x))
         x = x.reshape(x.shape[0], -1)
         return self.to_mu(x), self.to_logvar(x)
 
     def decode(self, z):
         """latents (B, L) -> normalised features (B, N, 9) in (-1, 1)."""
         x = self.from_latent(z).reshape(z.shape[0], self.num_vertices, -1)
+        last = len(self.decoder_convs) - 1
         for k, conv in enumerate(self.decoder_convs):
-            x = conv(x) + (self.vertex_bias if k == len(self.decoder_convs) - 1 else 0.0)
-            x = jnp.tanh(x)
+            x = conv(x) + (self.vertex_bias if k == last else 0.0)
+            x = jnp.tanh(x) if k == last else ACTIVATIONS[self.config.activation](x)
         return x
 
     def __call__(self, features, key=None):

@@ -9,6 +9,12 @@ are predicted as logits with cross-entropy (SDM-NET's treatment: better than
 TM-NET's squared error). MLP encoder (LeakyReLU) to the latent mean and
 log-variance; the decoder mirrors it.
 
+The authors' SP-VAE (for their weights) is expressed by five switches: BatchNorm after
+the hidden layers (`batchnorm`), no BatchNorm or activation after the encoder's last
+hidden layer (`encoder_last_activation` False), a sigmoid on the mean (`mu_activation`),
+raw inputs (`standardise` False: latents and structure entries as they are) and a tanh
+output whose binary entries are values, not logits (`output_activation` "tanh").
+
 Loss per shape: binary_weight x cross-entropy of existence (all parts) and of the
 relation / symmetry flags (existing parts) + continuous_weight x squared error
 of the standardised centers and planes + latent_weight x squared error of the
@@ -40,6 +46,8 @@ class SPVAEConfig:
         The binary terms are a few values per part against d latent values; at weight 1 the
         model neglected them (arm existence: held-out accuracy 96.7 %, armchairs in 90 % of prior
         samples for 34 % of the data); weight 10 gave 100 % and 50 % (tiny config, 240 chairs).
+    batchnorm, encoder_last_activation, mu_activation ("none" | "sigmoid"), standardise,
+    output_activation ("none" | "tanh"): the authors' variant (the module docstring).
     """
 
     hidden: tuple[int, ...] = (1024, 512, 256)
@@ -50,6 +58,11 @@ class SPVAEConfig:
     binary_weight: float = 10.0
     continuous_weight: float = 1.0
     latent_weight: float = 1.0
+    batchnorm: bool = False
+    encoder_last_activation: bool = True
+    mu_activation: str = "none"
+    standardise: bool = True
+    output_activation: str = "none"
 
 
 class Statistic(nnx.Variable):
@@ -90,6 +103,11 @@ def _mlp(widths, rngs):
     return nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(widths[:-1], widths[1:])])
 
 
+def _norms(widths, on: bool, rngs):
+    """BatchNorms (running statistics, PyTorch's eps) for the layers of these output widths, when `on`."""
+    return nnx.List([nnx.BatchNorm(w, epsilon=1e-5, use_running_average=True, rngs=rngs) for w in widths] if on else [])
+
+
 class SPVAE(nnx.Module):
     """The SP-VAE for n parts with d-dimensional part latents; see the module docstring."""
 
@@ -105,10 +123,13 @@ class SPVAE(nnx.Module):
         self.continuous_std = Statistic(jnp.ones((num_parts, c)))
         widths = (num_parts * self.width,) + tuple(config.hidden)
         self.encoder = _mlp(widths, rngs)
+        activated = widths[1:] if config.encoder_last_activation else widths[1:-1]
+        self.encoder_norms = _norms(activated, config.batchnorm, rngs)
         self.to_mu = nnx.Linear(widths[-1], config.latent, rngs=rngs)
         self.to_logvar = nnx.Linear(widths[-1], config.latent, kernel_init=nnx.initializers.zeros_init(), rngs=rngs)
         back = (config.latent,) + tuple(config.hidden[::-1])
         self.decoder = _mlp(back, rngs)
+        self.decoder_norms = _norms(back[1:], config.batchnorm, rngs)
         self.out = nnx.Linear(back[-1], num_parts * self.width, rngs=rngs)
 
     @property
@@ -121,12 +142,21 @@ class SPVAE(nnx.Module):
         for name in ("latent_mean", "latent_std", "continuous_mean", "continuous_std"):
             getattr(self, name)[...] = jnp.asarray(stats[name], jnp.float32)
 
-    def _act(self, x):
-        return jax.nn.leaky_relu(x, self.config.negative_slope)
+    def _hidden(self, layers, norms, x, activate_last: bool = True):
+        """The MLP layers, each followed by its BatchNorm (if any) and the LeakyReLU, except the last one
+        when not activate_last."""
+        for k, layer in enumerate(layers):
+            x = layer(x)
+            if activate_last or k < len(layers) - 1:
+                x = norms[k](x) if norms else x
+                x = jax.nn.leaky_relu(x, self.config.negative_slope)
+        return x
 
     def standardise(self, latents, structure):
         """(B, n, d), (B, n, 2n+9) -> (B, n, d + 2n + 9): standardised latents and continuous entries,
-        binary entries as they are, absent parts all zero."""
+        binary entries as they are, absent parts all zero (with `standardise` off: everything as it is)."""
+        if not self.config.standardise:
+            return jnp.concatenate([latents, structure], -1)
         exists = structure[..., :1] > 0.5
         z = (latents - self.latent_mean[...]) / self.latent_std[...]
         cont = (structure[..., ~self.binary] - self.continuous_mean[...]) / self.continuous_std[...]
@@ -136,25 +166,30 @@ class SPVAE(nnx.Module):
     def encode(self, latents, structure):
         """-> (mu (B, L), logvar (B, L))."""
         x = self.standardise(latents, structure).reshape(latents.shape[0], -1)
-        for layer in self.encoder:
-            x = self._act(layer(x))
-        return self.to_mu(x), self.to_logvar(x)
+        x = self._hidden(self.encoder, self.encoder_norms, x, self.config.encoder_last_activation)
+        mu = self.to_mu(x)
+        return (jax.nn.sigmoid(mu) if self.config.mu_activation == "sigmoid" else mu), self.to_logvar(x)
 
     def decode_standardised(self, z):
-        """latents (B, L) -> (B, n, d + 2n + 9): standardised values, binary entries as logits."""
-        x = z
-        for layer in self.decoder:
-            x = self._act(layer(x))
-        return self.out(x).reshape(z.shape[0], self.num_parts, self.width)
+        """latents (B, L) -> (B, n, d + 2n + 9): standardised values, binary entries as logits (with
+        output_activation "tanh": raw values in (-1, 1), binary entries as values)."""
+        y = self.out(self._hidden(self.decoder, self.decoder_norms, z))
+        y = jnp.tanh(y) if self.config.output_activation == "tanh" else y
+        return y.reshape(z.shape[0], self.num_parts, self.width)
 
     def decode(self, z) -> ShapeCode:
         """latents (B, L) -> ShapeCode in data units (binary entries as probabilities)."""
         y = self.decode_standardised(z)
         d = self.part_latent
-        latents = y[..., :d] * self.latent_std[...] + self.latent_mean[...]
-        code = y[..., d:]
-        cont = code[..., ~self.binary] * self.continuous_std[...] + self.continuous_mean[...]
-        structure = code.at[..., self.binary].set(jax.nn.sigmoid(code[..., self.binary]))
+        latents, code = y[..., :d], y[..., d:]
+        if self.config.standardise:
+            latents = latents * self.latent_std[...] + self.latent_mean[...]
+            cont = code[..., ~self.binary] * self.continuous_std[...] + self.continuous_mean[...]
+        else:
+            cont = code[..., ~self.binary]
+        logits = self.config.output_activation != "tanh"
+        binary = jax.nn.sigmoid(code[..., self.binary]) if logits else jnp.clip(code[..., self.binary], 0.0, 1.0)
+        structure = code.at[..., self.binary].set(binary)
         structure = structure.at[..., ~self.binary].set(cont)
         return ShapeCode(structure[..., 0], structure, latents)
 

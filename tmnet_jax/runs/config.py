@@ -238,6 +238,8 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
     },
     "PartVAEConfig": {
         "conv": _one_of("sdm", "graph"),
+        "graph_self_weight": _POSITIVE_REAL,
+        "activation": _one_of("tanh", "relu"),
         "channels": _SIZES,
         "latent": _POSITIVE,
         "recon_weight": _NON_NEGATIVE,
@@ -253,6 +255,8 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "binary_weight": _NON_NEGATIVE,
         "continuous_weight": _NON_NEGATIVE,
         "latent_weight": _NON_NEGATIVE,
+        "mu_activation": _one_of("none", "sigmoid"),
+        "output_activation": _one_of("none", "tanh"),
     },
     "TextureVAEConfig": {
         "layout": _one_of("patches", "atlas"),

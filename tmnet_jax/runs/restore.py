@@ -62,8 +62,9 @@ def resolve_prior(config: RunConfig, index: dict, level: str, cond_dim: int) -> 
     levels = index.get("levels", ["top", "bottom"])
     h, w = index[f"{level}_shape"]
     if level == "top":
+        kind = "quantized_vector" if config.prior_top.cond_kind == "quantized_vector" else "vector"
         prior = dataclasses.replace(
-            config.prior_top, height=h, width=w, n_codes=index["n_codes"], cond_kind="vector", cond_dim=cond_dim
+            config.prior_top, height=h, width=w, n_codes=index["n_codes"], cond_kind=kind, cond_dim=cond_dim
         )
         return dataclasses.replace(config, prior_top=prior)
     ah, aw = index[f"{levels[levels.index(level) - 1]}_shape"]

@@ -25,7 +25,7 @@ from flax import nnx
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.models.pixelsnail import token_nll
 from tmnet_jax.models.pure import model_of
-from tmnet_jax.runs.config import RunConfig
+from tmnet_jax.runs.config import ConfigError, RunConfig
 from tmnet_jax.runs.layout import prior_stage as stage_name
 from tmnet_jax.runs.restore import build_prior, prior_config, resolve_prior
 from tmnet_jax.runs.sources import prior_sources
@@ -59,6 +59,11 @@ def make_prior_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, me
 def prior_stage(config: RunConfig, level: str, part: str) -> Stage:
     """The shared loop's description of one prior stage (config already resolved)."""
     prior = prior_config(config, level)
+    if prior.cond_kind == "quantized_vector":
+        raise ConfigError(
+            f"prior_{level}.cond_kind: 'quantized_vector' (the authors' top prior) runs imported weights (tmnet "
+            "import-checkpoint) but is not trained here; train with cond_kind 'vector'"
+        )
     return Stage(
         name=stage_name(level, part),
         train=config.prior_top_train if level == "top" else config.prior_bottom_train,

@@ -51,6 +51,11 @@ def make_sp_vae_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, m
 
 def sp_stage(config: RunConfig, stats: dict[str, np.ndarray]) -> Stage:
     """The shared loop's description of the SP-VAE stage."""
+    if config.sp_vae.batchnorm:
+        raise ConfigError(
+            "sp_vae.batchnorm: the authors' SP-VAE (BatchNorm) runs imported weights (tmnet import-checkpoint) but "
+            "is not trained here; train with batchnorm false"
+        )
     return Stage(
         name=SP_VAE,
         train=config.sp_vae_train,

@@ -44,6 +44,7 @@ class Entry:
     - "wn_g" / "wn_g_linear" ((out, 1, 1, 1) / (out, 1) -> (out,)); "wn_v" (a weight-norm conv direction,
       OIHW -> HWIO); "wn_v_linear" ((out, in) -> (1, 1, in, out)); "codebook" ((dim, codes) -> (codes, dim));
     - "ignore": accepted, not used (training-only buffers, what we compute ourselves);
+    - "zero" / "one" (key ""): a variable of ours the reference lacks, set to zeros / ones;
     - "conv_swap_in:N": "conv" with the first N input channels moved after the others (a concatenation in
       the other order).
     """
@@ -53,6 +54,11 @@ class Entry:
     how: str
     shape: tuple[int, ...] | None = None  # for "ignore": the shape expected
     optional: bool = False  # may be absent (a buffer the reference recomputes from its sizes)
+
+
+# Layout changes that take no tensor: variables of ours the reference does not have, set to what makes them
+# have no effect.
+_CONSTANT = {"zero": 0.0, "one": 1.0}
 
 
 def _to_ours(a: np.ndarray, how: str) -> np.ndarray:
@@ -114,8 +120,8 @@ def apply_entries(model: nnx.Module, entries: list[Entry], state: dict[str, np.n
     """Set the model's variables from the state dict; ConversionError (naming `source`) listing every missing,
     unexpected or mis-shaped key, before anything is set. Every variable of the model must be covered."""
     problems = []
-    known = {e.key for e in entries}
-    for e in entries:
+    known = {e.key for e in entries if e.how not in _CONSTANT}
+    for e in (e for e in entries if e.how not in _CONSTANT):
         want = _expected_shape(model, e, state)
         if e.key not in state:
             if not e.optional:
@@ -128,9 +134,12 @@ def apply_entries(model: nnx.Module, entries: list[Entry], state: dict[str, np.n
     if problems:
         raise ConversionError(f"{source}: {len(problems)} key(s) do not fit the config: " + "; ".join(problems))
     for e in entries:
-        if e.how != "ignore":
+        variable = None if e.how == "ignore" else _variable(model, e.path)
+        if e.how in _CONSTANT:
+            variable.set_value(jnp.full(variable.shape, _CONSTANT[e.how], jnp.float32))
+        elif variable is not None:
             value = _to_ours(np.asarray(state[e.key], np.float32), e.how)
-            _variable(model, e.path).set_value(jnp.asarray(np.ascontiguousarray(value)))
+            variable.set_value(jnp.asarray(np.ascontiguousarray(value)))
     unset = [
         jax.tree_util.keystr(path)
         for path, leaf in jax.tree_util.tree_leaves_with_path(nnx.to_pure_dict(nnx.state(model)))
