@@ -6,6 +6,7 @@
     RUN/<stage>/checkpoints/<step>/ orbax checkpoints (model, train, loader items)
     RUN/<stage>/metrics.jsonl      logged metrics; RUN/<stage>/tensorboard/ the same as event files
     RUN/<stage>/eval.json          the stage's held-out evaluation
+    RUN/<stage>/import.json        a stage imported from a reference checkpoint (source file, sha256)
     RUN/part_vae/<group>/          one PartVAE stage per part group
     RUN/part_vae/groups.json       group -> parts, the trained and the skipped groups
     RUN/part_vae/normalizer.json   the data set's ACAP feature ranges
@@ -118,6 +119,10 @@ class RunLayout:
 
     def eval_path(self, stage: str) -> Path:
         return self.root / stage / "eval.json"
+
+    def import_path(self, stage: str) -> Path:
+        """RUN/<stage>/import.json: written by `tmnet import-checkpoint` (the stage holds converted weights)."""
+        return self.root / stage / "import.json"
 
     def has_stage(self, stage: str) -> bool:
         """True once a stage has been started (its config.json exists)."""

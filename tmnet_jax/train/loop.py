@@ -28,7 +28,7 @@ from tmnet_jax.errors import TmnetError
 from tmnet_jax.models.pure import abstract_like
 from tmnet_jax.progress import Progress
 from tmnet_jax.runs.checkpoints import Checkpoints
-from tmnet_jax.runs.config import OptimizerConfig, RunConfig, StageConfig
+from tmnet_jax.runs.config import ConfigError, OptimizerConfig, RunConfig, StageConfig
 from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.train.mesh import batch_sharding, check_batch_size, data_mesh, replicated
 from tmnet_jax.train.metrics import MetricsWriter, read_metrics
@@ -73,6 +73,11 @@ def run_stage(
     """
     layout = RunLayout(workdir)
     stage_dir = layout.stage_dir(stage.name)
+    if layout.import_path(stage.name).exists():
+        raise ConfigError(
+            f"{stage_dir}: imported from a reference checkpoint ({layout.import_path(stage.name).name}), which holds "
+            "no training state; train into another --workdir"
+        )
     mesh = mesh if mesh is not None else data_mesh()
     cfg = stage.train
     check_batch_size(cfg.batch_size, mesh, f"{stage.name}: batch_size")

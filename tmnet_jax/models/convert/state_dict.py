@@ -13,7 +13,6 @@ EMA codebooks (dim, codes).
 
 from __future__ import annotations
 
-import math
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -207,8 +206,3 @@ def _read_torch(path: Path) -> dict[str, np.ndarray]:
     if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
         raise ConversionError(f"{path}: not a state dict (a dict of tensors)")
     return {k: v.detach().cpu().numpy() for k, v in obj.items()}
-
-
-def param_total(entries: list[Entry], state: dict[str, np.ndarray]) -> int:
-    """Number of values of the state dict the entries convert (for reports)."""
-    return sum(math.prod(np.shape(state[e.key])) for e in entries if e.how != "ignore")
