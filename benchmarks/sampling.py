@@ -5,6 +5,9 @@
     # the sampler's targets (docs/models.md#cached-sampler): rosinality's top prior at full size
     python benchmarks/sampling.py --presets rosinality-top --batches 1 64 --full --repeats 1
 
+    # the priors of a run, on their real (trained or imported: tmnet import-checkpoint) weights
+    python benchmarks/sampling.py --weights RUN [--stages pixelsnail_top_seed ...] --batches 1 8
+
 For each preset and batch size: the cached sampler's wall time for whole samples
 (`tmnet_jax.sampling.sample(method="cached")`, after a compile-and-warm-up call; the
 median of --repeats calls) and its tokens (positions x batch) per second,
@@ -44,7 +47,7 @@ CPU_OVERRIDES = {
 
 def _cond(model, batch: int):
     c = model.config
-    if c.cond_kind == "vector":
+    if c.cond_is_vector:
         return jax.random.normal(jax.random.key(1), (batch, c.cond_dim))
     if c.cond_kind == "top_map":
         return jax.random.randint(jax.random.key(1), (batch, c.top_height, c.top_width), 0, c.n_codes)
@@ -67,7 +70,12 @@ def _timed(fn, repeats: int) -> list[float]:
 
 def measure(preset: str, batch: int, full: bool, repeats: int) -> dict:
     overrides = {} if full or preset == "tiny" else CPU_OVERRIDES.get(preset, {})
-    model = from_preset(preset, **overrides)
+    result = measure_model(from_preset(preset, **overrides), batch, repeats, naive_whole=preset == "tiny")
+    return {"preset": preset, "overrides": overrides} | result
+
+
+def measure_model(model, batch: int, repeats: int, naive_whole: bool = False) -> dict:
+    """The cached and naive samplers' speeds on one model (see the module docstring)."""
     c = model.config
     n = c.height * c.width
     cond = _cond(model, batch)
@@ -81,8 +89,6 @@ def measure(preset: str, batch: int, full: bool, repeats: int) -> dict:
     jax.block_until_ready(_forward(graphdef, state, codes, cond))
     forward = statistics.median(_timed(lambda: _forward(graphdef, state, codes, cond), max(repeats, 3)))
     result = {
-        "preset": preset,
-        "overrides": overrides,
         "grid": [c.height, c.width],
         "positions": n,
         "batch": batch,
@@ -97,11 +103,25 @@ def measure(preset: str, batch: int, full: bool, repeats: int) -> dict:
         "speedup_estimated": forward * n / cached,
         "naive_tokens_per_second_estimated": batch * n / (forward * n),
     }
-    if preset == "tiny":
+    if naive_whole:
         jax.block_until_ready(sample(model, cond, key, method="naive", batch=batch))
         naive = statistics.median(_timed(lambda: sample(model, cond, key, method="naive", batch=batch), repeats))
         result.update(naive_sample_seconds_measured=naive, speedup_measured=naive / cached)
     return result
+
+
+def run_priors(workdir: str, stages: list[str] | None):
+    """(stage, PixelSNAIL) of a run's prior stages (RUN/pixelsnail_<level>_<part>), loaded as generation does."""
+    from pathlib import Path
+
+    from tmnet_jax.runs.restore import load_prior
+
+    names = stages or sorted(p.name for p in Path(workdir).glob("pixelsnail_*") if (p / "config.json").exists())
+    if not names:
+        raise SystemExit(f"{workdir}: no pixelsnail_* stages")
+    for name in names:
+        level, part = name[len("pixelsnail_") :].split("_", 1)
+        yield name, load_prior(workdir, level, part)[0]
 
 
 def main() -> None:
@@ -112,9 +132,18 @@ def main() -> None:
         "--full", action="store_true", help="the presets' full widths (default on CPU: narrower, same grids)"
     )
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--weights", help="a run folder: time its priors on their weights instead of presets")
+    parser.add_argument("--stages", nargs="+", help="with --weights: these pixelsnail_* stages (default: all)")
     args = parser.parse_args()
     full = args.full or jax.default_backend() != "cpu"
-    results = [measure(p, b, full, args.repeats) for p in args.presets for b in args.batches]
+    if args.weights:
+        results = [
+            {"run": args.weights, "stage": stage} | measure_model(model, b, args.repeats)
+            for stage, model in run_priors(args.weights, args.stages)
+            for b in args.batches
+        ]
+    else:
+        results = [measure(p, b, full, args.repeats) for p in args.presets for b in args.batches]
     json.dump(
         {
             "benchmark": "sampling",

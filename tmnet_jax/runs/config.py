@@ -92,7 +92,9 @@ class RunConfig:
         from the encoded maps when a prior stage starts (RUN/<stage>/config.json
         holds the resolved values). prior_top_train, prior_bottom_train,
         prior_optimizer: their stages (one per level and part group).
-    prior_geometry: the priors' geometry condition ("part_latent" or "descriptor").
+    prior_geometry: the priors' geometry condition ("part_latent", "descriptor", or "latent": the authors').
+    prior_condition_order: "geometry_first" ([geometry, seed texture], training and sampling) or "texture_first"
+        (the order the authors trained with, for their imported priors).
     The ablations of the paper (docs/training.md#ablation-switches):
     seed_part: the part sampled first, whose texture conditions the others ("" = the category's
         first part); others_priors: "shared" (one prior for every other part) or "per_part" (one per
@@ -121,6 +123,7 @@ class RunConfig:
     prior_bottom_train: StageConfig = field(default_factory=StageConfig)
     prior_optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
     prior_geometry: str = "part_latent"
+    prior_condition_order: str = "geometry_first"
     seed_part: str = ""
     others_priors: str = "shared"
     seed_texture_condition: bool = True
@@ -216,7 +219,8 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "name": ("a non-empty name", lambda v: len(v.strip()) > 0),
         "category": _one_of("chair", "table", "car", "plane"),
         "l": _between(8, 2048),
-        "prior_geometry": _one_of("part_latent", "descriptor"),
+        "prior_geometry": _one_of("part_latent", "descriptor", "latent"),
+        "prior_condition_order": _one_of("geometry_first", "texture_first"),
         "others_priors": _one_of(*OTHERS_PRIORS),
         "texture_vaes": _one_of(*TEXTURE_VAES),
     },

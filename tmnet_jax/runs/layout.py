@@ -47,7 +47,7 @@ _RESUMABLE_FIELDS = {"steps", "log_every", "checkpoint_every", "keep_checkpoints
 # Fields that only the priors read: the other stages of an ablation's runs (another seed part, no seed-texture
 # condition, per-part priors) are the same stages, and may be shared by copying them (and the seed part's priors
 # too, when only the other parts' priors differ)
-_PRIOR_ONLY_FIELDS = {"seed_part", "others_priors", "seed_texture_condition"}
+_PRIOR_ONLY_FIELDS = {"seed_part", "others_priors", "seed_texture_condition", "prior_condition_order"}
 # Fields the geometry stages (PartVAEs, SP-VAE) do not read: a run with one TextureVAE per part shares them
 _TEXTURE_FIELDS = {"texture_vaes"}
 

@@ -81,8 +81,10 @@ class PriorSource:
         geometry: str = "descriptor",
         latents: str | Path | None = None,
         plan: PriorPlan | None = None,
+        order: str = "geometry_first",
     ):
         plan = plan if plan is not None else PriorPlan(tuple(dataset.parts))
+        self.order = order
         if level not in plan.levels or part not in plan.keys:
             raise DatasetError(
                 f"prior level must be one of {plan.levels} and part one of {plan.keys}, got {level!r}, {part!r}"
@@ -94,7 +96,7 @@ class PriorSource:
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: no encoded index maps (run `tmnet encode`)")
         self._latents = None
-        if level == "top" and geometry == "part_latent":
+        if level == "top" and geometry in ("part_latent", "latent"):
             if latents is None or not Path(latents).exists():
                 raise DatasetError(
                     f"{latents}: no PartVAE latents; train the PartVAEs first (tmnet train part-vae) "
@@ -120,7 +122,7 @@ class PriorSource:
         if self._latents is not None:
             with NPZ_LOCK:
                 latent = self._latents[name][part]
-            return part_geometry("part_latent", part, n, latent=latent)
+            return part_geometry(self.geometry, part, n, latent=latent)
         g = self.dataset.geometry(name)
         features = self.dataset.normalizer.normalize(g["features"][part])
         return part_geometry("descriptor", part, n, features=features, structure_row=g["structure"][part])
@@ -136,7 +138,7 @@ class PriorSource:
         seed_texture = None
         if self.plan.conditioned_on_seed(self.part):
             seed_texture = data["texture_features"][int(np.flatnonzero(part_ids == self.plan.seed)[0])]
-        cond = prior_condition(self._part_geometry(name, int(part_ids[k])), seed_texture)
+        cond = prior_condition(self._part_geometry(name, int(part_ids[k])), seed_texture, self.order)
         return {"codes": codes, "cond": cond.astype(np.float32)}
 
 
@@ -156,11 +158,14 @@ def prior_sources(
     layout = RunLayout(workdir)
     encoded = Path(encoded) if encoded is not None else layout.encoded_dir
     index = read_index(encoded)
-    train = PriorSource(encoded, dataset, index["splits"]["train"], level, part, geometry, layout.latents_path, plan)
+    order = config.prior_condition_order
+    train = PriorSource(
+        encoded, dataset, index["splits"]["train"], level, part, geometry, layout.latents_path, plan, order
+    )
     test_shapes = index["splits"].get("test", [])
     try:
         test = (
-            PriorSource(encoded, dataset, test_shapes, level, part, geometry, layout.latents_path, plan)
+            PriorSource(encoded, dataset, test_shapes, level, part, geometry, layout.latents_path, plan, order)
             if test_shapes
             else None
         )

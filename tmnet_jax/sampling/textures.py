@@ -143,6 +143,7 @@ class TextureModel:
         untrained = [p for p in geometry if p not in shared and not self.has_prior(p)]
         if untrained:
             raise TmnetError(f"parts {untrained} have no trained prior: give them another part's texture (shared)")
+        order = self.config.prior_condition_order
         seed_maps = self._draw(SEED, prior_condition(geometry[seed])[None], jax.random.fold_in(key, 0), temperature)
         seed_patches = self.decode(seed_maps, [seed])
         out = {seed: {"patches": seed_patches[0]} | {lv: m[0] for lv, m in zip(self.levels, seed_maps)}}
@@ -152,7 +153,7 @@ class TextureModel:
         for n, prior_key in enumerate(dict.fromkeys(plan.key_of(p) for p in others)):
             parts = [p for p in others if plan.key_of(p) == prior_key]
             texture = None if feature is None else np.broadcast_to(feature, (len(parts),) + feature.shape)
-            cond = prior_condition(np.stack([geometry[p] for p in parts]), texture)
+            cond = prior_condition(np.stack([geometry[p] for p in parts]), texture, order)
             maps = self._draw(prior_key, cond, jax.random.fold_in(key, 1 + n), temperature)
             patches = self.decode(maps, parts)
             for k, p in enumerate(parts):
@@ -170,14 +171,15 @@ def geometry_vectors(
     structure: np.ndarray | None = None,
 ) -> dict[int, np.ndarray]:
     """Present part index -> geometry vector (`part_geometry` of `kind`) of one shape: exists (n,),
-    part_latents (n, d) for "part_latent"; normalised features (n, N, 9) and structure (n, 2n+9) for "descriptor"."""
+    part_latents (n, d) for "part_latent" and "latent"; normalised features (n, N, 9) and structure (n, 2n+9) for
+    "descriptor"."""
     from tmnet_jax.data.conditions import part_geometry
 
     n = len(exists)
     out = {}
     for p in np.flatnonzero(exists):
         p = int(p)
-        if kind == "part_latent":
+        if kind in ("part_latent", "latent"):
             out[p] = part_geometry(kind, p, n, latent=part_latents[p])
         else:
             out[p] = part_geometry(kind, p, n, features=features[p], structure_row=structure[p])
