@@ -80,7 +80,7 @@ def test_bad_config_files(tmp_path):
 
 
 def test_packaged_names_and_paths(tmp_path, monkeypatch):
-    assert packaged_configs() == ["car", "chair", "plane", "table", "tiny"]
+    assert packaged_configs() == ["car", "chair", "plane", "rosinality", "table", "tiny", "tmnet_pytorch"]
     packaged = config_source("tiny")
     assert (
         packaged.name == "tiny.py" and packaged.parent.name == "configs" and packaged.parent.parent.name == "tmnet_jax"
