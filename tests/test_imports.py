@@ -120,20 +120,33 @@ def test_the_geometry_vaes_import(tmp_path):
     from flax import nnx
     from parity_weights import pixels_to_images, reference_weights
 
+    from tmnet_jax.errors import TmnetError
+    from tmnet_jax.geometry.acap import FeatureNormalizer
     from tmnet_jax.runs.config import load_config
     from tmnet_jax.runs.imports import import_checkpoint
     from tmnet_jax.runs.layout import group_stage
-    from tmnet_jax.runs.restore import build_part_vae, load_sp_vae, load_stage_model
+    from tmnet_jax.runs.restore import build_part_vae, load_part_vaes, load_sp_vae, load_stage_model
 
     cases = json.loads((FIXTURES / "cases.json").read_text())["cases"]
     config = load_config("tmnet_pytorch")
+    ranges = FeatureNormalizer.authors_chair()
     for name, kind in (("tmnet_geovae", "geovae"), ("tmnet_spvae", "spvae")):
         state = reference_weights([(k, tuple(s)) for k, s in cases[name]["keys"]], cases[name]["weights_seed"])
         np.savez(tmp_path / f"{name}.npz", **state)
         done = import_checkpoint(
-            "tmnet-pytorch", kind, tmp_path / f"{name}.npz", config, tmp_path / "run", group="back"
+            "tmnet-pytorch", kind, tmp_path / f"{name}.npz", config, tmp_path / "run", group="back", normalizer=ranges
         )
         assert done.values >= cases[name]["parameters"]
+    weights = tmp_path / "tmnet_geovae.npz"
+    with pytest.raises(TmnetError, match="--group must be one of back, seat, leg_ver, hand"):
+        import_checkpoint("tmnet-pytorch", "geovae", weights, config, tmp_path / "run", group="legs")
+    with pytest.raises(TmnetError, match="feature ranges"):
+        import_checkpoint("tmnet-pytorch", "geovae", weights, config, tmp_path / "other", group="seat")
+    import_checkpoint("tmnet-pytorch", "geovae", weights, config, tmp_path / "run", group="seat")  # ranges: the run's
+    part_vaes = load_part_vaes(tmp_path / "run")  # groups.json and normalizer.json as training writes them
+    groups = json.loads((tmp_path / "run" / "part_vae" / "groups.json").read_text())
+    assert groups["trained"] == ["back", "seat"] and groups["skipped"] == ["leg_ver", "hand"]
+    assert part_vaes.normalizer.to_dict() == ranges.to_dict()
 
     io = dict(np.load(FIXTURES / "tmnet_spvae.io.npz"))
     sp_vae, _, _ = load_sp_vae(tmp_path / "run")

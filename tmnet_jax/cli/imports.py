@@ -20,8 +20,25 @@ def cmd_import(args: argparse.Namespace) -> int:
         from tmnet_jax.geometry.box import template_box
 
         order = vertex_map(read_template_vertices(args.template), template_box(config.category))
+    normalizer = None
+    if args.authors_ranges:
+        from tmnet_jax.geometry.acap import FeatureNormalizer
+
+        normalizer = FeatureNormalizer.authors_chair()
+    elif args.data:
+        from tmnet_jax.data.dataset import Dataset
+
+        normalizer = Dataset.open(args.data).normalizer
     done = import_checkpoint(
-        args.source, args.kind, args.weights, config, args.out, part=args.part, group=args.group, vertex_order=order
+        args.source,
+        args.kind,
+        args.weights,
+        config,
+        args.out,
+        part=args.part,
+        group=args.group,
+        vertex_order=order,
+        normalizer=normalizer,
     )
     print(f"{done.stage}: {done.values:,} values from {args.weights} ({args.source} {args.kind}) -> {done.folder}")
     return 0
@@ -51,6 +68,16 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="run folder (RUN) to write the stage into")
     p.add_argument("--part", default="seed", help="priors: the prior key, seed (default), others or a part name")
     p.add_argument("--group", help="geovae: the PartVAE group it becomes (e.g. back, seat, leg)")
+    p.add_argument(
+        "--data",
+        help="geovae: the prepared data set of its training shapes, whose ACAP feature ranges its inputs were "
+        "normalised with (written to RUN/part_vae/normalizer.json)",
+    )
+    p.add_argument(
+        "--authors-ranges",
+        action="store_true",
+        help="geovae: the authors' chair feature ranges (log R in [-3.14214, 3.14224], S in [-6.70715, 14.3377])",
+    )
     p.add_argument(
         "--template",
         help="geovae: the authors' template mesh in their vertex order (e.g. cube_std.obj) when it differs from ours",

@@ -22,7 +22,8 @@ import numpy as np
 
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json, file_digest, read_json
-from tmnet_jax.geometry.categories import get_category
+from tmnet_jax.geometry.acap import FeatureNormalizer
+from tmnet_jax.geometry.categories import get_category, part_groups
 from tmnet_jax.models.convert.geometry import convert_geovae, convert_spvae
 from tmnet_jax.models.convert.pixelsnail import convert_pixelsnail
 from tmnet_jax.models.convert.state_dict import ConversionError, read_state_dict
@@ -107,16 +108,21 @@ def import_checkpoint(
     part: str = SEED,
     group: str | None = None,
     vertex_order: np.ndarray | None = None,
+    normalizer: FeatureNormalizer | None = None,
 ) -> Imported:
     """Convert the checkpoint `weights` (.npz of a state dict, or .pt / .pth with torch) of `kind` from `source`
-    and write it as a stage of RUN (see the module docstring). ConversionError naming the file and every key that
-    does not fit; TmnetError when the stage already has a checkpoint."""
+    and write it as a stage of RUN (see the module docstring). A GeoVAE also records its group in
+    RUN/part_vae/groups.json and needs the ACAP feature ranges its inputs were normalised with (`normalizer`, e.g.
+    the prepared data set's) unless the run has them. ConversionError naming the file and every key that does not
+    fit; TmnetError when the stage already has a checkpoint."""
     weights = Path(weights)
     layout = RunLayout(workdir)
     stage = stage_of(kind, config, part, group)
     folder = layout.stage_dir(stage)
     if layout.checkpoints_dir(stage).is_dir() and any(layout.checkpoints_dir(stage).iterdir()):
         raise TmnetError(f"{folder}: already holds a checkpoint; import into a new --out")
+    if kind == "geovae":
+        groups = _check_group(config, group, layout, normalizer)
     state = read_state_dict(weights)
     model, stage_config = convert(source, kind, state, config, str(weights), vertex_order=vertex_order)
     _, params, extra = split_model(model)
@@ -139,7 +145,29 @@ def import_checkpoint(
         "imported": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }
     atomic_write_json(layout.import_path(stage), record)
+    if kind == "geovae":
+        trained = layout.read_groups()["trained"] if layout.groups_path.exists() else []
+        trained = [g for g in groups if g in set(trained) | {group}]
+        layout.write_groups(config.part_vae_share, {g: list(m) for g, m in groups.items()}, trained)
+        if normalizer is not None:
+            layout.write_normalizer(normalizer)
     return Imported(stage, folder, values)
+
+
+def _check_group(config: RunConfig, group: str | None, layout: RunLayout, normalizer) -> dict[str, tuple[str, ...]]:
+    """The category's PartVAE groups, after checking that `group` is one and that the feature ranges are known."""
+    groups = part_groups(config.category, config.part_vae_share)
+    if group not in groups:
+        raise TmnetError(f"geovae: --group must be one of {', '.join(groups)} ({config.category}), got {group!r}")
+    if normalizer is None and not layout.normalizer_path.exists():
+        raise TmnetError(
+            "geovae: the ACAP feature ranges the GeoVAE's inputs were normalised with are needed: --data DATASET "
+            "(the prepared data set of its training shapes, e.g. from tmnet data import-tmnet)"
+        )
+    if normalizer is not None and layout.normalizer_path.exists():
+        if layout.read_normalizer().to_dict() != normalizer.to_dict():
+            raise TmnetError(f"{layout.normalizer_path}: the run has other feature ranges than --data")
+    return groups
 
 
 def import_record(workdir: str | Path, stage: str) -> dict | None:
