@@ -158,3 +158,58 @@ def test_the_geometry_vaes_import(tmp_path):
     part_vae, _, _ = load_stage_model(tmp_path / "run", group_stage("back"), lambda c: build_part_vae(c, nnx.Rngs(0)))
     mu = np.asarray(part_vae.encode(pixels_to_images(io["feature_levels"]) * np.float32(0.95))[0])
     assert np.abs(mu - io["mu"]).max() <= 1e-4 * np.abs(io["mu"]).max()
+
+
+@pytest.mark.slow
+def test_a_run_of_imported_authors_checkpoints_generates_and_a_fresh_process_reproduces_it(tmp_path):
+    """Every network of the authors' code imported into one run (the tmnet_pytorch config; the priors narrower
+    than theirs, on their grids, to keep the test short), then `tmnet generate` twice in fresh processes."""
+    from flax import nnx
+    from parity_weights import reference_weights
+
+    from tmnet_jax.geometry.categories import part_groups
+    from tmnet_jax.models.convert.geometry import geovae_entries, spvae_entries
+    from tmnet_jax.models.convert.pixelsnail import pixelsnail_entries
+    from tmnet_jax.models.convert.state_dict import reference_shapes
+    from tmnet_jax.models.convert.vqvae import vqvae_entries
+    from tmnet_jax.models.part_vae import PartVAE
+    from tmnet_jax.models.pixelsnail import PixelSNAIL
+    from tmnet_jax.models.sp_vae import SPVAE
+    from tmnet_jax.models.texture_vae import TextureVAE
+    from tmnet_jax.runs.config import load_config, override
+
+    narrow = [
+        f"{level}.{field}"
+        for level in ("prior_top", "prior_bottom")
+        for field in ("channel=32", "res_channel=32", "n_block=1", "n_res_block=1", "cond_res_channel=32")
+    ]
+    config = override(load_config("tmnet_pytorch"), narrow)
+    c = config
+    models = {
+        "vqvae": (TextureVAE(c.texture_vae, nnx.Rngs(0)), vqvae_entries(c.texture_vae, "tmnet-pytorch")),
+        "pixelsnail-top": (PixelSNAIL(c.prior_top, nnx.Rngs(0)), pixelsnail_entries(c.prior_top, "tmnet-pytorch")),
+        "pixelsnail-bottom": (
+            PixelSNAIL(c.prior_bottom, nnx.Rngs(0)),
+            pixelsnail_entries(c.prior_bottom, "tmnet-pytorch"),
+        ),
+        "geovae": (PartVAE(c.part_vae, c.category, nnx.Rngs(0)), geovae_entries(c.part_vae)),
+        "spvae": (SPVAE(c.sp_vae, 8, c.part_vae.latent, nnx.Rngs(0)), spvae_entries(c.sp_vae)),
+    }
+    run, sets = tmp_path / "run", [a for s in narrow for a in ("--set", s)]
+    for seed, (kind, (model, entries)) in enumerate(models.items()):
+        path = tmp_path / f"{kind}.npz"
+        np.savez(path, **reference_weights(reference_shapes(model, entries), seed))
+        groups = list(part_groups("chair")) if kind == "geovae" else [None]
+        for group in groups:
+            args = ["import-checkpoint", str(path), "--from", "tmnet-pytorch", "--kind", kind, "--config"]
+            args += ["tmnet_pytorch", "--out", str(run), *sets]
+            args += ["--group", group, "--authors-ranges"] if group else []
+            assert main(args) == 0
+    outputs = []
+    for k in range(2):
+        out = tmp_path / f"gen{k}"
+        cmd = [sys.executable, "-m", "tmnet_jax.cli", "generate", "--workdir", str(run), "--num", "2"]
+        done = subprocess.run(cmd + ["--seed", "0", "--out", str(out), "--quiet"], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-2000:]
+        outputs.append(sorted((p.relative_to(out), p.read_bytes()) for p in out.rglob("*.png")))
+    assert outputs[0] and outputs[0] == outputs[1]

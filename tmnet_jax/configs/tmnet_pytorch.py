@@ -25,4 +25,7 @@ def get_config() -> RunConfig:
         prior_top=preset_config("tmnet-pytorch-top-seed"),
         prior_bottom=preset_config("tmnet-pytorch-bottom"),
         others_priors="per_part",
+        # their priors see the part's geometry latent alone, the other parts' [VGG16 logits, geometry]
+        prior_geometry="latent",
+        prior_condition_order="texture_first",
     )

@@ -217,7 +217,8 @@ def load_run(workdir: str | Path, *, vgg16: str | Path | None = None, priors: bo
         raise TmnetError(f"{layout.root}: no such run folder")
     geometry = GeometryModel.load(workdir)
     stages = texture_stages(layout, geometry.config)
-    if priors and all(layout.has_stage(s) for s in stages) and (layout.encoded_dir / INDEX).exists():
+    imported = layout.import_path(prior_stage("top", SEED)).exists()  # imported priors need no encoded data set
+    if priors and all(layout.has_stage(s) for s in stages) and ((layout.encoded_dir / INDEX).exists() or imported):
         return Run(workdir, geometry, TextureModel.load(workdir, vgg16=vgg16))
     if layout.has_stage(TEXTURE_VAE):
         texture_vaes, config = load_texture_vaes(workdir)

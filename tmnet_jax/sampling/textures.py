@@ -35,6 +35,7 @@ from flax import nnx
 
 from tmnet_jax.data.conditions import prior_condition
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.fileio import read_json
 from tmnet_jax.geometry.box import patches_to_atlas, template_box, texels_to_uint8, transparent_fraction
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import box_part_mesh
@@ -42,7 +43,7 @@ from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.models.pixelsnail import PixelSNAIL
 from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.runs.config import RunConfig
-from tmnet_jax.runs.encoded import read_index
+from tmnet_jax.runs.encoded import INDEX, read_index
 from tmnet_jax.runs.layout import RunLayout, prior_stage
 from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_prior, load_texture_vaes
@@ -67,7 +68,6 @@ class TextureModel:
     def load(cls, workdir: str | Path, vgg16: str | Path | None = None) -> "TextureModel":
         """Every texture stage of RUN (parameters only); vgg16: the weights file the run was encoded with, if any."""
         texture_vaes = load_texture_vaes(workdir)[0]
-        index = read_index(RunLayout(workdir).encoded_dir)
         config = load_prior(workdir, "top", SEED)[1]
         layout = RunLayout(workdir)
         priors = {
@@ -75,7 +75,7 @@ class TextureModel:
             for level, key in PriorPlan.of(config).order()
             if key == SEED or layout.has_stage(prior_stage(level, key))  # a per-part prior may have no data
         }
-        kind = index.get("texture_features", "texture_vae")
+        kind = texture_feature_kind(workdir)
         extractor = None
         if kind == "vgg16":
             if vgg16 is None:
@@ -161,6 +161,21 @@ class TextureModel:
         for target, source in shared.items():
             out[target] = out[source]
         return out
+
+
+def texture_feature_kind(workdir: str | Path) -> str:
+    """The seed-texture feature a run's priors were trained on: "vgg16" or "texture_vae", as `tmnet encode` recorded
+    it in RUN/encoded/index.json; for a run whose priors were imported without encoding (no index.json), "vgg16"
+    when a prior for the other parts came from the authors' code (their condition holds VGG16 logits)."""
+    layout = RunLayout(workdir)
+    if (layout.encoded_dir / INDEX).exists():
+        return read_index(layout.encoded_dir).get("texture_features", "texture_vae")
+    for folder in sorted(layout.root.glob("pixelsnail_top_*")):
+        record = layout.import_path(folder.name)
+        if folder.name != prior_stage("top", SEED) and record.exists():
+            if read_json(record, "unreadable").get("source") == "tmnet-pytorch":
+                return "vgg16"
+    return "texture_vae"
 
 
 def geometry_vectors(

@@ -149,6 +149,17 @@ def apply_entries(model: nnx.Module, entries: list[Entry], state: dict[str, np.n
     return model
 
 
+def reference_shapes(model: nnx.Module, entries: list[Entry]) -> list[tuple[str, tuple[int, ...]]]:
+    """(key, shape) of every tensor a reference state dict for `model` holds, in entry order: what a file must
+    contain to convert onto this config (the tensors of "ignore" entries with a known shape included)."""
+    out = []
+    for e in entries:
+        if e.how in _CONSTANT or (e.how == "ignore" and e.shape is None):
+            continue
+        out.append((e.key, _expected_shape(model, e, {})))
+    return out
+
+
 def normalise_keys(state: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Keys as the reference code names them: DataParallel's `module.` prefix dropped, newer PyTorch's weight
     norm (`parametrizations.weight.original0/1`) renamed to `weight_g` / `weight_v`."""
