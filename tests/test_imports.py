@@ -213,3 +213,24 @@ def test_a_run_of_imported_authors_checkpoints_generates_and_a_fresh_process_rep
         assert done.returncode == 0, done.stderr[-2000:]
         outputs.append(sorted((p.relative_to(out), p.read_bytes()) for p in out.rglob("*.png")))
     assert outputs[0] and outputs[0] == outputs[1]
+
+
+def test_a_pth_checkpoint_is_read_with_weights_only(tmp_path):
+    """With torch installed (it is not a dependency: skipped otherwise), a .pth is read with weights_only=True: the
+    authors' wrapped checkpoint imports, a file that pickles other objects (rosinality's saves argparse arguments)
+    is refused with one line."""
+    torch = pytest.importorskip("torch")
+    import argparse
+
+    from tmnet_jax.models.convert.state_dict import ConversionError, read_state_dict
+
+    state = {k: torch.from_numpy(v) for k, v in np.load(FIXTURES / "rosinality_pixelsnail_top.weights.npz").items()}
+    wrapped = tmp_path / "ckpt_epoch10.pth"
+    torch.save({"clock": {"epoch": 10}, "model_state_dict": state, "optimizer_state_dict": {}}, wrapped)
+    read = read_state_dict(wrapped)
+    assert set(read) == set(state) and all(np.array_equal(read[k], state[k].numpy()) for k in state)
+    assert _import(str(wrapped), "rosinality", "pixelsnail-top", "rosinality", tmp_path / "run", SMALL_TOP) == 0
+    pickled = tmp_path / "pixelsnail_top_001.pt"
+    torch.save({"model": state, "args": argparse.Namespace(hier="top")}, pickled)
+    with pytest.raises(ConversionError, match="not loadable with weights_only=True"):
+        read_state_dict(pickled)
