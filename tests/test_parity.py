@@ -103,7 +103,7 @@ def test_pixelsnail_logits_match_the_reference(name):
     model = convert_pixelsnail(state, PRIORS[name], case["source"], name)
     cond = io.get("cond")
     logits = model(jnp.asarray(io["codes"]), None if cond is None else jnp.asarray(cond))
-    _close(logits, io["logits"], f"{name} logits")
+    print(name, "logits", _close(logits, io["logits"], f"{name} logits"))
     ref = io["logits"]
     top2 = np.sort(ref, axis=-1)[..., -2:]
     decided = (top2[..., 1] - top2[..., 0]) > RTOL * np.abs(ref).max()
@@ -123,7 +123,7 @@ def test_cached_sampler_conditionals_match_the_reference(name):
     model = convert_pixelsnail(state, PRIORS[name], case["source"], name)
     cond = io.get("cond")
     logits = teacher_forced_logits(model, jnp.asarray(io["codes"]), None if cond is None else jnp.asarray(cond))
-    _close(logits, io["logits"], f"{name} cached-sampler logits")
+    print(name, "cached-sampler logits", _close(logits, io["logits"], f"{name} cached-sampler logits"))
 
 
 @pytest.mark.parametrize("name", sorted(VQVAES))
@@ -131,15 +131,15 @@ def test_vqvae_matches_the_reference(name):
     case, state, io = _case(name)
     model = convert_vqvae(state, VQVAES[name], case["source"], name)
     enc = model.encode(jnp.asarray(pixels_to_images(io["pixels"])))
-    _close(enc.z_e_top, io["z_e_top"], f"{name} top z_e")
+    print(name, "z_e top", _close(enc.z_e_top, io["z_e_top"], f"{name} top z_e"))
     scale = float(np.abs(io["z_e_top"]).max()) ** 2
     _same_indices(enc.top, io["top"], io["top_margins"], scale, f"{name} top indices")
     if np.array_equal(enc.top, io["top"]):  # the bottom level sees the top's codes
-        _close(enc.z_e_bottom, io["z_e_bottom"], f"{name} bottom z_e")
+        print(name, "z_e bottom", _close(enc.z_e_bottom, io["z_e_bottom"], f"{name} bottom z_e"))
         scale = float(np.abs(io["z_e_bottom"]).max()) ** 2
         _same_indices(enc.bottom, io["bottom"], io["bottom_margins"], scale, f"{name} bottom indices")
     decoded = model.decode_codes(jnp.asarray(io["top"]), jnp.asarray(io["bottom"]))
-    _close(decoded, io["decoded_codes"], f"{name} decoded codes")
+    print(name, "decode", _close(decoded, io["decoded_codes"], f"{name} decoded codes"))
     q_t, q_b = model.quant_t.lookup(jnp.asarray(io["top"])), model.quant_b.lookup(jnp.asarray(io["bottom"]))
     _close(model.decode(q_t, q_b), io["decoded"], f"{name} decoded")
 
