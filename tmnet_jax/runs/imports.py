@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_write_json, file_digest, read_json
+from tmnet_jax.fileio import atomic_write_json, file_digest
 from tmnet_jax.geometry.acap import FeatureNormalizer
 from tmnet_jax.geometry.categories import get_category, part_groups
 from tmnet_jax.models.convert.geometry import convert_geovae, convert_spvae
@@ -168,9 +168,3 @@ def _check_group(config: RunConfig, group: str | None, layout: RunLayout, normal
         if layout.read_normalizer().to_dict() != normalizer.to_dict():
             raise TmnetError(f"{layout.normalizer_path}: the run has other feature ranges than --data")
     return groups
-
-
-def import_record(workdir: str | Path, stage: str) -> dict | None:
-    """RUN/<stage>/import.json when the stage was imported, else None."""
-    path = RunLayout(workdir).import_path(stage)
-    return read_json(path, "missing") if path.exists() else None

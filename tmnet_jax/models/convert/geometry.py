@@ -46,13 +46,24 @@ def _batchnorm(key: str, path: tuple) -> list[Entry]:
     ]
 
 
-def _check(config, authors, what: str) -> None:
-    fields = [f for f in authors.__dataclass_fields__ if f not in ("recon_weight", "kl_weight", "kl_anneal_steps")]
-    fields = [f for f in fields if not f.endswith("_weight") or f == "graph_self_weight"]
+# The fields that shape the network (sizes and loss weights may differ: the latent size is checked by the shapes).
+_PART_VAE_FIELDS = ("conv", "channels", "graph_self_weight", "activation")
+_SP_VAE_FIELDS = (
+    "hidden",
+    "negative_slope",
+    "batchnorm",
+    "encoder_last_activation",
+    "mu_activation",
+    "standardise",
+    "output_activation",
+)
+
+
+def _check(config, authors, fields: tuple[str, ...], what: str) -> None:
     wrong = [
         f"{f} {getattr(config, f)!r} (the authors': {getattr(authors, f)!r})"
         for f in fields
-        if getattr(config, f) != getattr(authors, f) and f != "latent"
+        if getattr(config, f) != getattr(authors, f)
     ]
     if wrong:
         raise ConversionError(f"the {what} config cannot express the authors' network: " + "; ".join(wrong))
@@ -60,7 +71,7 @@ def _check(config, authors, what: str) -> None:
 
 def geovae_entries(config: PartVAEConfig) -> list[Entry]:
     """Every tensor of the authors' GeoVAE (no InstanceNorm, as it is built) that `config` describes."""
-    _check(config, AUTHORS_PART_VAE, "PartVAE")
+    _check(config, AUTHORS_PART_VAE, _PART_VAE_FIELDS, "PartVAE")
     e = []
     for k in range(len(config.channels)):
         for side, ours in (("geo_encoder", "encoder_convs"), ("geo_decoder", "decoder_convs")):
@@ -107,7 +118,7 @@ def convert_geovae(
 def spvae_entries(config: SPVAEConfig) -> list[Entry]:
     """Every tensor of the authors' SPVAE (encoder mlp1-3 with bn1-2 used and bn3 built but unused; decoder
     mlp1-3 with bn1-3 and mlp4) that `config` describes."""
-    _check(config, AUTHORS_SP_VAE, "SP-VAE")
+    _check(config, AUTHORS_SP_VAE, _SP_VAE_FIELDS, "SP-VAE")
     e = []
     for k in range(3):
         e += _linear(f"encoder.mlp{k + 1}", ("encoder", k))
