@@ -28,11 +28,13 @@ from tmnet_jax.models.convert.geometry import convert_geovae, convert_spvae
 from tmnet_jax.models.convert.pixelsnail import convert_pixelsnail
 from tmnet_jax.models.convert.state_dict import ConversionError, read_state_dict
 from tmnet_jax.models.convert.vqvae import convert_vqvae
+from tmnet_jax.models.pixelsnail import PRESETS
 from tmnet_jax.models.pure import split_model
 from tmnet_jax.runs.checkpoints import Checkpoints
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.layout import SP_VAE, TEXTURE_VAE, RunLayout, group_stage, prior_stage
 from tmnet_jax.runs.priors import SEED
+from tmnet_jax.runs.restore import prior_config
 
 SOURCES = ("tmnet-pytorch", "rosinality")
 KINDS = ("vqvae", "pixelsnail-top", "pixelsnail-bottom", "geovae", "spvae")
@@ -56,9 +58,11 @@ def _prior_for_state(config: RunConfig, level: str, state: dict[str, np.ndarray]
     prior = config.prior_top
     if "linear1.weight" in state:
         cond_dim = int(np.shape(state["linear1.weight"])[1])
-        prior = dataclasses.replace(prior, cond_dim=cond_dim, cond_hidden=(256, 128, 64), cond_batchnorm=True)
+        others = PRESETS["tmnet-pytorch-top-others"]
+        prior = dataclasses.replace(prior, cond_dim=cond_dim, cond_hidden=others.cond_hidden, cond_batchnorm=True)
     else:
-        prior = dataclasses.replace(prior, cond_dim=64, cond_hidden=(), cond_batchnorm=False)
+        seed = PRESETS["tmnet-pytorch-top-seed"]
+        prior = dataclasses.replace(prior, cond_dim=seed.cond_dim, cond_hidden=(), cond_batchnorm=False)
     return dataclasses.replace(config, prior_top=prior)
 
 
@@ -77,7 +81,7 @@ def convert(source: str, kind: str, state: dict[str, np.ndarray], config: RunCon
     if kind.startswith("pixelsnail-"):
         level = kind.split("-")[1]
         config = _prior_for_state(config, level, state)
-        prior = config.prior_top if level == "top" else config.prior_bottom
+        prior = prior_config(config, level)
         return convert_pixelsnail(state, prior, source, name), config
     if kind == "geovae":
         return convert_geovae(state, config.part_vae, config.category, options.get("vertex_order"), name), config
