@@ -77,3 +77,19 @@ def prepared_tables(tmp_path_factory):
 def micro_config_file() -> Path:
     """tests/micro_config.py, the micro run config as a config file (for --config)."""
     return Path(__file__).resolve().parent / "micro_config.py"
+
+
+@pytest.fixture(scope="session")
+def encoded_tables_run(prepared_tables, tmp_path_factory):
+    """A micro run on `prepared_tables` with a TextureVAE (2 steps) and encoded index maps (copy what you need:
+    tests that train priors do so in their own folders or in test_prior_stage's module)."""
+    from micro_config import micro
+
+    from tmnet_jax.train.encode import encode_dataset
+    from tmnet_jax.train.texture_vae import train_texture_vae
+
+    run = tmp_path_factory.mktemp("encoded_tables")
+    config = micro("texture_train.steps=2", "texture_train.checkpoint_every=2", "texture_train.log_every=10")
+    train_texture_vae(config, prepared_tables, run, progress=False)
+    encode_dataset(run, prepared_tables, progress=False)
+    return run

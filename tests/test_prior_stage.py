@@ -18,7 +18,6 @@ from tmnet_jax.train.encode import encode_dataset
 from tmnet_jax.train.mesh import data_mesh
 from tmnet_jax.train.metrics import read_metrics
 from tmnet_jax.train.pixelsnail import train_prior
-from tmnet_jax.train.texture_vae import train_texture_vae
 
 
 def micro_run(steps: int = 4) -> RunConfig:
@@ -39,11 +38,8 @@ def micro_run(steps: int = 4) -> RunConfig:
 
 
 @pytest.fixture(scope="module")
-def encoded_run(prepared_tables, tmp_path_factory):
-    run = tmp_path_factory.mktemp("prior_run")
-    train_texture_vae(micro_run(), prepared_tables, run, progress=False)
-    encode_dataset(run, prepared_tables, progress=False)
-    return run
+def encoded_run(encoded_tables_run):
+    return encoded_tables_run
 
 
 @pytest.mark.slow

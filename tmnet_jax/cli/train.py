@@ -65,6 +65,14 @@ def _report(args: argparse.Namespace, dataset, devices: int):
                 print(_stage_line(part, args.workdir, devices))
             for part, why in summary["skipped"].items():
                 print(f"texture_vae/{part}: skipped ({why}); the seed part's model serves it", file=sys.stderr)
+        elif spec.name == "image_condition":
+            print(
+                f"image-condition: guide renders of {summary['shapes']} shapes ({summary['rendered']} rendered, "
+                f"{summary['kept']} already there, {len(summary['skipped'])} skipped; {summary['wall_seconds']:.1f} s) "
+                f"in {Path(args.workdir) / spec.name}/"
+            )
+            for shape, why in summary["skipped"].items():
+                print(f"tmnet: skipped {shape}: {why}", file=sys.stderr)
         elif spec.name == "encoded":
             print(
                 f"encode: {summary['encoded']} shapes encoded, {summary['skipped']} already there, "
@@ -120,7 +128,12 @@ def _train_one(name: str):
     def run(args: argparse.Namespace) -> int:
         from tmnet_jax.pipeline import stages
 
-        spec = {"part_vae": stages.PART_VAES, "sp_vae": stages.SP_VAES, "texture_vae": stages.TEXTURE_VAES}[name]
+        spec = {
+            "part_vae": stages.PART_VAES,
+            "sp_vae": stages.SP_VAES,
+            "texture_vae": stages.TEXTURE_VAES,
+            "image_condition": stages.IMAGE_CONDITION,
+        }[name]
         return _train(args, lambda config: [spec])
 
     return run
@@ -222,6 +235,22 @@ def register(sub) -> None:
         ),
     )
     p.set_defaults(func=_train_one("sp_vae"))
+
+    p = train_sub.add_parser(
+        "image-condition",
+        parents=[TRAIN, QUIET],
+        help="render the guide images of an image-guided run (image_condition.enabled)",
+        description=(
+            "Render every shape's textured ground truth from image_condition.views random cameras near the "
+            "evaluation views, with per-part masks from the same rays, into RUN/image_condition/<shape>.npz (with "
+            "image_condition.features=vgg16, also the VGG16 logits of every part's crop: pass --vgg16). Resumes: "
+            "files made with the same settings are kept; a shape whose ground truth cannot be read is skipped and "
+            "reported. The image-guided top priors (tmnet train pixelsnail --level top) train on them. "
+            "docs/image-guided.md."
+        ),
+    )
+    p.add_argument("--vgg16", metavar="WEIGHTS.npz", help="VGG16 weights for image_condition.features=vgg16")
+    p.set_defaults(func=_train_one("image_condition"))
 
     p = train_sub.add_parser(
         "pixelsnail",

@@ -14,6 +14,9 @@ Public API:
     lighting(normals, camera)                              -> (M,) factor in [0, 1]
     render(meshes, camera, size=256, normalization=None, max_layers=8) -> (H, W, 3) uint8
     render_views(meshes, views=12, size=256, normalization=None) -> [(H, W, 3) uint8]
+    Scene(meshes, normalization=None)  one scene rendered from many cameras:
+        .render(camera, size) -> (H, W, 3) uint8, .render_parts(camera, size) -> (rgb, part ids (H, W) int16),
+        .silhouette(camera, size) -> (H, W) bool
     contact_sheet(images, columns=None, padding=4)         -> (H', W', 3) uint8
     (tmnet_jax.geometry.png.save_png writes them)
 """
@@ -201,11 +204,16 @@ def _as_mesh_list(meshes) -> list[TexturedMesh]:
     return meshes
 
 
-class _Scene:
+class Scene:
     """The normalised, concatenated triangles of all meshes and their embree
-    scene, built once and shared by every view."""
+    scene, built once and shared by every view.
 
-    def __init__(self, meshes: list[TexturedMesh], normalization=None):
+    meshes: a TexturedMesh or a list of them (mesh k's faces carry part id k in `render_parts`);
+    normalization: (center (3,), scale), default the unit cube of all meshes together."""
+
+    def __init__(self, meshes, normalization=None):
+        meshes = _as_mesh_list(meshes)
+        self.owner = np.repeat(np.arange(len(meshes), dtype=np.int16), [len(m.faces) for m in meshes])
         self.textured = meshes[0] if len(meshes) == 1 else concatenate(meshes)
         if len(self.textured.faces) == 0:
             raise ShapeError("nothing to render: the meshes have no faces")
@@ -239,10 +247,28 @@ class _Scene:
         bary = np.clip(np.nan_to_num(bary, nan=1.0 / 3.0), 0.0, 1.0)
         return bary / np.maximum(bary.sum(1, keepdims=True), 1e-12)
 
-    def render(self, camera: Camera, height: int, width: int, max_layers: int) -> np.ndarray:
+    def render(self, camera: Camera, size: int | tuple[int, int] = 256, max_layers: int = 8) -> np.ndarray:
         """(H, W, 3) uint8 render from camera (see `render`)."""
+        return self.render_parts(camera, size, max_layers)[0]
+
+    def silhouette(self, camera: Camera, size: int | tuple[int, int] = 64) -> np.ndarray:
+        """(H, W) bool: the pixels whose ray hits any surface (geometry only: alpha holes count as surface)."""
+        height, width = _image_size(size)
+        origins, directions = camera.rays(height, width)
+        return self.intersector.intersects_any(origins, directions).reshape(height, width)
+
+    def render_parts(
+        self, camera: Camera, size: int | tuple[int, int] = 256, max_layers: int = 8
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(render (H, W, 3) uint8, part ids (H, W) int16): the index of the mesh whose opaque surface each pixel
+        shows, from the same rays (-1: background, also where every surface was transparent)."""
+        height, width = _image_size(size)
+        max_layers = _check_layers(max_layers)
+        if not isinstance(camera, Camera):
+            raise ShapeError(f"camera must be a Camera, got {type(camera).__name__}")
         origins, directions = camera.rays(height, width)
         rgb = np.ones((len(origins), 3))
+        ids = np.full(len(origins), -1, np.int16)
         alive = np.arange(len(origins))
         start = np.zeros(len(origins))  # ray parameter each ray is cast from
         for _ in range(max_layers):
@@ -266,10 +292,12 @@ class _Scene:
             facing = np.einsum("mc,mc->m", normals, directions[shown]) > 0
             normals[facing] *= -1.0
             rgb[shown] = rgba[opaque, :3] * lighting(normals, camera)[:, None]
+            ids[shown] = self.owner[face[opaque]]
             alive = rays[~opaque]
             start[alive] = t[~opaque] + self.epsilon
         # Rays still alive after max_layers transparent surfaces keep the background.
-        return np.rint(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8).reshape(height, width, 3)
+        image = np.rint(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8).reshape(height, width, 3)
+        return image, ids.reshape(height, width)
 
 
 def _check_layers(max_layers: int) -> int:
@@ -295,11 +323,7 @@ def render(
     shows the background. Shading: surface RGB times `lighting` of the
     viewer-facing geometric face normal.
     """
-    height, width = _image_size(size)
-    layers = _check_layers(max_layers)
-    if not isinstance(camera, Camera):
-        raise ShapeError(f"camera must be a Camera, got {type(camera).__name__}")
-    return _Scene(_as_mesh_list(meshes), normalization).render(camera, height, width, layers)
+    return Scene(meshes, normalization).render(camera, size, max_layers)
 
 
 def render_views(
@@ -314,10 +338,9 @@ def render_views(
     The normalization (given, or the unit-cube one of all meshes) and the
     embree scene are computed once and shared by all views.
     """
-    height, width = _image_size(size)
-    layers = _check_layers(max_layers)
-    scene = _Scene(_as_mesh_list(meshes), normalization)
-    return [scene.render(camera, height, width, layers) for camera in view_cameras(views)]
+    _image_size(size), _check_layers(max_layers)  # bad sizes fail before the scene is built
+    scene = Scene(meshes, normalization)
+    return [scene.render(camera, size, max_layers) for camera in view_cameras(views)]
 
 
 def contact_sheet(images: list[np.ndarray], columns: int | None = None, padding: int = 4) -> np.ndarray:

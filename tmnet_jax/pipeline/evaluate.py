@@ -26,8 +26,8 @@ from typing import Any
 import jax
 import numpy as np
 
-from tmnet_jax.data.dataset import Dataset, DatasetError
-from tmnet_jax.data.raw import load_raw_textured
+from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.data.references import reference_parts
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json
 from tmnet_jax.geometry.render import render_views, unit_cube_normalization
@@ -61,16 +61,10 @@ FID_MISSING = (
 
 
 def reference_shapes(dataset: Dataset, reference: str | Path | None = None):
-    """(function name -> the shape's reference part meshes, what they are): the ground-truth textured meshes
-    of the raw folder (`reference`, else the one the manifest records) when there is one, else the data set's
-    textured boxes."""
-    try:
-        raw = dataset.raw_folder(reference)
-    except DatasetError:
-        if reference is not None:
-            raise
-        return (lambda name: training_boxes(dataset, name)), "textured boxes (the manifest names no raw folder)"
-    return (lambda name: list(load_raw_textured(raw / name, dataset.category).values())), f"ground truth: {raw}"
+    """(function name -> the shape's reference part meshes in part order, what they are): see
+    `tmnet_jax.data.references.reference_parts`."""
+    of, source = reference_parts(dataset, reference)
+    return (lambda name: list(of(name).values())), source
 
 
 def autoencoding(

@@ -20,9 +20,9 @@ import numpy as np
 from flax import nnx
 
 from tmnet_jax.data.dataset import Dataset
-from tmnet_jax.geometry.box import atlas_to_patches, template_box, texels_to_unit
+from tmnet_jax.data.references import textured_boxes
+from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
 from tmnet_jax.geometry.distributions import frechet_distance, kernel_inception_distance
-from tmnet_jax.geometry.export import box_part_mesh
 from tmnet_jax.geometry.metrics import render_ssim
 from tmnet_jax.geometry.render import render_views, unit_cube_normalization
 from tmnet_jax.geometry.textured import TexturedMesh
@@ -40,14 +40,8 @@ NOT_COMPARABLE = (
 
 
 def training_boxes(dataset: Dataset, name: str) -> list[TexturedMesh]:
-    """A prepared shape's textured boxes (registered box + baked atlas per existing part)."""
-    g = dataset.geometry(name)
-    box = template_box(dataset.category, dataset.l)
-    parts = dataset.parts
-    return [
-        box_part_mesh(g["vertices"][p], dataset.atlas(name, parts[p]), box, parts[p])
-        for p in np.flatnonzero(g["exists"])
-    ]
+    """A prepared shape's textured boxes (registered box + baked atlas per existing part), in part order."""
+    return list(textured_boxes(dataset, name).values())
 
 
 def training_patches(dataset: Dataset, name: str) -> np.ndarray:

@@ -24,8 +24,9 @@ from tmnet_jax.data.loaders import StructureSource, TexturePatchSource
 from tmnet_jax.geometry.acap import reconstruct_vertices
 from tmnet_jax.geometry.box import seam_consistency, template_box
 from tmnet_jax.geometry.structure import StructureLayout
+from tmnet_jax.models.image_prior import ImagePrior, prior_nll
 from tmnet_jax.models.part_vaes import PartVAEs
-from tmnet_jax.models.pixelsnail import PixelSNAIL, token_nll
+from tmnet_jax.models.pixelsnail import PixelSNAIL
 from tmnet_jax.models.sp_vae import SPVAE, decode_shapes, encode_shapes
 from tmnet_jax.models.texture_vae import TextureVAE, perplexity
 from tmnet_jax.models.texture_vaes import TextureVAEs
@@ -179,8 +180,8 @@ def evaluate_texture_vae(
 
 
 @partial(jax.jit, static_argnums=0)
-def _batch_nll(graphdef, state, codes, cond):
-    return token_nll(nnx.merge(graphdef, state), codes, cond, deterministic=True).sum()
+def _batch_nll(graphdef, state, batch):
+    return prior_nll(nnx.merge(graphdef, state), batch, deterministic=True).sum()
 
 
 def unigram_bits(train, test, n_codes: int) -> float:
@@ -197,16 +198,16 @@ def unigram_bits(train, test, n_codes: int) -> float:
     return total / max(tokens, 1)
 
 
-def evaluate_prior(model: PixelSNAIL, train, test, batch_size: int = 8) -> dict[str, Any]:
-    """Held-out NLL in bits per token, the unigram baseline and the relative reduction."""
+def evaluate_prior(model: PixelSNAIL | ImagePrior, train, test, batch_size: int = 8) -> dict[str, Any]:
+    """Held-out NLL in bits per token, the unigram baseline and the relative reduction (an image-guided prior's
+    test examples include its unguided ones)."""
     graphdef, state = nnx.split(model)
     total, tokens = 0.0, 0
     for start in range(0, len(test), batch_size):
         items = [test[i] for i in range(start, min(start + batch_size, len(test)))]
-        codes = jnp.asarray(np.stack([x["codes"] for x in items]))
-        cond = jnp.asarray(np.stack([x["cond"] for x in items]))
-        total += float(_batch_nll(graphdef, state, codes, cond))
-        tokens += int(codes.size)
+        batch = {k: jnp.asarray(np.stack([x[k] for x in items])) for k in items[0]}
+        total += float(_batch_nll(graphdef, state, batch))
+        tokens += int(batch["codes"].size)
     nll = total / max(tokens, 1) / math.log(2.0)
     baseline = unigram_bits(train, test, model.config.n_codes)
     return {

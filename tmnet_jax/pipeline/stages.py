@@ -9,6 +9,8 @@ the paper's order (with per-part priors, one top and bottom pair per other part)
     part_vae/<group>  ->  sp_vae  ->  texture_vae  ->  encoded/  ->  pixelsnail_top_seed, pixelsnail_bottom_seed
                                                                  ->  pixelsnail_top_others, pixelsnail_bottom_others
 
+(image-guided runs, `image_condition.enabled`: image_condition/, the guide renders, before the priors).
+
 Every stage resumes from its newest checkpoint and a finished one is skipped, so
 running a command again continues a killed run.
 """
@@ -216,6 +218,19 @@ TEXTURE_VAES = StageSpec(
 ENCODE = StageSpec("encoded", "<shape>.npz per shape, index.json", _encode)
 
 
+def _image_condition(ctx: StageContext) -> dict[str, Any]:
+    from tmnet_jax.train.image_condition import render_image_conditions
+
+    return render_image_conditions(
+        ctx.config, ctx.dataset, ctx.workdir, vgg16=ctx.options.get("vgg16"), progress=ctx.progress
+    )
+
+
+IMAGE_CONDITION = StageSpec(
+    "image_condition", "<shape>.npz per shape (guide renders, part ids, cameras), index.json", _image_condition
+)
+
+
 def prior_spec(config: RunConfig, level: str, part: str) -> StageSpec:
     """The stage of one prior of a run; TmnetError when the run's plan has no such prior key."""
     PriorPlan.of(config).members(part)
@@ -228,8 +243,10 @@ def prior_specs(config: RunConfig) -> list[StageSpec]:
 
 
 def all_stages(config: RunConfig) -> list[StageSpec]:
-    """`tmnet train all`: every stage of a run in the paper's order."""
-    return [PART_VAES, SP_VAES, TEXTURE_VAES, ENCODE, *prior_specs(config)]
+    """`tmnet train all`: every stage of a run in the paper's order (the guide renders before the priors of an
+    image-guided run)."""
+    guides = [IMAGE_CONDITION] if config.image_condition.enabled else []
+    return [PART_VAES, SP_VAES, TEXTURE_VAES, ENCODE, *guides, *prior_specs(config)]
 
 
 def run_stages(

@@ -23,6 +23,7 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from tmnet_jax.data.image_condition import IMAGE_FEATURES, ImageConditionConfig
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.models.part_vae import PartVAEConfig
@@ -102,6 +103,7 @@ class RunConfig:
         geometry alone (Fig 21); texture_vaes: "shared" (one TextureVAE for every part) or "per_part"
         (one per part, the paper's Algorithm 1; needs others_priors "per_part": each part's index maps
         are in its own codebook).
+    image_condition: image-guided top priors and their guide renders (off by default; docs/image-guided.md).
     """
 
     name: str = "run"
@@ -128,6 +130,7 @@ class RunConfig:
     others_priors: str = "shared"
     seed_texture_condition: bool = True
     texture_vaes: str = "shared"
+    image_condition: ImageConditionConfig = field(default_factory=ImageConditionConfig)
 
 
 def paper_config(category: str, channels: int = 4) -> RunConfig:
@@ -279,6 +282,21 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "dead_threshold": _NON_NEGATIVE,
         "dead_fraction": _between(0.0, 1.0),
     },
+    "ImageConditionConfig": {
+        "views": _POSITIVE,
+        "blank_views": _NON_NEGATIVE,
+        "size": _between(16, 1024),
+        "crop": _between(8, 256),
+        "elevation_deg": _between(-80.0, 80.0),
+        "elevation_jitter_deg": _between(0.0, 80.0),
+        "distance": _POSITIVE_REAL,
+        "distance_jitter": _NON_NEGATIVE,
+        "fov_deg": _between(5.0, 120.0),
+        "seed": _SEED,
+        "features": _one_of(*IMAGE_FEATURES),
+        "encoder_channels": _SIZES,
+        "feature_dim": _POSITIVE,
+    },
 }
 
 
@@ -332,6 +350,14 @@ def validate(config: RunConfig) -> RunConfig:
         raise ConfigError(
             'texture_vaes: "per_part" needs others_priors "per_part" (each part\'s index maps use its own '
             "codebook, so one prior cannot draw several parts)"
+        )
+    image = config.image_condition
+    if image.enabled and config.prior_top.cond_kind == "quantized_vector":
+        raise ConfigError("image_condition.enabled: the image-guided priors need prior_top.cond_kind 'vector'")
+    if image.enabled and image.distance <= image.distance_jitter:
+        raise ConfigError(
+            f"image_condition.distance_jitter: {image.distance_jitter} would put cameras at the shape's centre "
+            f"(distance {image.distance})"
         )
     tex = config.texture_vae
     bottom, top = tex.grid(config.l)

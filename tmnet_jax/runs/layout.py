@@ -13,6 +13,8 @@
     RUN/part_vae/latents.npz       shape name -> (n, d) part latents (the SP-VAE's input)
     RUN/texture_vae/<part>/, parts.json   one TextureVAE per part: a stage per part, and which had data
     RUN/encoded/index.json, <shape>.npz   TextureVAE index maps (`tmnet_jax.runs.encoded`)
+    RUN/image_condition/<shape>.npz, index.json   guide renders of image-guided runs
+                                   (`tmnet_jax.data.image_condition`)
 
 Stages: part_vae/<group>, sp_vae, texture_vae (texture_vae/<part> with one per part),
 pixelsnail_{top,bottom}_{seed,others} (with per-part priors: pixelsnail_{top,bottom}_<part> for every part but
@@ -39,6 +41,7 @@ PART_VAE = "part_vae"
 SP_VAE = "sp_vae"
 TEXTURE_VAE = "texture_vae"
 ENCODED = "encoded"
+IMAGE_CONDITION = "image_condition"
 PRIOR_LEVELS = ("top", "middle", "bottom")  # "middle": runs over whole atlases (texture_vae.layout = "atlas")
 PRIOR_PARTS = ("seed", "others")  # the prior keys of a run with shared priors (`tmnet_jax.runs.priors.PriorPlan`)
 
@@ -47,7 +50,13 @@ _RESUMABLE_FIELDS = {"steps", "log_every", "checkpoint_every", "keep_checkpoints
 # Fields that only the priors read: the other stages of an ablation's runs (another seed part, no seed-texture
 # condition, per-part priors) are the same stages, and may be shared by copying them (and the seed part's priors
 # too, when only the other parts' priors differ)
-_PRIOR_ONLY_FIELDS = {"seed_part", "others_priors", "seed_texture_condition", "prior_condition_order"}
+_PRIOR_ONLY_FIELDS = {
+    "seed_part",
+    "others_priors",
+    "seed_texture_condition",
+    "prior_condition_order",
+    "image_condition",
+}
 # Fields the geometry stages (PartVAEs, SP-VAE) do not read: a run with one TextureVAE per part shares them
 _TEXTURE_FIELDS = {"texture_vaes"}
 
@@ -143,7 +152,9 @@ class RunLayout:
             if stage.startswith((PART_VAE, SP_VAE)):
                 ignore |= _TEXTURE_FIELDS
             if stage.startswith("pixelsnail_") and stage.endswith("_seed"):
-                ignore |= _PRIOR_ONLY_FIELDS - {"seed_part"}  # the seed part's priors do not see the others
+                ignore |= _PRIOR_ONLY_FIELDS - {"seed_part", "image_condition"}  # they do not see the others
+            if stage.startswith(("pixelsnail_bottom_", "pixelsnail_middle_")):
+                ignore |= {"image_condition"}  # the levels below the top are conditioned on maps alone
             changed = differences(old, new, ignore=frozenset(ignore))
             if changed:
                 raise ConfigError(
@@ -237,3 +248,7 @@ class RunLayout:
     @property
     def encoded_dir(self) -> Path:
         return self.root / ENCODED
+
+    @property
+    def image_condition_dir(self) -> Path:
+        return self.root / IMAGE_CONDITION

@@ -19,6 +19,7 @@ from flax import nnx
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.models.atlas_vae import make_texture_vae
+from tmnet_jax.models.image_prior import ImageEncoder, ImagePrior
 from tmnet_jax.models.part_vae import PartVAE
 from tmnet_jax.models.part_vaes import PartVAEs
 from tmnet_jax.models.pixelsnail import PixelSNAIL, PixelSNAILConfig
@@ -80,9 +81,20 @@ def resolve_prior(config: RunConfig, index: dict, level: str, cond_dim: int) -> 
     return dataclasses.replace(config, prior_bottom=prior)
 
 
-def build_prior(config: RunConfig, level: str, rngs: nnx.Rngs) -> PixelSNAIL:
-    """The prior of a level, from a resolved run config."""
-    return PixelSNAIL(prior_config(config, level), rngs)
+def image_guided(config: RunConfig, level: str) -> bool:
+    """Whether the run's prior of `level` is image-guided (an `ImagePrior`): the top priors with image_condition."""
+    return level == "top" and config.image_condition.enabled
+
+
+def build_prior(config: RunConfig, level: str, rngs: nnx.Rngs) -> PixelSNAIL | ImagePrior:
+    """The prior of a level, from a resolved run config: a PixelSNAIL, or for image-guided top priors an
+    ImagePrior (with the learned image encoder, or none for VGG16 features)."""
+    prior = PixelSNAIL(prior_config(config, level), rngs)
+    if not image_guided(config, level):
+        return prior
+    image = config.image_condition
+    encoder = ImageEncoder(image.encoder_channels, image.feature_dim, rngs) if image.features == "learned" else None
+    return ImagePrior(prior, encoder)
 
 
 def load_stage_model(
@@ -174,7 +186,7 @@ def load_texture_vaes(workdir: str | Path) -> tuple[TextureVAEs, RunConfig]:
 
 def load_prior(
     workdir: str | Path, level: str, part: str, step: int | None = None
-) -> tuple[PixelSNAIL, RunConfig, int]:
+) -> tuple[PixelSNAIL | ImagePrior, RunConfig, int]:
     """(model, resolved run config, checkpoint step) of RUN/pixelsnail_<level>_<part>."""
     return load_stage_model(
         workdir,

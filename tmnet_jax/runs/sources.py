@@ -5,6 +5,7 @@ what the PixelSNAIL priors train on and are evaluated on.
 - `PriorSource`: the examples of one prior, maps plus their conditions
   (`tmnet_jax.data.conditions`), with the geometry from RUN/part_vae/latents.npz
   or the data set;
+- `ImagePriorSource`: the examples of an image-guided top prior, each with a guide view's part crop;
 - `prior_sources`: the train and held-out sources of one prior of a run.
 """
 
@@ -17,8 +18,15 @@ import numpy as np
 
 from tmnet_jax.data.conditions import GEOMETRY_CONDITIONS, part_geometry, prior_condition
 from tmnet_jax.data.dataset import Dataset, DatasetError
+from tmnet_jax.data.image_condition import (
+    VGG16_FEATURES,
+    ImageConditionConfig,
+    blank_crops,
+    part_crops,
+    read_guides,
+)
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import NPZ_LOCK
+from tmnet_jax.fileio import NPZ_LOCK, read_json
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.encoded import read_encoded_shape, read_index
 from tmnet_jax.runs.layout import RunLayout
@@ -104,6 +112,7 @@ class PriorSource:
                 )
             self._latents = np.load(Path(latents), allow_pickle=False)
         self.items: list[tuple[str, int]] = []
+        self.item_parts: list[int] = []  # the part index of each item
         for name in shapes:
             if self._latents is not None and name not in self._latents.files:
                 raise DatasetError(f"{latents}: no part latents for {name!r}; train the PartVAEs on this data set")
@@ -111,6 +120,7 @@ class PriorSource:
             if plan.seed not in part_ids:
                 continue  # no seed part: nothing to condition the others on
             self.items += [(name, k) for k, p in enumerate(part_ids) if p in members]
+            self.item_parts += [p for p in part_ids if p in members]
         if not self.items:
             raise DatasetError(f"{self.root}: no {part} parts among {len(shapes)} shapes")
 
@@ -142,6 +152,55 @@ class PriorSource:
         return {"codes": codes, "cond": cond.astype(np.float32)}
 
 
+class ImagePriorSource:
+    """The examples of an image-guided top prior: every example of `base` (a top-level PriorSource) once per
+    guide view of its shape and `blank_views` more times without an image; each adds "image": the part's crop
+    (S, S, 4) float32 (`part_crops`, zeros without an image) or, for VGG16 features, its logits (1000,)
+    (zeros without an image). guides: the image-condition folder (RUN/image_condition, written by the stage)."""
+
+    def __init__(self, base: PriorSource, guides: str | Path, image: ImageConditionConfig):
+        if base.level != "top":
+            raise DatasetError("only the top priors are image-guided")
+        self.base, self.root, self.image = base, Path(guides), image
+        self.settings = image.render_settings()
+        self.num_parts = len(base.dataset.parts)
+        index = self.root / "index.json"
+        skipped = set(read_json(index, "missing; run `tmnet train image-condition` first", DatasetError)["skipped"])
+        self.indices = [i for i, (name, _) in enumerate(base.items) if name not in skipped]
+        names = sorted({base.items[i][0] for i in self.indices})
+        bad = [n for n in names if read_guides(self.root / f"{n}.npz", self.settings) is None]
+        if bad or not names:
+            raise DatasetError(
+                f"{self.root}: no guide renders of {len(bad) or 'any'} shapes with this config's image_condition"
+                + (f", e.g. {bad[0]!r}" if bad else "")
+                + "; run `tmnet train image-condition` first"
+            )
+        self.per_item = image.views + image.blank_views
+
+    def __len__(self) -> int:
+        return len(self.indices) * self.per_item
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        item, view = divmod(index, self.per_item)
+        item = self.indices[item]
+        example = self.base[item]
+        name, part = self.base.items[item][0], self.base.item_parts[item]
+        if view >= self.image.views:
+            return example | {"image": blank_image(self.image)}
+        guides = read_guides(self.root / f"{name}.npz")
+        if self.image.features == "vgg16":
+            return example | {"image": guides["vgg16"][view, part].astype(np.float32)}
+        crops = part_crops(guides["images"][view], guides["part_ids"][view], self.num_parts, self.image.crop)
+        return example | {"image": crops[part]}
+
+
+def blank_image(image: ImageConditionConfig) -> np.ndarray:
+    """The image input of one part without a guide: a zero crop (S, S, 4), or zero features (1000,) for VGG16."""
+    if image.features == "vgg16":
+        return np.zeros(VGG16_FEATURES, np.float32)
+    return blank_crops(1, image.crop)[0]
+
+
 def prior_sources(
     workdir: str | Path,
     dataset: Dataset,
@@ -171,4 +230,8 @@ def prior_sources(
         )
     except TmnetError:
         test = None  # no such parts among the held-out shapes
+    if level == "top" and config.image_condition.enabled:
+        guides = layout.image_condition_dir
+        train = ImagePriorSource(train, guides, config.image_condition)
+        test = None if test is None else ImagePriorSource(test, guides, config.image_condition)
     return index, train, test

@@ -15,6 +15,10 @@ each present part's geometry vector (`tmnet_jax.data.conditions.part_geometry`):
    alone when the run's priors were trained without the seed texture),
    bottom ~ bottom/<key>, decoded.
 
+Image-guided runs (`image_condition`): each top prior is an `ImagePrior`; its condition ends with the features
+of the part's crop of a guide image (`tmnet_jax.data.image_condition.part_crops`; `image_inputs` turns crops
+into what the prior takes), or of a zero crop when there is no guide (unguided sampling, trained for).
+
 Keys: the seed part draws from fold_in(key, 0), the n-th prior of the other
 parts from fold_in(key, 1 + n) (each level from sub-key 0 / 1 of those), so a
 shape's textures are a function of (key, geometry, temperature).
@@ -40,6 +44,7 @@ from tmnet_jax.geometry.box import patches_to_atlas, template_box, texels_to_uin
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import box_part_mesh
 from tmnet_jax.geometry.textured import TexturedMesh
+from tmnet_jax.models.image_prior import ImagePrior, vgg16_image_features
 from tmnet_jax.models.pixelsnail import PixelSNAIL
 from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.runs.config import RunConfig
@@ -47,6 +52,7 @@ from tmnet_jax.runs.encoded import INDEX, read_index
 from tmnet_jax.runs.layout import RunLayout, prior_stage
 from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_prior, load_texture_vaes
+from tmnet_jax.runs.sources import blank_image
 from tmnet_jax.sampling import sample
 
 
@@ -55,7 +61,7 @@ class TextureModel:
     """The TextureVAEs and the priors of a run: priors[(level, key)] for every (level, key) of `plan.order()`."""
 
     texture_vaes: TextureVAEs
-    priors: dict[tuple[str, str], PixelSNAIL]
+    priors: dict[tuple[str, str], PixelSNAIL | ImagePrior]
     config: RunConfig
     feature_kind: str
     vgg16: nnx.Module | None = None
@@ -66,7 +72,8 @@ class TextureModel:
 
     @classmethod
     def load(cls, workdir: str | Path, vgg16: str | Path | None = None) -> "TextureModel":
-        """Every texture stage of RUN (parameters only); vgg16: the weights file the run was encoded with, if any."""
+        """Every texture stage of RUN (parameters only); vgg16: the weights file the run was encoded with (or its
+        image-guided priors were trained with), if any."""
         texture_vaes = load_texture_vaes(workdir)[0]
         config = load_prior(workdir, "top", SEED)[1]
         layout = RunLayout(workdir)
@@ -77,10 +84,12 @@ class TextureModel:
         }
         kind = texture_feature_kind(workdir)
         extractor = None
-        if kind == "vgg16":
+        image = config.image_condition
+        if kind == "vgg16" or (image.enabled and image.features == "vgg16"):
             if vgg16 is None:
+                what = "texture" if kind == "vgg16" else "guide image"
                 raise TmnetError(
-                    f"{workdir}: the priors were trained on VGG16 texture features; pass the same weights (--vgg16)"
+                    f"{workdir}: the priors were trained on VGG16 {what} features; pass the same weights (--vgg16)"
                 )
             from tmnet_jax.models.vgg16 import VGG16Config, load_vgg16
 
@@ -108,25 +117,58 @@ class TextureModel:
         were trained on."""
         return self.texture_vaes.features(patches, [part] * len(patches), self.vgg16)
 
-    def _draw(self, key_name: str, cond: np.ndarray, key, temperature: float) -> tuple[np.ndarray, ...]:
+    @property
+    def image_guided(self) -> bool:
+        """Whether the top priors take a guide image (the run's `image_condition`)."""
+        return self.config.image_condition.enabled
+
+    def image_inputs(self, crops: np.ndarray | None) -> np.ndarray | None:
+        """What the image-guided priors take for every part: crops (n, S, S, 4) of a guide image
+        (`part_crops`; None: no guide, zero crops) -> (n, S, S, 4), or the crops' VGG16 logits (n, 1000) for a
+        run trained on VGG16 image features. None for a run without image-guided priors."""
+        image = self.config.image_condition
+        if not image.enabled:
+            return None
+        n = len(self.plan.parts)
+        if crops is None:
+            return np.stack([blank_image(image)] * n)
+        if crops.shape != (n, image.crop, image.crop, 4):
+            raise TmnetError(f"guide crops must be ({n}, {image.crop}, {image.crop}, 4), got {crops.shape}")
+        if image.features == "vgg16":
+            return vgg16_image_features(self.vgg16, crops)
+        return crops.astype(np.float32)
+
+    def _draw(
+        self, key_name: str, cond: np.ndarray, key, temperature: float, images: np.ndarray | None = None
+    ) -> tuple[np.ndarray, ...]:
         """Index maps per level of len(cond) parts: each level's prior conditioned on the level above (the top
-        on `cond`); level n draws from fold_in(key, n)."""
+        on `cond`, and on `images` (one image input per row) when it is image-guided); level n draws from
+        fold_in(key, n)."""
         maps, cond = [], jnp.asarray(cond)
         for n, level in enumerate(self.levels):
             k = jax.random.fold_in(key, n)
-            cond = sample(self.priors[level, key_name], cond, k, temperature=temperature, batch=len(cond))
+            prior = self.priors[level, key_name]
+            if isinstance(prior, ImagePrior):
+                cond, prior = prior.condition(cond, jnp.asarray(images)), prior.prior
+            cond = sample(prior, cond, k, temperature=temperature, batch=len(cond))
             maps.append(np.asarray(cond))
         return tuple(maps)
 
     def sample_shape(
-        self, geometry: dict[int, np.ndarray], key, temperature: float = 1.0, shared: Mapping[int, int] | None = None
+        self,
+        geometry: dict[int, np.ndarray],
+        key,
+        temperature: float = 1.0,
+        shared: Mapping[int, int] | None = None,
+        images: np.ndarray | None = None,
     ) -> dict[int, dict]:
         """Textures of one shape: geometry maps present part index -> geometry vector (G,) (the run's seed
         part, `plan.seed`, must be present). Returns part -> {"patches" (6, l, l, C) in [-1, 1],
         and each level's index map: "top", "bottom" ("middle" too for atlases)}.
 
         shared: part -> another present part whose texture it reuses instead of sampling its own
-        (the mirror partner of a symmetric pair, so that both legs of a pair match)."""
+        (the mirror partner of a symmetric pair, so that both legs of a pair match).
+        images: image-guided runs: every part's image input (`image_inputs`; None: unguided)."""
         plan = self.plan
         seed = plan.seed
         if seed not in geometry:
@@ -144,7 +186,12 @@ class TextureModel:
         if untrained:
             raise TmnetError(f"parts {untrained} have no trained prior: give them another part's texture (shared)")
         order = self.config.prior_condition_order
-        seed_maps = self._draw(SEED, prior_condition(geometry[seed])[None], jax.random.fold_in(key, 0), temperature)
+        if images is None:
+            images = self.image_inputs(None)
+        row = (lambda parts: None) if images is None else (lambda parts: images[parts])  # noqa: E731
+        seed_maps = self._draw(
+            SEED, prior_condition(geometry[seed])[None], jax.random.fold_in(key, 0), temperature, row([seed])
+        )
         seed_patches = self.decode(seed_maps, [seed])
         out = {seed: {"patches": seed_patches[0]} | {lv: m[0] for lv, m in zip(self.levels, seed_maps)}}
         others = sorted(p for p in geometry if p != seed and p not in shared)
@@ -154,7 +201,7 @@ class TextureModel:
             parts = [p for p in others if plan.key_of(p) == prior_key]
             texture = None if feature is None else np.broadcast_to(feature, (len(parts),) + feature.shape)
             cond = prior_condition(np.stack([geometry[p] for p in parts]), texture, order)
-            maps = self._draw(prior_key, cond, jax.random.fold_in(key, 1 + n), temperature)
+            maps = self._draw(prior_key, cond, jax.random.fold_in(key, 1 + n), temperature, row(parts))
             patches = self.decode(maps, parts)
             for k, p in enumerate(parts):
                 out[p] = {"patches": patches[k]} | {lv: m[k] for lv, m in zip(self.levels, maps)}

@@ -15,6 +15,7 @@ token against a unigram baseline) is `tmnet_jax.pipeline.stage_eval.evaluate_pri
 from __future__ import annotations
 
 import math
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -23,11 +24,11 @@ import optax
 from flax import nnx
 
 from tmnet_jax.data.dataset import Dataset
-from tmnet_jax.models.pixelsnail import token_nll
+from tmnet_jax.models.image_prior import prior_nll
 from tmnet_jax.models.pure import model_of
 from tmnet_jax.runs.config import ConfigError, RunConfig
 from tmnet_jax.runs.layout import prior_stage as stage_name
-from tmnet_jax.runs.restore import build_prior, prior_config, resolve_prior
+from tmnet_jax.runs.restore import build_prior, image_guided, prior_config, resolve_prior
 from tmnet_jax.runs.sources import prior_sources
 from tmnet_jax.train.loop import Stage, run_stage
 from tmnet_jax.train.mesh import DATA_AXIS
@@ -35,16 +36,20 @@ from tmnet_jax.train.state import TrainState
 from tmnet_jax.train.steps import data_parallel_step, device_mean_gradient, optimizer_update
 
 
-def make_prior_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, mesh) -> Any:
-    """The compiled data-parallel step: (TrainState, {"codes", "cond"}) -> (TrainState, metrics)."""
+def make_prior_step(
+    graphdef: nnx.GraphDef, tx: optax.GradientTransformation, mesh, keys: tuple[str, ...] = ("codes", "cond")
+) -> Any:
+    """The compiled data-parallel step: (TrainState, batch of `keys`) -> (TrainState, metrics); an image-guided
+    prior's batch also holds "image" (its encoder trains through the same loss)."""
 
-    def per_device(state: TrainState, codes, cond):
+    def per_device(state: TrainState, *arrays):
         key, rng = state.next_key()
         dropout_key = jax.random.fold_in(key, jax.lax.axis_index(DATA_AXIS))  # other masks on every device
+        batch = dict(zip(keys, arrays))
 
         def loss_fn(params):
             model = model_of(graphdef, params, state.extra)
-            return token_nll(model, codes, cond, deterministic=False, rngs=nnx.Rngs(dropout=dropout_key)).mean()
+            return prior_nll(model, batch, deterministic=False, rngs=nnx.Rngs(dropout=dropout_key)).mean()
 
         loss, grads = jax.value_and_grad(loss_fn)(state.params)
         grads = device_mean_gradient(grads)
@@ -53,7 +58,7 @@ def make_prior_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, me
         metrics = {"loss": loss, "bits_per_token": loss / math.log(2.0), "grad_norm": optax.tree.norm(grads)}
         return TrainState(state.step + 1, params, state.extra, opt_state, rng), metrics
 
-    return data_parallel_step(per_device, mesh, ("codes", "cond"))
+    return data_parallel_step(per_device, mesh, keys)
 
 
 def prior_stage(config: RunConfig, level: str, part: str) -> Stage:
@@ -69,7 +74,9 @@ def prior_stage(config: RunConfig, level: str, part: str) -> Stage:
         train=config.prior_top_train if level == "top" else config.prior_bottom_train,
         optimizer=config.prior_optimizer,
         init_model=lambda rngs: build_prior(config, level, rngs),
-        make_step=make_prior_step,
+        make_step=partial(
+            make_prior_step, keys=("codes", "cond", "image") if image_guided(config, level) else ("codes", "cond")
+        ),
         examples_per_item=prior.height * prior.width,
         unit="tokens",
     )
@@ -89,5 +96,7 @@ def train_prior(
     """Train (or resume) one prior on the encoded training maps; see `run_stage` for what it returns."""
     index, train, _ = prior_sources(workdir, dataset, level, part, encoded, config)
     cond_dim = int(train[0]["cond"].shape[-1]) if level == "top" else 0
+    if image_guided(config, level):
+        cond_dim += config.image_condition.image_dim
     config = resolve_prior(config, index, level, cond_dim)
     return run_stage(prior_stage(config, level, part), config, train, workdir, mesh=mesh, progress=progress)
