@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from micro_config import micro
 
+from tmnet_jax.data.conditions import prior_condition
 from tmnet_jax.data.image_condition import (
     ImageConditionConfig,
     blank_crops,
@@ -18,6 +19,8 @@ from tmnet_jax.data.image_condition import (
     read_guides,
     write_guides,
 )
+from tmnet_jax.geometry.cameras import orbit_camera
+from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import Camera
 from tmnet_jax.models.image_prior import ImageEncoder, ImagePrior, prior_nll
 from tmnet_jax.runs.config import ConfigError
@@ -110,35 +113,29 @@ def test_config_checks_the_image_condition():
 
 
 @pytest.fixture(scope="module")
-def guided_run(prepared_tables, encoded_tables_run, tmp_path_factory):
-    """A micro run with image-guided priors: the shared TextureVAE and index maps, the guide renders, the four
-    priors (the top seed prior evaluated on the held-out split)."""
+def guided_run(prepared_tables, encoded_tables_run, micro_config_file, tmp_path_factory):
+    """A whole micro run with image-guided priors through `tmnet train all` (the TextureVAE and its index maps
+    copied from the shared micro run): PartVAEs, SP-VAE, the guide renders, the four priors, each evaluated."""
     import shutil
 
-    from tmnet_jax.pipeline.stages import IMAGE_CONDITION, StageContext, prior_specs, run_stages
+    from tmnet_jax.cli import main
 
-    config = micro(
-        *GUIDED,
-        "texture_train.steps=2",
-        "texture_train.checkpoint_every=2",
-        "texture_train.log_every=10",
-        "prior_geometry=descriptor",
-    )
-    run = tmp_path_factory.mktemp("guided")
+    run = tmp_path_factory.mktemp("guided") / "run"
+    run.mkdir()
     for folder in ("texture_vae", "encoded"):
         shutil.copytree(encoded_tables_run / folder, run / folder)
-    ctx = StageContext(config, prepared_tables, run, progress=False)
-    top_seed, *others = prior_specs(config)
-    results = run_stages([IMAGE_CONDITION, top_seed], ctx)
-    return run, config, results | run_stages(others, ctx, evaluate=False)
+    sets = [*GUIDED, "texture_train.steps=2", "texture_train.checkpoint_every=2", "texture_train.log_every=10"]
+    args = ["train", "all", "--config", str(micro_config_file), "--data", str(prepared_tables.root)]
+    assert main([*args, "--workdir", str(run), "--quiet", *(a for kv in sets for a in ("--set", kv))]) == 0
+    return run, micro(*sets)
 
 
 @pytest.mark.slow
 def test_guide_stage_renders_every_shape_and_resumes(prepared_tables, guided_run):
     from tmnet_jax.train.image_condition import render_image_conditions
 
-    run, config, results = guided_run
-    summary = results["image_condition"]
+    run, config = guided_run
+    summary = json.loads((run / "image_condition" / "index.json").read_text())
     shapes = prepared_tables.split("train") + prepared_tables.split("test")
     assert summary["shapes"] == len(shapes) and summary["rendered"] == len(shapes) and not summary["skipped"]
     data = read_guides(run / "image_condition" / f"{shapes[0]}.npz", config.image_condition.render_settings())
@@ -162,34 +159,154 @@ def test_guide_stage_renders_every_shape_and_resumes(prepared_tables, guided_run
 def test_image_guided_priors_train_evaluate_and_sample(prepared_tables, guided_run):
     from tmnet_jax.runs.restore import load_prior
     from tmnet_jax.sampling.textures import TextureModel
+    from tmnet_jax.train.metrics import read_metrics
 
-    run, config, results = guided_run
-    top = results["pixelsnail_top_seed"]
-    assert top["trained_steps"] == 4 and np.isfinite(top["final"]["loss"])
+    run, config = guided_run
+    assert read_metrics(run / "pixelsnail_top_seed" / "metrics.jsonl")[-1]["step"] == 4
     model, resolved, _ = load_prior(run, "top", "seed")
     assert isinstance(model, ImagePrior) and model.encoder is not None
     n = len(prepared_tables.parts)
-    assert resolved.prior_top.cond_dim == 18 + 2 * n + 9 + 4  # descriptor (ACAP statistics, structure row) + image
-    assert "eval" in results["pixelsnail_top_seed"]
+    assert resolved.prior_top.cond_dim == 8 + n + 4  # PartVAE latent, one-hot of the part, image features
+    held_out = json.loads((run / "pixelsnail_top_seed" / "eval.json").read_text())
+    assert held_out["examples"] % (config.image_condition.views + 1) == 0  # every view and the unguided example
     assert not isinstance(load_prior(run, "bottom", "seed")[0], ImagePrior)
     textures = TextureModel.load(run)
     assert textures.image_guided
-    shape = prepared_tables.split("test")[0]
-    g = prepared_tables.geometry(shape)
-    from tmnet_jax.sampling.textures import geometry_vectors
+    from tmnet_jax.pipeline.guided_eval import shape_vectors
 
-    vectors = geometry_vectors(
-        "descriptor",
-        g["exists"],
-        features=prepared_tables.normalizer.normalize(g["features"]),
-        structure=g["structure"],
-    )
+    shape = prepared_tables.split("test")[0]
+    vectors = shape_vectors(textures, prepared_tables, run, shape)
     data = read_guides(run / "image_condition" / f"{shape}.npz")
     crops = part_crops(data["images"][0], data["part_ids"][0], len(prepared_tables.parts), 16)
     key = jax.random.key(3)
-    guided = textures.sample_shape(vectors, key, images=textures.image_inputs(crops))
-    again = textures.sample_shape(vectors, key, images=textures.image_inputs(crops))
-    unguided = textures.sample_shape(vectors, key)
+    inputs = textures.image_inputs(crops)
+    guided = textures.sample_shape(vectors, key, images=inputs)
+    again = textures.sample_shape(vectors, key, images=inputs)
+    assert set(guided) == set(vectors) and textures.sample_shape(vectors, key).keys() == guided.keys()
     for p in guided:
         np.testing.assert_array_equal(guided[p]["top"], again[p]["top"])  # a function of (key, geometry, image)
-    assert any(not np.array_equal(guided[p]["top"], unguided[p]["top"]) for p in guided)
+    # what the seed part's top prior is conditioned on differs with and without the guide (after 4 steps the
+    # drawn maps may still agree)
+    seed, prior = textures.plan.seed, textures.priors["top", "seed"]
+    geometry = prior_condition(vectors[seed])[None]
+    blank = textures.image_inputs(None)
+    assert not np.allclose(prior.condition(geometry, inputs[[seed]]), prior.condition(geometry, blank[[seed]]))
+
+
+def _guide_image(prepared_tables, run, tmp_path, camera):
+    """A render of a held-out raw table from `camera` (the guide), written as PNG; returns its path and size."""
+    from tmnet_jax.data.references import reference_parts
+    from tmnet_jax.pipeline.guided_eval import render_guide
+    from tmnet_jax.sampling.textures import TextureModel
+
+    of, _ = reference_parts(prepared_tables)
+    image = render_guide(TextureModel.load(run), of(prepared_tables.split("test")[0]), camera)[0]
+    path = tmp_path / "guide.png"
+    save_png(path, image)
+    return path, image.shape[:2]
+
+
+@pytest.mark.slow
+def test_texture_with_a_guide_image_writes_the_guide_and_ranks_results(prepared_tables, guided_run, tmp_path, capsys):
+    from tmnet_jax.cli import main
+    from tmnet_jax.geometry.cameras import read_camera, view_angle_error, write_camera
+
+    run, _ = guided_run
+    camera = orbit_camera(35.0, 20.0, 3.0)
+    image, size = _guide_image(prepared_tables, run, tmp_path, camera)
+    raw = prepared_tables.raw_folder() / prepared_tables.split("test")[0]
+    base = ["texture", "--workdir", str(run), "--shape", str(raw), "--num", "2", "--views", "2", "--size", "32"]
+    out = tmp_path / "estimated"
+    assert main([*base, "--image", str(image), "--best", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    estimated, _ = read_camera(out / "guide" / "camera.json")
+    print(f"estimated camera of the guide: {view_angle_error(estimated, camera):.2f} deg off, IoU "
+          f"{summary['guide']['silhouette_iou']:.3f}")  # fmt: skip
+    assert summary["guide"]["camera"] == "estimated from the silhouette" and summary["guide"]["silhouette_iou"] > 0.8
+    assert (out / "guide" / "image.png").read_bytes() == image.read_bytes() and (out / "guide" / "masks.png").exists()
+    ssim = {name: v["masked_ssim"] for name, v in summary["guide_similarity"].items()}
+    assert summary["ranked"] == sorted(ssim, key=lambda n: -ssim[n])  # most similar first
+    for name in summary["results"]:
+        assert (out / name / "guide_view.png").exists() and (out / name / "shape.glb").exists()
+    page = (out / "index.html").read_text()
+    assert "guide/masks.png" in page and page.index(summary["ranked"][0]) < page.index(summary["ranked"][1])
+    assert "silhouette IoU" in capsys.readouterr().out
+    # the same with the camera given: the known camera's IoU, the same crops' results when the camera agrees
+    known = tmp_path / "camera.json"
+    write_camera(known, camera, size)
+    given = tmp_path / "given"
+    assert main([*base, "--image", str(image), "--camera", str(known), "--out", str(given), "--quiet"]) == 0
+    record = json.loads((given / "summary.json").read_text())["guide"]
+    assert record["camera"] == "from the camera file" and record["silhouette_iou"] > 0.9
+
+
+@pytest.mark.slow
+def test_guided_texture_is_reproduced_in_a_fresh_process(prepared_tables, guided_run, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from tmnet_jax.cli import main
+    from tmnet_jax.geometry.cameras import write_camera
+
+    run, _ = guided_run
+    camera = orbit_camera(300.0, 25.0, 3.2)
+    image, size = _guide_image(prepared_tables, run, tmp_path, camera)
+    write_camera(tmp_path / "camera.json", camera, size)
+    raw = prepared_tables.raw_folder() / prepared_tables.split("test")[0]
+    args = ["texture", "--workdir", str(run), "--shape", str(raw), "--num", "1", "--views", "1", "--size", "32"]
+    args += ["--image", str(image), "--camera", str(tmp_path / "camera.json"), "--seed", "5", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "here")]) == 0
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"}
+    command = [sys.executable, "-m", "tmnet_jax.cli", *args, "--out", str(tmp_path / "fresh")]
+    subprocess.run(command, check=True, env=env, capture_output=True)
+    here, fresh = sorted((tmp_path / "here").glob("*_0/*.png")), sorted((tmp_path / "fresh").glob("*_0/*.png"))
+    assert [p.name for p in here] == [p.name for p in fresh] and here
+    for a, b in zip(here, fresh):
+        assert a.read_bytes() == b.read_bytes(), a.name
+
+
+@pytest.mark.slow
+def test_bad_guide_inputs_are_one_line_and_write_nothing(prepared_tables, guided_run, tmp_path, capsys):
+    from tmnet_jax.cli import main
+
+    run, _ = guided_run
+    raw = prepared_tables.raw_folder() / prepared_tables.split("test")[0]
+    not_image = tmp_path / "photo.png"
+    not_image.write_text("this is not an image")
+    image, _ = _guide_image(prepared_tables, run, tmp_path, orbit_camera(0.0, 20.0, 3.0))
+    camera = tmp_path / "cam.json"
+    camera.write_text(json.dumps({"eye": [0, 0, 3], "fov_deg": 35}))
+    empty = tmp_path / "blank.png"
+    save_png(empty, np.full((40, 40, 3), 255, np.uint8))
+    cases = [
+        (["--shape", str(raw), "--image", str(not_image)], "photo.png: not a readable image"),
+        (["--shape", str(raw), "--image", str(image), "--camera", str(camera)], "look_at"),
+        (["--shape", str(raw), "--image", str(empty)], "no foreground"),
+        (["--shape", str(tmp_path / "nothing"), "--image", str(image)], "nothing"),
+    ]
+    for extra, words in cases:
+        out = tmp_path / "out"
+        assert main(["texture", "--workdir", str(run), "--num", "1", "--out", str(out), *extra]) == 2, extra
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0], err
+        assert not out.exists()
+
+
+@pytest.mark.slow
+def test_image_guided_evaluation_reports_guided_and_unguided(prepared_tables, guided_run, tmp_path):
+    from tmnet_jax.pipeline.guided_eval import evaluate_image_guided
+    from tmnet_jax.sampling.textures import TextureModel
+
+    run, _ = guided_run
+    names = prepared_tables.split("test")[:1]
+    report = evaluate_image_guided(
+        TextureModel.load(run), prepared_tables, run, names, k=2, progress=False, sheet=tmp_path / "sheet.png"
+    )
+    assert report["shapes"] == 1 and report["samples"] == 2
+    for mode in ("guided", "unguided"):
+        assert 0.0 < report[mode]["masked_ssim"] <= 1.0 and report[mode]["histogram_emd"] >= 0.0
+    camera = report["camera"]
+    assert camera["known_iou"] > 0.9 and camera["estimated_iou"] > 0.8 and camera["angle_error_deg"] >= 0.0
+    assert (tmp_path / "sheet.png").exists()
+    print(f"micro run, 1 shape x 2: {report['guided']} guided, {report['unguided']} unguided, camera {camera}")

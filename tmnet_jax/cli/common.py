@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
+
+from tmnet_jax.errors import TmnetError
 
 # the largest seed NumPy and JAX accept
 MAX_SEED = 2**32 - 1
@@ -148,3 +151,12 @@ def split_config(args: argparse.Namespace):
     from tmnet_jax.geometry.parts import SplitConfig
 
     return SplitConfig(mode=args.parts, max_parts=args.max_parts)
+
+
+def weights_file(path: str | None, flag: str, network: str) -> str | None:
+    """`path` when it names a file; TmnetError naming the flag and the expected weights otherwise."""
+    if path is not None and not Path(path).is_file():
+        raise TmnetError(
+            f"{path}: no such file ({flag} expects {network} weights converted to .npz; see docs/evaluation.md)"
+        )
+    return path

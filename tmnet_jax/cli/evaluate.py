@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from tmnet_jax.cli.common import (
     COUNT,
@@ -20,6 +19,7 @@ from tmnet_jax.cli.common import (
     bounded,
     registration_config,
     split_config,
+    weights_file,
 )
 from tmnet_jax.errors import TmnetError
 
@@ -39,6 +39,8 @@ def _eval_run(args: argparse.Namespace) -> int:
         max_shapes=args.max_shapes,
         diversity_shapes=args.diversity_shapes,
         diversity_k=args.diversity_k,
+        guided_shapes=args.guided_shapes,
+        guided_k=args.guided_k,
         lpips=weights_file(args.lpips, "--lpips", "LPIPS v0.1 (VGG16 trunk + linear heads)"),
         fid_weights=weights_file(args.fid_weights, "--fid-weights", "pytorch-fid's pt_inception-2015-12-05"),
         reference=args.reference,
@@ -50,15 +52,6 @@ def _eval_run(args: argparse.Namespace) -> int:
     )
     print(run_report_line(r) + (f"; report {args.json}" if args.json else ""))
     return 0
-
-
-def weights_file(path: str | None, flag: str, network: str) -> str | None:
-    """`path` when it names a file; TmnetError naming the flag and the expected weights otherwise."""
-    if path is not None and not Path(path).is_file():
-        raise TmnetError(
-            f"{path}: no such file ({flag} expects {network} weights converted to .npz; see docs/evaluation.md)"
-        )
-    return path
 
 
 def run_report_line(r: dict) -> str:
@@ -77,7 +70,19 @@ def run_report_line(r: dict) -> str:
         f"features: FD {r['fid']['texture_vae_fd']:.2f}, KID {r['kid']['texture_vae_kid']['kid']:.4f}); diversity "
         f"LPIPS {fmt(d['lpips'])}, 1 - SSIM {d['one_minus_ssim']:.3f}; novelty: median nearest-training Chamfer "
         f"{r['novelty']['chamfer']['nearest_training']['median']:.4f}, SSIM "
-        f"{r['novelty']['ssim']['nearest_ssim']['median']:.3f} ({r['seconds']:.0f} s)"
+        f"{r['novelty']['ssim']['nearest_ssim']['median']:.3f} ({r['seconds']:.0f} s)" + guided_line(r)
+    )
+
+
+def guided_line(r: dict) -> str:
+    """The image-guided part of `run_report_line` ("" for runs without image-guided priors)."""
+    if "image_guided" not in r:
+        return ""
+    g, u, c = r["image_guided"]["guided"], r["image_guided"]["unguided"], r["image_guided"]["camera"]
+    return (
+        f"; image-guided over {r['image_guided']['shapes']} shapes: masked SSIM {g['masked_ssim']:.3f} guided vs "
+        f"{u['masked_ssim']:.3f} unguided, Lab EMD {g['histogram_emd']:.2f} vs {u['histogram_emd']:.2f}; camera "
+        f"estimate IoU {c['estimated_iou']:.3f} (known {c['known_iou']:.3f}), {c['angle_error_deg']:.1f} deg off"
     )
 
 
@@ -186,6 +191,15 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--diversity-k", type=bounded(int, 2, 1000), default=4, help="textures per shape for diversity (default 4)"
+    )
+    p.add_argument(
+        "--guided-shapes",
+        type=COUNT,
+        default=8,
+        help="image-guided runs: held-out shapes textured from a render of their ground truth (default 8)",
+    )
+    p.add_argument(
+        "--guided-k", type=COUNT, default=4, help="image-guided runs: guided and unguided samples per shape (default 4)"
     )
     p.add_argument(
         "--fid-weights",

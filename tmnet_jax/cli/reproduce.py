@@ -34,7 +34,8 @@ def register(sub) -> None:
             "Train the runs a table of the paper needs on a prepared data set (re-baking it at other atlas "
             "resolutions for table-5), evaluate them with the paper's protocol and write WORKDIR/TABLE.md and .json "
             "with this run's numbers beside the paper's. table-2: autoencoding SSIM without colour; table-3: FID / "
-            "KID; table-4: texturing diversity and a fooling-rate study page; table-5: autoencoding by l; fig-19: "
+            "KID; table-4: texturing diversity and a fooling-rate study page; table-5: autoencoding by l; fig-16: "
+            "image-guided texturing against unguided, in the guide image's view; fig-19: "
             "the seed part; fig-21: the seed-texture condition. Resumes after a kill: finished stages and "
             "evaluations are kept."
         ),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tmnet_jax.cli.common import COUNT, PAIRS, QUIET, RENDER, SAMPLING, TEMPERATURE, VGG16, bounded
+from tmnet_jax.cli.common import COUNT, PAIRS, QUIET, RENDER, SAMPLING, TEMPERATURE, VGG16, bounded, weights_file
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -66,6 +66,11 @@ def _generate(args: argparse.Namespace) -> int:
 def _texture(args: argparse.Namespace) -> int:
     from tmnet_jax.pipeline.texture import texture_shape
 
+    lpips = weights_file(args.lpips, "--lpips", "LPIPS v0.1 (VGG16 trunk + linear heads)")
+    if lpips is not None:
+        from tmnet_jax.models.lpips import load_lpips
+
+        lpips = load_lpips(lpips)
     summary = texture_shape(
         args.workdir,
         args.shape,
@@ -77,8 +82,19 @@ def _texture(args: argparse.Namespace) -> int:
         views=args.views,
         size=args.size,
         share_mirrored=args.share_mirrored,
+        image=args.image,
+        camera=args.camera,
+        best=args.best,
+        lpips=lpips,
         progress=not args.quiet,
     )
+    if "guide" in summary:
+        g = summary["guide"]
+        best = summary["ranked"][0] if summary["ranked"] else None
+        print(
+            f"guide {Path(args.image).name}: {g['camera']}, silhouette IoU {g['silhouette_iou']:.3f}, "
+            f"{g['parts_seen']} parts seen" + (f"; most similar result {best}" if best else "")
+        )
     print(
         f"{args.num} textures of {Path(args.shape).name} in {args.out}/ (registration "
         f"{summary['registration_seconds']:.1f} s, "
@@ -149,7 +165,10 @@ def register(sub) -> None:
             "part "
             "list) to the box representation, encode each part's geometry with its PartVAE and sample --num textures "
             "(the seed part first, the others conditioned on it). Writes OUT/<shape>_<k>/ (GLB, OBJ + MTL + RGBA PNGs, "
-            "12 views), OUT/index.html and OUT/summary.json (timings, diversity as mean pairwise 1 - SSIM)."
+            "12 views), OUT/index.html and OUT/summary.json (timings, diversity as mean pairwise 1 - SSIM). With "
+            "--image (a run with image-guided priors): the textures follow the image, seen from --camera or from a "
+            "camera estimated by fitting the shape's silhouette; OUT/guide/ holds the image, the camera and the part "
+            "masks, each result a render from that camera beside the image (docs/image-guided.md)."
         ),
     )
     p.add_argument("--workdir", required=True, help="run folder with every stage trained (tmnet train all)")
@@ -158,6 +177,10 @@ def register(sub) -> None:
     p.add_argument(
         "--temperature", type=TEMPERATURE, default=1.0, help="sampling temperature of the priors (default 1.0)"
     )
+    p.add_argument("--image", metavar="PHOTO", help="guide image (PNG, JPEG, ...; alpha or a plain background)")
+    p.add_argument("--camera", metavar="CAM.json", help="the guide image's camera (default: estimated)")
+    p.add_argument("--best", action="store_true", help="list the results most similar to the image first")
+    p.add_argument("--lpips", metavar="WEIGHTS.npz", help="rank by LPIPS with these weights (default: SSIM)")
     p.set_defaults(func=_texture)
 
     p = sub.add_parser(

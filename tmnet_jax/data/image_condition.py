@@ -32,6 +32,7 @@ import numpy as np
 
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.fileio import atomic_write_npz, read_npz
+from tmnet_jax.geometry.cameras import random_cameras
 from tmnet_jax.geometry.render import Camera, Scene
 from tmnet_jax.geometry.textured import TexturedMesh
 
@@ -94,6 +95,20 @@ class ImageConditionConfig:
 def shape_rng(seed: int, name: str) -> np.random.Generator:
     """The random stream of one shape's cameras: a function of (seed, shape name) only."""
     return np.random.default_rng([seed, zlib.crc32(name.encode())])
+
+
+def guide_cameras(image: ImageConditionConfig, name: str, count: int, stream: int = 0) -> list[Camera]:
+    """`count` random guide cameras of shape `name` from the settings' distribution (`random_cameras`): a function
+    of (image.seed + stream, name); the training renders use stream 0, the evaluation's guides another."""
+    return random_cameras(
+        shape_rng(image.seed + stream, name),
+        count,
+        elevation_deg=image.elevation_deg,
+        elevation_jitter_deg=image.elevation_jitter_deg,
+        distance=image.distance,
+        distance_jitter=image.distance_jitter,
+        fov_deg=image.fov_deg,
+    )
 
 
 def render_guides(parts: dict[int, TexturedMesh], cameras: list[Camera], size: int) -> tuple[np.ndarray, np.ndarray]:

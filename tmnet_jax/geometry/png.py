@@ -1,4 +1,5 @@
-"""PNG files: the one place images are encoded to and decoded from PNG (OpenCV, no pickle)."""
+"""PNG files: the one place images are encoded to and decoded from PNG (OpenCV, no pickle); and
+`read_image_rgba` for an image a user gives in any common format (a guide photo: Pillow)."""
 
 from __future__ import annotations
 
@@ -99,3 +100,24 @@ def read_png_rgb(path: str | os.PathLike, max_pixels: int = MAX_DECODE_PIXELS) -
         alpha = image[..., 3:].astype(np.float32) / 255.0
         rgb = rgb * alpha + 255.0 * (1.0 - alpha)
     return np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+
+
+def read_image_rgba(path: str | os.PathLike, max_pixels: int = MAX_DECODE_PIXELS) -> np.ndarray:
+    """(H, W, 4) uint8 RGBA of an image file Pillow reads (PNG, JPEG, WebP, BMP, TIFF, ...; alpha 255 where the
+    file has none); ImageFileError naming the file when it is missing, not an image, or over `max_pixels` (from
+    its header, before decoding)."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise ImageFileError(f"{path}: no such image file")
+    try:
+        with Image.open(path) as image:
+            width, height = image.size
+            if width * height > max_pixels:
+                raise ImageFileError(f"{path}: image is {width} x {height}, over the {max_pixels} pixel decode limit")
+            return np.asarray(image.convert("RGBA"), np.uint8)
+    except ImageFileError:
+        raise
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+        raise ImageFileError(f"{path}: not a readable image ({type(exc).__name__}: {exc})") from None

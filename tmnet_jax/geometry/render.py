@@ -223,6 +223,7 @@ class Scene:
         center = _as_vector3(center, "normalization center")
         if not (np.isfinite(scale) and scale > 0):
             raise ShapeError(f"normalization scale must be positive, got {scale}")
+        self.normalization = (center, float(scale))
         self.vertices = (np.asarray(self.textured.vertices, dtype=np.float64) - center) * float(scale)
         self.faces = np.asarray(self.textured.faces, dtype=np.int64)
         self.triangles = self.vertices[self.faces]  # (F, 3, 3)

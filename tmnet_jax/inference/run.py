@@ -149,21 +149,42 @@ class Run:
             exists[i], vertices[i] = True, part.vertices
             features[i] = vaes.normalizer.normalize(part.features)
         seconds = time.perf_counter() - t0
+        by_index = {self.category.part_index(name): mesh for name, mesh in meshes.items()}
         return BoxedInput(
-            shape_dir.name, exists, vertices, features, boxed.structure, vaes.encode(features, exists), seconds
+            shape_dir.name,
+            exists,
+            vertices,
+            features,
+            boxed.structure,
+            vaes.encode(features, exists),
+            seconds,
+            dict(sorted(by_index.items())),
         )
 
     def texture_one(
-        self, shape: BoxedInput, k: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True
+        self,
+        shape: BoxedInput,
+        k: int,
+        seed: int = 0,
+        temperature: float = 1.0,
+        share_mirrored: bool = True,
+        guide: np.ndarray | None = None,
     ) -> TexturedShape:
-        """Texture k of a given shape (texture key fold_in(key(seed), k)), on the shape's own boxes."""
+        """Texture k of a given shape (texture key fold_in(key(seed), k)), on the shape's own boxes; guide: the
+        part crops (n, S, S, 4) of a guide image for a run with image-guided priors (None: unguided)."""
         textures = self._need_textures()
         vectors = geometry_vectors(
             textures.config.prior_geometry, shape.exists, shape.latents, shape.features, shape.structure
         )
         pairs = symmetric_pairs(shape.structure, shape.exists)
         shared = self._shared(mirror_sources(pairs, shape.exists) if share_mirrored else {}, vectors)
-        drawn = textures.sample_shape(vectors, jax.random.fold_in(jax.random.key(seed), k), temperature, shared)
+        images = textures.image_inputs(guide) if textures.image_guided else None
+        if guide is not None and images is None:
+            raise TmnetError(
+                f"{self.workdir}: its priors are not image-guided; train a run with --set image_condition.enabled=true"
+            )
+        key = jax.random.fold_in(jax.random.key(seed), k)
+        drawn = textures.sample_shape(vectors, key, temperature, shared, images)
         layout = StructureLayout(self.category.num_parts)
         structure = {
             self.category.parts[i]: {"center": shape.structure[i, layout.center].tolist()}

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from tmnet_jax.geometry.mesh_io import Mesh
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.sampling.geometry import GeneratedGeometry
 
@@ -45,3 +46,4 @@ class BoxedInput:
     structure: np.ndarray
     latents: np.ndarray
     registration_seconds: float
+    meshes: dict[int, Mesh] = field(default_factory=dict, repr=False)

@@ -12,7 +12,9 @@
   renders of the training shapes (with the FID Inception weights; always also on the
   run's own TextureVAE features, labelled as not comparable with the paper);
 - novelty (Fig 11): each generated shape's nearest training shape by Chamfer distance on
-  1,024 surface points and by 6-view SSIM.
+  1,024 surface points and by 6-view SSIM;
+- image_guided (Fig 16, runs with image-guided priors): guided against unguided texturing of held-out shapes
+  in the view of a render of their ground truth (`tmnet_jax.pipeline.guided_eval`).
 
 Returns (and writes to the JSON path) one dict holding every metric, each with its protocol.
 """
@@ -43,6 +45,7 @@ from tmnet_jax.pipeline.generation_eval import (
     training_patches,
 )
 from tmnet_jax.pipeline.geometry_eval import novelty
+from tmnet_jax.pipeline.guided_eval import evaluate_image_guided
 from tmnet_jax.pipeline.render_compare import RenderProtocol, compare_to_reference, summarise
 from tmnet_jax.pipeline.stage_eval import evaluate_prior, evaluate_texture_vae
 from tmnet_jax.pipeline.texture import pairwise_diversity, pairwise_lpips
@@ -233,6 +236,8 @@ def evaluate_run(
     diversity_k: int = 4,
     generated: int = 32,
     fid_reference: int | None = None,
+    guided_shapes: int = 8,
+    guided_k: int = 4,
     seed: int = 0,
     vgg16=None,
     lpips: str | Path | None = None,
@@ -242,7 +247,9 @@ def evaluate_run(
 ) -> dict[str, Any]:
     """Every metric of the module docstring on the data set's test split; written to json_path when given.
     lpips, fid_weights: local weight files (`tmnet_jax.models.lpips`, `tmnet_jax.models.fid_inception`);
-    reference: the raw folder of ground-truth shapes (default: the one the manifest records)."""
+    reference: the raw folder of ground-truth shapes (default: the one the manifest records); guided_shapes,
+    guided_k: held-out shapes and samples per shape of the image-guided evaluation (runs with image-guided
+    priors)."""
     t0 = time.perf_counter()
     # weights and the reference folder first: a bad file is an error before minutes of evaluation
     lpips_model = load_lpips(lpips) if lpips is not None else None
@@ -276,6 +283,10 @@ def evaluate_run(
         progress,
         lpips_model,
     )
+    if textures.image_guided:
+        report["image_guided"] = evaluate_image_guided(
+            textures, dataset, workdir, test[:guided_shapes], guided_k, seed, reference, progress
+        )
     shapes = generate_textured(workdir, geometry, textures, generated, seed, progress)
     report |= generation(
         shapes,

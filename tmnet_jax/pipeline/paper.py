@@ -56,11 +56,18 @@ FIG_21 = {
     "rows": {},
 }
 
+FIG_16 = {
+    "title": "Fig 16: image-guided texturing, results against their guide image in its view; the paper shows "
+    "pictures only",
+    "rows": {},
+}
+
 PAPER = {
     "table-2": TABLE_2,
     "table-3": TABLE_3,
     "table-4": TABLE_4,
     "table-5": TABLE_5,
+    "fig-16": FIG_16,
     "fig-19": FIG_19,
     "fig-21": FIG_21,
 }

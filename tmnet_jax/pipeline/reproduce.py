@@ -8,6 +8,7 @@ this run's numbers beside the paper's (`tmnet_jax.pipeline.paper`):
     table-3  FID and KID of generated shapes' renders                         run tm-net, every stage
     table-4  texturing diversity (LPIPS, 1 - SSIM) and a fooling-rate kit     run tm-net, every stage
     table-5  textured autoencoding SSIM by atlas resolution l                 one run per l (re-baked data)
+    fig-16   image-guided texturing: guided against unguided, in the guide's view   an image-guided run
     fig-19   the seed part: the category's against another                    tm-net and a seed-<part> run
     fig-21   the other parts' priors with and without the seed texture        tm-net and a no-seed-texture run
 
@@ -57,7 +58,8 @@ WEIGHT_FILES = {"lpips": "lpips.npz", "fid": "fid_inception.npz"}  # expected na
 class Scale:
     """config: a packaged config name (None: the data set's category's, the paper's sizes); overrides: applied
     to it; views, size, generated, diversity_shapes, diversity_k, study_textures: the evaluation's sizes;
-    table5_l: the atlas resolutions of table-5."""
+    table5_l: the atlas resolutions of table-5; guided_shapes, guided_k: fig-16's held-out shapes and samples
+    per shape (guided and unguided each)."""
 
     name: str
     config: str | None
@@ -69,11 +71,13 @@ class Scale:
     diversity_k: int
     study_textures: int
     table5_l: tuple[int, ...]
+    guided_shapes: int = 8
+    guided_k: int = 4
 
 
 SCALES = {
-    "paper": Scale("paper", None, (), 12, 256, 1000, 100, 5, 1, (64, 128, 256, 512)),
-    "cpu": Scale("cpu", "tiny", CPU_OVERRIDES, 12, 128, 16, 4, 3, 1, (32, 64, 128)),
+    "paper": Scale("paper", None, (), 12, 256, 1000, 100, 5, 1, (64, 128, 256, 512), 100, 4),
+    "cpu": Scale("cpu", "tiny", CPU_OVERRIDES, 12, 128, 16, 4, 3, 1, (32, 64, 128), 8, 4),
 }
 
 
@@ -114,6 +118,8 @@ def variants(table: str, dataset: Dataset, scale: Scale) -> list[Variant]:
             Variant("tm-net" if l == dataset.l else f"l{l}", f"l = {l}", l=l, through="texture_vae")
             for l in scale.table5_l
         ]
+    if table == "fig-16":
+        return [Variant("image-guided", "image-guided priors", ("image_condition.enabled=true",), base="tm-net")]
     if table == "fig-19":
         alt = alternative_seed(dataset)
         return [
@@ -216,7 +222,8 @@ class Reproduction:
                 StageContext(self.config(base), data, base_dir, progress=self.progress),
             )
             base_plan = PriorPlan.of(self.config(base))
-            same_seed = PriorPlan.of(config).seed == base_plan.seed
+            # the seed priors are shared unless the variant's differ (another seed part, image-guided top priors)
+            same_seed = PriorPlan.of(config).seed == base_plan.seed and not config.image_condition.enabled
             if same_seed:  # the seed priors are the base's too: train them there
                 run_stages(
                     prior_specs(self.config(base))[: len(base_plan.levels)],
@@ -289,6 +296,12 @@ class Reproduction:
             )
             return {k: auto[k] for k in ("shapes", "ssim_alpha", "ssim_color", "lpips", "protocol")}
         textures = TextureModel.load(run)
+        if self.table == "fig-16":
+            sheet = self.workdir / self.table / f"{variant.name}.png"
+            report = E.evaluate_image_guided(
+                textures, data, run, test[: s.guided_shapes], s.guided_k, 0, progress=self.progress, sheet=sheet
+            )
+            return {k: v for k, v in report.items() if k != "per_shape"} | {"previews": sheet.name}
         if self.table == "table-4":
             div = E.texturing_diversity(
                 textures, geometry, data, run, test[: s.diversity_shapes], s.diversity_k, 0, s.views, s.size,

@@ -53,11 +53,21 @@ ABLATION: list[Column] = [
     ("TextureVAE KID*", lambda m: _num(m["kid"]["texture_vae_kid"]["kid"], ".4f")),
     ("FID", lambda m: _num(m["fid"]["value"], ".1f")),
 ]
+GUIDED: list[Column] = [
+    ("masked SSIM, guided", lambda m: _num(m["guided"]["masked_ssim"])),
+    ("unguided", lambda m: _num(m["unguided"]["masked_ssim"])),
+    ("Lab histogram EMD, guided", lambda m: _num(m["guided"]["histogram_emd"], ".2f")),
+    ("unguided", lambda m: _num(m["unguided"]["histogram_emd"], ".2f")),
+    ("camera IoU, estimated / known", lambda m: f"{m['camera']['estimated_iou']:.3f} / {m['camera']['known_iou']:.3f}"),
+    ("camera error, degrees", lambda m: _num(m["camera"]["angle_error_deg"], ".1f")),
+    ("shapes x samples", lambda m: f"{m['shapes']} x {m['samples']}"),
+]
 COLUMNS = {
     "table-2": AUTOENCODING,
     "table-3": GENERATION,
     "table-4": DIVERSITY,
     "table-5": AUTOENCODING,
+    "fig-16": GUIDED,
     "fig-19": ABLATION,
     "fig-21": ABLATION,
 }
@@ -66,6 +76,10 @@ NOTES = {
     "table-3": "* on this run's TextureVAE features: compares runs of this project, not comparable with the paper.",
     "table-4": "The fooling rate needs people: open the study page and score its CSVs with `tmnet study --score`.",
     "table-5": "The paper's Table 5 measures textured autoencoding: compare with SSIM colour.",
+    "fig-16": "Each held-out shape is textured from a render of its ground truth (the guide) and without it, "
+    "and rendered in the guide's view: SSIM over the guide's foreground (higher is closer) and the earth mover's "
+    "distance between Lab colour histograms (lower is closer). The picture: per shape, the guide, the guided "
+    "results, then the unguided ones.",
     "fig-19": "Seed colour distance: mean distance between each other part's mean opaque RGB and the seed part's "
     "(0 = the same colour). * TextureVAE features, this project only.",
     "fig-21": "Seed colour distance: mean distance between each other part's mean opaque RGB and the seed part's "

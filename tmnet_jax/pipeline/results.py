@@ -159,7 +159,7 @@ _STYLE = """
 body { font-family: sans-serif; margin: 1.5em; color: #222; }
 .grid { display: flex; flex-wrap: wrap; gap: 14px; }
 figure { margin: 0; width: 260px; }
-figure img { width: 256px; height: 256px; border: 1px solid #ccc; background: #fff; }
+figure img { width: 256px; height: auto; border: 1px solid #ccc; background: #fff; }
 figcaption { font-size: 12px; line-height: 1.4; }
 figcaption a { margin-right: 0.6em; }
 """

@@ -18,31 +18,16 @@ from pathlib import Path
 from typing import Any
 
 from tmnet_jax.data.dataset import Dataset
-from tmnet_jax.data.image_condition import part_crops, read_guides, render_guides, shape_rng, write_guides
+from tmnet_jax.data.image_condition import guide_cameras, part_crops, read_guides, render_guides, write_guides
 from tmnet_jax.data.references import reference_parts
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json
-from tmnet_jax.geometry.cameras import random_cameras
 from tmnet_jax.models.image_prior import vgg16_image_features
 from tmnet_jax.progress import Progress
 from tmnet_jax.runs.config import ConfigError, RunConfig
 from tmnet_jax.runs.layout import RunLayout
 
 INDEX = "index.json"
-
-
-def guide_cameras(config: RunConfig, name: str) -> list:
-    """The guide cameras of shape `name` (a function of the image_condition settings and the name)."""
-    image = config.image_condition
-    return random_cameras(
-        shape_rng(image.seed, name),
-        image.views,
-        elevation_deg=image.elevation_deg,
-        elevation_jitter_deg=image.elevation_jitter_deg,
-        distance=image.distance,
-        distance_jitter=image.distance_jitter,
-        fov_deg=image.fov_deg,
-    )
 
 
 def render_image_conditions(
@@ -85,7 +70,7 @@ def render_image_conditions(
                 skipped[name] = str(exc).splitlines()[0]
                 bar.update(1, shape=name)
                 continue
-            cameras = guide_cameras(config, name)
+            cameras = guide_cameras(image, name, image.views)
             images, ids = render_guides(parts, cameras, image.size)
             vgg = None
             if extractor is not None:
