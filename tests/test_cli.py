@@ -164,7 +164,7 @@ def test_demo_end_to_end_at_micro_size(tmp_path, micro_config_file):
     assert result.returncode == 0, result.stderr[-3000:]
     assert "gallery:" in result.stdout
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["seconds"]) == {"data", "training", "generate", "texture", "interpolate", "evaluate"}
+    assert set(summary["seconds"]) == {"data", "training", "generate", "texture", "guided", "interpolate", "evaluate"}
     page = (out / "index.html").read_text()
     for name in summary["generated"] + summary["textured"]:
         assert name in page
@@ -173,6 +173,13 @@ def test_demo_end_to_end_at_micro_size(tmp_path, micro_config_file):
     manifest = json.loads((out / "dataset" / "manifest.json").read_text())
     assert summary["textured_shape"] in manifest["splits"]["test"]
     assert summary["generated_holes"][manifest["seed_part"]]["of"] == 2
+    # the held-out chair textured again from a render of another held-out chair, shown in the gallery
+    guided = summary["guided"]
+    assert guided["shape"] == summary["textured_shape"] and guided["guide"] != guided["shape"]
+    assert "guided/guide/masks.png" in page and len(list((out / "guided").glob("*/guide_view.png"))) == 4
+    assert (out / "guided" / "guide" / "camera.json").exists() and "image_guided" in json.loads(
+        (out / "eval.json").read_text()
+    )
 
 
 def test_demo_textures_the_held_out_shape_with_most_holes(tmp_path):

@@ -190,6 +190,17 @@ def test_texture_a_given_shape(prepared_tables, full_run, tmp_path, capsys):
             )
     assert "diversity" in capsys.readouterr().out
     assert main(["texture", "--workdir", str(run), "--shape", str(tmp_path), "--num", "1", "--out", str(out)]) == 2
+    # a guide image for a run whose priors are not image-guided: one line, nothing written
+    from tmnet_jax.geometry.png import save_png
+
+    photo = tmp_path / "photo.png"
+    save_png(photo, np.zeros((32, 32, 3), np.uint8))
+    guided = tmp_path / "guided"
+    args = ["texture", "--workdir", str(run), "--shape", str(raw), "--image", str(photo), "--out", str(guided)]
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not image-guided" in err[0] and not guided.exists()
 
 
 def test_interpolate_two_shapes(prepared_tables, full_run, tmp_path):

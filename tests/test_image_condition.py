@@ -131,7 +131,10 @@ def guided_run(prepared_tables, encoded_tables_run, micro_config_file, tmp_path_
 
 
 @pytest.mark.slow
-def test_guide_stage_renders_every_shape_and_resumes(prepared_tables, guided_run):
+def test_guide_stage_renders_every_shape_and_resumes(prepared_tables, guided_run, tmp_path):
+    import shutil
+
+    from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.train.image_condition import render_image_conditions
 
     run, config = guided_run
@@ -153,6 +156,18 @@ def test_guide_stage_renders_every_shape_and_resumes(prepared_tables, guided_run
     np.testing.assert_array_equal(read_guides(damaged)["images"], before)
     index = json.loads((run / "image_condition" / "index.json").read_text())
     assert index["settings"] == config.image_condition.render_settings()
+    # a shape whose ground truth cannot be read is skipped and reported; the others are kept
+    raw = tmp_path / "raw"
+    shutil.copytree(prepared_tables.raw_folder(), raw)
+    bad = shapes[2]
+    for mesh in (raw / bad).iterdir():
+        mesh.write_text("not a mesh")
+    (run / "image_condition" / f"{bad}.npz").unlink()
+    broken = Dataset(prepared_tables.root, {**prepared_tables.manifest, "raw": str(raw)})
+    result = render_image_conditions(config, broken, run, progress=False)
+    assert list(result["skipped"]) == [bad] and str(raw / bad) in result["skipped"][bad]
+    assert result["kept"] == len(shapes) - 1 and result["rendered"] == 0
+    assert render_image_conditions(config, prepared_tables, run, progress=False)["rendered"] == 1  # back again
 
 
 @pytest.mark.slow
@@ -310,3 +325,69 @@ def test_image_guided_evaluation_reports_guided_and_unguided(prepared_tables, gu
     assert camera["known_iou"] > 0.9 and camera["estimated_iou"] > 0.8 and camera["angle_error_deg"] >= 0.0
     assert (tmp_path / "sheet.png").exists()
     print(f"micro run, 1 shape x 2: {report['guided']} guided, {report['unguided']} unguided, camera {camera}")
+
+
+@pytest.mark.slow
+def test_vgg16_image_features_train_and_sample(prepared_tables, encoded_tables_run, tmp_path):
+    """The VGG16 path: the stage stores the logits of every part's crop (zeros for a part a view does not show),
+    the top prior trains on them without an encoder, and sampling computes the same features from crops."""
+    import shutil
+
+    from tmnet_jax.models import vgg16 as V
+    from tmnet_jax.runs.restore import load_prior, load_texture_vaes
+    from tmnet_jax.runs.sources import prior_sources
+    from tmnet_jax.sampling.textures import TextureModel
+    from tmnet_jax.train.image_condition import render_image_conditions
+    from tmnet_jax.train.pixelsnail import train_prior
+
+    narrow = V.VGG16Config(widths=((4,), (4,), (8,), (8,), (8,)), hidden=16, classes=1000)
+    rng = np.random.default_rng(0)
+    weights = tmp_path / "vgg.npz"
+    np.savez(weights, **{k: rng.normal(0, 0.1, s).astype(np.float32) for k, s in V.torchvision_keys(narrow).items()})
+    config = micro(
+        *GUIDED,
+        "image_condition.features=vgg16",
+        "image_condition.views=1",
+        "texture_train.steps=2",
+        "texture_train.checkpoint_every=2",
+        "texture_train.log_every=10",
+        "prior_geometry=descriptor",
+    )
+    run = tmp_path / "run"
+    for folder in ("texture_vae", "encoded"):
+        shutil.copytree(encoded_tables_run / folder, run / folder)
+    with pytest.raises(ConfigError, match="--vgg16"):
+        render_image_conditions(config, prepared_tables, run, progress=False)
+    render_image_conditions(config, prepared_tables, run, vgg16=weights, vgg16_config=narrow, progress=False)
+    shape = prepared_tables.split("train")[0]
+    guides = read_guides(run / "image_condition" / f"{shape}.npz")
+    n = len(prepared_tables.parts)
+    assert guides["vgg16"].shape == (1, n, 1000)
+    shown = set(np.unique(guides["part_ids"][0]).tolist()) - {-1}
+    for p in range(n):
+        assert guides["vgg16"][0, p].any() == (p in shown)  # zeros for a part the view does not show
+    extractor = V.load_vgg16(weights, narrow)
+    crops = part_crops(guides["images"][0], guides["part_ids"][0], n, config.image_condition.crop)
+    from tmnet_jax.models.image_prior import vgg16_image_features
+
+    np.testing.assert_allclose(vgg16_image_features(extractor, crops), guides["vgg16"][0], rtol=1e-4, atol=1e-4)
+    _, source, _ = prior_sources(run, prepared_tables, "top", "seed", config=config)
+    assert source[0]["image"].shape == (1000,) and not source[1]["image"].any()  # a view, then the blank example
+    for level in ("top", "bottom"):
+        train_prior(config, prepared_tables, run, level, "seed", progress=False)
+    prior = load_prior(run, "top", "seed")[0]
+    assert isinstance(prior, ImagePrior) and prior.encoder is None
+    textures = TextureModel(
+        load_texture_vaes(run)[0],
+        {(lv, "seed"): load_prior(run, lv, "seed")[0] for lv in ("top", "bottom")},
+        load_prior(run, "top", "seed")[1],
+        "texture_vae",
+        extractor,
+    )
+    np.testing.assert_allclose(textures.image_inputs(crops), guides["vgg16"][0], rtol=1e-4, atol=1e-4)
+    from tmnet_jax.pipeline.guided_eval import shape_vectors
+
+    vectors = shape_vectors(textures, prepared_tables, run, shape)
+    seed = textures.plan.seed
+    drawn = textures.sample_shape({seed: vectors[seed]}, jax.random.key(0), images=textures.image_inputs(crops))
+    assert drawn[seed]["patches"].shape[0] == 6

@@ -137,3 +137,24 @@ def test_a_killed_reproduce_resumes_without_redoing_finished_stages(prepared_tab
     report = json.loads((work / "table-2.json").read_text())
     assert 0 < report["rows"][0]["metrics"]["ssim_alpha"] <= 1
     assert (work / "runs" / "tm-net" / "part_vae" / "surface" / "metrics.jsonl").read_text() == part_vae
+
+
+def test_fig_16_trains_image_guided_priors_on_the_shared_stages(prepared_tables, work):
+    from dataclasses import replace
+
+    report = reproduce("fig-16", prepared_tables.root, work, scale=replace(MICRO, guided_k=2), progress=False)
+    (row,) = report["rows"]
+    m = row["metrics"]
+    assert m["shapes"] == len(prepared_tables.split("test")) and m["samples"] == 2
+    for mode in ("guided", "unguided"):
+        assert 0.0 < m[mode]["masked_ssim"] <= 1.0 and m[mode]["histogram_emd"] >= 0.0
+    assert 0.0 < m["camera"]["estimated_iou"] <= 1.0 and m["camera"]["known_iou"] > 0.9
+    runs = work / "runs"
+    for stage in ("part_vae/surface", "sp_vae", "texture_vae"):  # copied from tm-net, not trained again
+        assert (runs / "image-guided" / stage / "metrics.jsonl").read_text() == (
+            runs / "tm-net" / stage / "metrics.jsonl"
+        ).read_text()
+    top = json.loads((runs / "image-guided" / "pixelsnail_top_seed" / "config.json").read_text())
+    assert top["image_condition"]["enabled"] and (runs / "image-guided" / "image_condition" / "index.json").exists()
+    page = (work / "fig-16.md").read_text()
+    assert "masked SSIM, guided" in page and (work / "fig-16" / m["previews"]).exists()

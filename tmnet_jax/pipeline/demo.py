@@ -4,7 +4,9 @@
 2. train every stage (`train all`) with the tiny config shortened by DEMO_OVERRIDES (OUT/run);
 3. generate textured chairs from scratch (OUT/generated), texture a held-out
    shape (OUT/textured: the test chair with the most holes in its back atlas, so
-   that the gallery shows alpha), interpolate two shapes (OUT/interpolated);
+   that the gallery shows alpha), texture it again guided by a render of a different
+   held-out chair (OUT/guided: its colours should carry over; the run's top priors are
+   image-guided), interpolate two shapes (OUT/interpolated);
 4. evaluate the run (OUT/eval.json) and write OUT/index.html, a gallery of every result.
 
 Every step resumes: running the demo again after an interruption continues
@@ -31,6 +33,8 @@ DEMO_OVERRIDES = (
     # from 100 to 200 steps;
     # the top seed prior, on one part per chair, overfits beyond 150 (2.7 -> 4.3 bits at 300)
     "prior_bottom_train.steps=200",
+    # the top priors take a guide image too (unguided sampling stays: zero crops), for the guided texturing
+    "image_condition.enabled=true",
 )
 
 
@@ -51,6 +55,45 @@ def most_holes(dataset, names: list[str], part: str) -> str:
 
     scores = [holes(n) for n in names]
     return names[int(np.argmax(scores))]
+
+
+GUIDE_CAMERA = (30.0, 20.0, 3.0)  # azimuth, elevation (degrees), distance: front-left, the back and seat in view
+GUIDE_SIZE = 192
+
+
+def guide_render(dataset, name: str, path: Path) -> Path:
+    """A render of a prepared shape's ground truth from GUIDE_CAMERA, written to path (the demo's guide image)."""
+    from tmnet_jax.data.references import reference_parts
+    from tmnet_jax.geometry.cameras import orbit_camera
+    from tmnet_jax.geometry.png import save_png
+    from tmnet_jax.geometry.render import Scene
+
+    parts = reference_parts(dataset)[0](name)
+    save_png(path, Scene([parts[p] for p in sorted(parts)]).render(orbit_camera(*GUIDE_CAMERA), GUIDE_SIZE))
+    return path
+
+
+def guided_items(guided: dict | None, shape: str, guide: str | None) -> list[dict]:
+    """The demo gallery's cards of the guided texturing: the guide with its masks, then every result beside it."""
+    from tmnet_jax.pipeline.results import gallery_item
+
+    if guided is None:
+        return []
+    iou = guided["guide"]["silhouette_iou"]
+    cards = [
+        {
+            "name": f"guide: {guide}",
+            "image": "guided/guide/masks.png",
+            "caption": f"render of held-out {guide}, masks of {shape}'s parts; silhouette IoU {iou:.3f}",
+            "links": {"image": "guided/guide/image.png", "camera": "guided/guide/camera.json"},
+        }
+    ]
+    for name in guided["ranked"]:
+        item = gallery_item(
+            name, f"{shape} guided by {guide}: SSIM {guided['guide_similarity'][name]['masked_ssim']:.3f}", "guided"
+        )
+        cards.append(item | {"image": f"guided/{name}/guide_view.png"})
+    return cards
 
 
 def run_demo(
@@ -115,6 +158,14 @@ def run_demo(
         out / "run", out / "raw" / held_out, texture_num, out / "textured", views=views, size=size, progress=progress
     )
     lap("texture")
+    guided, guide_shape = None, None
+    if config.image_condition.enabled:
+        # another held-out chair (a training one only when the test split has a single chair)
+        guide_shape = next((n for n in test if n != held_out), train[0])
+        guide = guide_render(dataset, guide_shape, out / "guide.png")
+        guided = texture_shape(out / "run", out / "raw" / held_out, texture_num, out / "guided", views=views,
+                               size=size, image=guide, best=True, progress=progress)  # fmt: skip
+    lap("guided")
     a, b = train[0], train[-1]
     interpolated = interpolate_shapes(
         out / "run",
@@ -133,6 +184,7 @@ def run_demo(
     items = (
         [gallery_item(n, "generated", "generated") for n in generated["shapes"]]
         + [gallery_item(n, f"texture of held-out {held_out}", "textured") for n in textured["results"]]
+        + guided_items(guided, held_out, guide_shape)
         + [gallery_item(n, f"{a} -> {b}", "interpolated") for n in interpolated["results"]]
     )
     notes = [
@@ -144,6 +196,13 @@ def run_demo(
         f"{seed_holes['of']}; "
         f"the textured held-out chair is the test chair with the most holes in its {seed} atlas.",
     ]
+    if "image_guided" in report:
+        ig = report["image_guided"]
+        notes.append(
+            f"Guided by a render of a held-out chair, in its view over {ig['shapes']} shapes x {ig['samples']}: masked "
+            f"SSIM {ig['guided']['masked_ssim']:.3f} guided vs {ig['unguided']['masked_ssim']:.3f} unguided, Lab "
+            f"histogram EMD {ig['guided']['histogram_emd']:.2f} vs {ig['unguided']['histogram_emd']:.2f}."
+        )
     write_gallery(out, "tmnet demo", items, notes)
     summary = {
         "out": str(out),
@@ -159,6 +218,7 @@ def run_demo(
         "textured": textured["results"],
         "textured_shape": held_out,
         "textured_holes": textured["holes"],
+        "guided": None if guided is None else {"shape": held_out, "guide": guide_shape} | guided["guide"],
         "interpolated": {"a": a, "b": b, "steps": interpolated["results"]},
         "autoencoding_ssim_alpha": report["autoencoding"]["ssim_alpha"],
         "autoencoding_ssim_color": report["autoencoding"]["ssim_color"],

@@ -18,7 +18,14 @@ from pathlib import Path
 from typing import Any
 
 from tmnet_jax.data.dataset import Dataset
-from tmnet_jax.data.image_condition import guide_cameras, part_crops, read_guides, render_guides, write_guides
+from tmnet_jax.data.image_condition import (
+    VGG16_FEATURES,
+    guide_cameras,
+    part_crops,
+    read_guides,
+    render_guides,
+    write_guides,
+)
 from tmnet_jax.data.references import reference_parts
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json
@@ -36,10 +43,13 @@ def render_image_conditions(
     workdir: str | Path,
     *,
     vgg16: str | Path | None = None,
+    vgg16_config=None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Write (or complete) RUN/image_condition for every shape of `dataset` (see the module docstring); returns
-    {"stage", "shapes", "rendered", "kept", "skipped": {shape: why}, "seconds", "reference"}."""
+    {"stage", "shapes", "rendered", "kept", "skipped": {shape: why}, "seconds", "reference"}. vgg16: the VGG16
+    weights file for image_condition.features "vgg16"; vgg16_config: its sizes (default torchvision's; the
+    class count must stay 1000)."""
     image = config.image_condition
     if not image.enabled:
         raise ConfigError("image_condition.enabled is false: this run has no image-guided priors")
@@ -49,7 +59,10 @@ def render_image_conditions(
             raise ConfigError("image_condition.features is 'vgg16': pass the VGG16 weights (--vgg16)")
         from tmnet_jax.models.vgg16 import VGG16Config, load_vgg16
 
-        extractor = load_vgg16(vgg16, VGG16Config())
+        vgg16_config = vgg16_config or VGG16Config()
+        if vgg16_config.classes != VGG16_FEATURES:
+            raise ConfigError(f"the guide features are {VGG16_FEATURES} VGG16 logits, not {vgg16_config.classes}")
+        extractor = load_vgg16(vgg16, vgg16_config)
     layout = RunLayout(workdir)
     folder = layout.image_condition_dir
     folder.mkdir(parents=True, exist_ok=True)
