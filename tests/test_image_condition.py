@@ -89,19 +89,34 @@ def test_image_prior_condition_appends_the_encoder_features():
         n_res_block=1,
         res_channel=8,
         attention=False,
-        cond_dim=3 + 4,
+        cond_dim=3 + 4 + 7,
         cond_hidden=(8,),
     )
     model = ImagePrior(PixelSNAIL(c, nnx.Rngs(0)), ImageEncoder((4, 8), 4, nnx.Rngs(1)))
     crops = np.random.default_rng(0).normal(size=(2, 16, 16, 4)).astype(np.float32)
     cond = model.condition(np.ones((2, 3)), crops)
-    assert cond.shape == (2, 7)
+    assert cond.shape == (2, 14)
     np.testing.assert_allclose(cond[:, 3:], model.encoder(crops), rtol=1e-6)
     codes = np.zeros((2, 4, 4), np.int32)
     nll = prior_nll(model, {"codes": codes, "cond": np.ones((2, 3)), "image": crops})
     assert nll.shape == (2, 4, 4) and np.isfinite(nll).all()
     other = prior_nll(model, {"codes": codes, "cond": np.ones((2, 3)), "image": np.zeros_like(crops)})
     assert not np.allclose(nll, other)  # the image reaches the likelihood
+
+
+def test_colour_statistics_of_a_crop_are_its_masked_mean_and_spread():
+    from tmnet_jax.models.image_prior import colour_statistics
+
+    image = np.full((10, 10, 3), 255, np.uint8)
+    image[2:6, 2:6] = (255, 0, 0)
+    image[2:6, 4:6] = (0, 0, 255)  # half red, half blue
+    ids = np.full((10, 10), -1, np.int16)
+    ids[2:6, 2:6] = 0
+    crop = part_crops(image, ids, 2, 5)  # the window around the 4 x 4 part is ceil(4 x 1.2) = 5: no resampling
+    stats = np.asarray(colour_statistics(crop))
+    np.testing.assert_allclose(stats[0, :3], [0.0, -1.0, 0.0], atol=1e-5)  # mean of (1, -1, -1) and (-1, -1, 1)
+    np.testing.assert_allclose(stats[0, 3:6], [1.0, 0.0, 1.0], atol=1e-3)
+    assert stats[0, 6] == pytest.approx(16 / 25) and not stats[1].any()  # coverage; an empty crop gives zeros
 
 
 def test_config_checks_the_image_condition():
@@ -181,9 +196,12 @@ def test_image_guided_priors_train_evaluate_and_sample(prepared_tables, guided_r
     model, resolved, _ = load_prior(run, "top", "seed")
     assert isinstance(model, ImagePrior) and model.encoder is not None
     n = len(prepared_tables.parts)
-    assert resolved.prior_top.cond_dim == 8 + n + 4  # PartVAE latent, one-hot of the part, image features
+    assert resolved.prior_top.cond_dim == 8 + n + 4 + 7  # PartVAE latent, part one-hot, image features, colours
     held_out = json.loads((run / "pixelsnail_top_seed" / "eval.json").read_text())
     assert held_out["examples"] % (config.image_condition.views + 1) == 0  # every view and the unguided example
+    guided, unguided = held_out["nll_guided_bits_per_token"], held_out["nll_unguided_bits_per_token"]
+    views = config.image_condition.views
+    assert held_out["nll_bits_per_token"] == pytest.approx((views * guided + unguided) / (views + 1), rel=1e-6)
     assert not isinstance(load_prior(run, "bottom", "seed")[0], ImagePrior)
     textures = TextureModel.load(run)
     assert textures.image_guided

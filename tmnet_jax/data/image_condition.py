@@ -39,6 +39,7 @@ from tmnet_jax.geometry.textured import TexturedMesh
 IMAGE_FEATURES = ("learned", "vgg16")
 CROP_MARGIN = 0.1  # of the mask's bounding box, on each side
 VGG16_FEATURES = 1000  # the ImageNet logits
+COLOUR_STATISTICS = 7  # the learned encoder's fixed features: RGB mean and standard deviation, mask coverage
 RENDER_SETTINGS = (
     "views",
     "size",
@@ -64,7 +65,8 @@ class ImageConditionConfig:
         views are at 20 degrees, distance 3, 35 degree field of view); seed: their random stream.
     features: "learned" (a small convolutional encoder trained with the prior, its parameters in the prior's
         checkpoint) or "vgg16" (VGG16 logits of the crop, from local weights: --vgg16).
-    encoder_channels, feature_dim: the learned encoder's stride-2 convolutions and its output size.
+    encoder_channels, feature_dim: the learned encoder's stride-2 convolutions and its output size (the
+        crop's 7 colour statistics follow it).
     """
 
     enabled: bool = False
@@ -85,7 +87,7 @@ class ImageConditionConfig:
     @property
     def image_dim(self) -> int:
         """Values the image adds to the top prior's condition vector."""
-        return self.feature_dim if self.features == "learned" else VGG16_FEATURES
+        return self.feature_dim + COLOUR_STATISTICS if self.features == "learned" else VGG16_FEATURES
 
     def render_settings(self) -> dict:
         """What a guide file depends on (its `settings`)."""

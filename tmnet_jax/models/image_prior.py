@@ -4,7 +4,8 @@ guide image inside the part's mask.
 `ImagePrior` pairs the prior with the source of those features:
 - "learned": `ImageEncoder`, a small convolutional network on the part's crop (B, S, S, 4) (RGB in [-1, 1]
   times the mask, then the mask; `tmnet_jax.data.image_condition.part_crops`), trained jointly with the prior
-  through its likelihood, its parameters in the prior's checkpoint;
+  through its likelihood, its parameters in the prior's checkpoint, followed by the crop's colour statistics
+  (`colour_statistics`: what the prior can use from its first step, while the network learns);
 - "vgg16": no encoder; the image input is already the VGG16 logits of the crop (B, 1000), computed from local
   weights.
 
@@ -25,9 +26,24 @@ from tmnet_jax.errors import ShapeError
 from tmnet_jax.models.pixelsnail import PixelSNAIL, token_nll
 
 
+def colour_statistics(crops):
+    """(B, COLOUR_STATISTICS) of part crops (B, S, S, 4) (RGB times the mask, then the mask): the mean and the
+    standard deviation of each RGB channel over the mask (in [-1, 1] units) and the mask's share of the crop;
+    zeros for an empty crop."""
+    crops = jnp.asarray(crops, jnp.float32)
+    rgb, mask = crops[..., :3], crops[..., 3:]
+    area = mask.sum(axis=(1, 2))  # (B, 1)
+    safe = jnp.maximum(area, 1e-6)
+    mean = rgb.sum(axis=(1, 2)) / safe
+    square = (rgb**2 / jnp.maximum(mask, 1e-6)).sum(axis=(1, 2)) / safe
+    std = jnp.sqrt(jnp.maximum(square - mean**2, 0.0))
+    coverage = area / (crops.shape[1] * crops.shape[2])
+    return jnp.where(area > 0, jnp.concatenate([mean, std, coverage], axis=-1), 0.0)
+
+
 class ImageEncoder(nnx.Module):
-    """Part crops (B, S, S, in_channels) -> features (B, feature_dim): 3x3 stride-2 convolutions of `channels`
-    with ReLU, the spatial mean, a linear layer."""
+    """Part crops (B, S, S, in_channels) -> features (B, feature_dim + COLOUR_STATISTICS): 3x3 stride-2
+    convolutions of `channels` with ReLU, the spatial mean, a linear layer; then `colour_statistics`."""
 
     def __init__(self, channels: tuple[int, ...], feature_dim: int, rngs: nnx.Rngs, in_channels: int = 4):
         dims = (in_channels, *channels)
@@ -43,7 +59,7 @@ class ImageEncoder(nnx.Module):
         x = jnp.asarray(crops, jnp.float32)
         for conv in self.convs:
             x = jax.nn.relu(conv(x))
-        return self.out(x.mean(axis=(1, 2)))
+        return jnp.concatenate([self.out(x.mean(axis=(1, 2))), colour_statistics(crops)], axis=-1)
 
 
 class ImagePrior(nnx.Module):

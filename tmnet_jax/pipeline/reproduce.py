@@ -59,7 +59,7 @@ class Scale:
     """config: a packaged config name (None: the data set's category's, the paper's sizes); overrides: applied
     to it; views, size, generated, diversity_shapes, diversity_k, study_textures: the evaluation's sizes;
     table5_l: the atlas resolutions of table-5; guided_shapes, guided_k: fig-16's held-out shapes and samples
-    per shape (guided and unguided each)."""
+    per shape (guided and unguided each); guided_overrides: fig-16's run's own changes."""
 
     name: str
     config: str | None
@@ -73,11 +73,15 @@ class Scale:
     table5_l: tuple[int, ...]
     guided_shapes: int = 8
     guided_k: int = 4
+    guided_overrides: tuple[str, ...] = ()
 
 
 SCALES = {
     "paper": Scale("paper", None, (), 12, 256, 1000, 100, 5, 1, (64, 128, 256, 512), 100, 4),
-    "cpu": Scale("cpu", "tiny", CPU_OVERRIDES, 12, 128, 16, 4, 3, 1, (32, 64, 128), 8, 4),
+    # the image-guided top priors see every part once per guide view and once without: twice the steps
+    "cpu": Scale(
+        "cpu", "tiny", CPU_OVERRIDES, 12, 128, 16, 4, 3, 1, (32, 64, 128), 8, 4, ("prior_top_train.steps=300",)
+    ),
 }
 
 
@@ -119,7 +123,8 @@ def variants(table: str, dataset: Dataset, scale: Scale) -> list[Variant]:
             for l in scale.table5_l
         ]
     if table == "fig-16":
-        return [Variant("image-guided", "image-guided priors", ("image_condition.enabled=true",), base="tm-net")]
+        sets = ("image_condition.enabled=true", *scale.guided_overrides)
+        return [Variant("image-guided", "image-guided priors", sets, base="tm-net")]
     if table == "fig-19":
         alt = alternative_seed(dataset)
         return [

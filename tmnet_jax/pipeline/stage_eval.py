@@ -181,7 +181,8 @@ def evaluate_texture_vae(
 
 @partial(jax.jit, static_argnums=0)
 def _batch_nll(graphdef, state, batch):
-    return prior_nll(nnx.merge(graphdef, state), batch, deterministic=True).sum()
+    """Per-example NLL sums (B,) in nats."""
+    return prior_nll(nnx.merge(graphdef, state), batch, deterministic=True).sum(axis=(1, 2))
 
 
 def unigram_bits(train, test, n_codes: int) -> float:
@@ -199,21 +200,28 @@ def unigram_bits(train, test, n_codes: int) -> float:
 
 
 def evaluate_prior(model: PixelSNAIL | ImagePrior, train, test, batch_size: int = 8) -> dict[str, Any]:
-    """Held-out NLL in bits per token, the unigram baseline and the relative reduction (an image-guided prior's
-    test examples include its unguided ones)."""
+    """Held-out NLL in bits per token, the unigram baseline and the relative reduction. An image-guided prior's
+    test examples include its unguided ones (zero crops); its report adds the NLL of the guided and of the
+    unguided examples apart ("nll_guided_bits_per_token", "nll_unguided_bits_per_token")."""
     graphdef, state = nnx.split(model)
-    total, tokens = 0.0, 0
+    sums = []
     for start in range(0, len(test), batch_size):
         items = [test[i] for i in range(start, min(start + batch_size, len(test)))]
         batch = {k: jnp.asarray(np.stack([x[k] for x in items])) for k in items[0]}
-        total += float(_batch_nll(graphdef, state, batch))
-        tokens += int(batch["codes"].size)
-    nll = total / max(tokens, 1) / math.log(2.0)
+        sums += np.asarray(_batch_nll(graphdef, state, batch), np.float64).tolist()
+    per_example = int(np.prod(test[0]["codes"].shape)) if len(test) else 0
+    tokens = per_example * len(sums)
+    nll = sum(sums) / max(tokens, 1) / math.log(2.0)
     baseline = unigram_bits(train, test, model.config.n_codes)
-    return {
+    report = {
         "examples": len(test),
         "tokens": tokens,
         "nll_bits_per_token": nll,
         "unigram_bits_per_token": baseline,
         "reduction_vs_unigram": 1.0 - nll / baseline,
     }
+    if hasattr(test, "is_blank"):
+        for name, want in (("guided", False), ("unguided", True)):
+            picked = [v for i, v in enumerate(sums) if test.is_blank(i) == want]
+            report[f"nll_{name}_bits_per_token"] = sum(picked) / max(len(picked) * per_example, 1) / math.log(2.0)
+    return report

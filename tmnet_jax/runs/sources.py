@@ -180,6 +180,10 @@ class ImagePriorSource:
     def __len__(self) -> int:
         return len(self.indices) * self.per_item
 
+    def is_blank(self, index: int) -> bool:
+        """Whether example `index` is an unguided one (no image)."""
+        return index % self.per_item >= self.image.views
+
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
         item, view = divmod(index, self.per_item)
         item = self.indices[item]
