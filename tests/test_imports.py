@@ -99,6 +99,16 @@ def test_a_state_dict_that_does_not_fit_is_refused_and_nothing_is_written(tmp_pa
     assert not run.exists()
 
 
+def test_a_prior_is_not_imported_into_an_image_guided_config(tmp_path, capsys):
+    run = tmp_path / "run"
+    sets = [*SMALL_TOP, "image_condition.enabled=true"]
+    assert (
+        _import("rosinality_pixelsnail_top.weights.npz", "rosinality", "pixelsnail-top", "rosinality", run, sets) == 2
+    )
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not image-guided" in err and not run.exists()
+
+
 def test_an_existing_checkpoint_is_not_overwritten_and_training_refuses_an_imported_stage(tmp_path, capsys):
     run = tmp_path / "run"
     args = ("rosinality_pixelsnail_top.weights.npz", "rosinality", "pixelsnail-top", "rosinality", run, SMALL_TOP)

@@ -31,7 +31,7 @@ from tmnet_jax.models.convert.vqvae import convert_vqvae
 from tmnet_jax.models.pixelsnail import PRESETS
 from tmnet_jax.models.pure import split_model
 from tmnet_jax.runs.checkpoints import Checkpoints
-from tmnet_jax.runs.config import RunConfig
+from tmnet_jax.runs.config import ConfigError, RunConfig
 from tmnet_jax.runs.layout import SP_VAE, TEXTURE_VAE, RunLayout, group_stage, prior_stage
 from tmnet_jax.runs.priors import SEED
 from tmnet_jax.runs.restore import prior_config
@@ -120,6 +120,10 @@ def import_checkpoint(
     the prepared data set's) unless the run has them. ConversionError naming the file and every key that does not
     fit; TmnetError when the stage already has a checkpoint."""
     weights = Path(weights)
+    if config.image_condition.enabled and kind.startswith("pixelsnail"):
+        raise ConfigError(
+            "image_condition.enabled: the reference priors are not image-guided; import with it off (the default)"
+        )
     layout = RunLayout(workdir)
     stage = stage_of(kind, config, part, group)
     folder = layout.stage_dir(stage)
