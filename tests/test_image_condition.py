@@ -203,6 +203,15 @@ def test_image_guided_priors_train_evaluate_and_sample(prepared_tables, guided_r
     views = config.image_condition.views
     assert held_out["nll_bits_per_token"] == pytest.approx((views * guided + unguided) / (views + 1), rel=1e-6)
     assert not isinstance(load_prior(run, "bottom", "seed")[0], ImagePrior)
+    # the training examples: view 0 with the geometry, view 1 without (geometry_dropout 0.5 of 2 views), blank
+    from tmnet_jax.runs.sources import prior_sources
+
+    _, source, _ = prior_sources(run, prepared_tables, "top", "seed", config=resolved)
+    with_geometry, without, blank = source[0], source[1], source[2]
+    size = 8 + n  # PartVAE latent and the one-hot of the part
+    assert with_geometry["cond"][:size].any() and not without["cond"][:size].any()
+    np.testing.assert_array_equal(with_geometry["cond"], blank["cond"])
+    assert without["image"].any() and not blank["image"].any()
     textures = TextureModel.load(run)
     assert textures.image_guided
     from tmnet_jax.pipeline.guided_eval import shape_vectors

@@ -67,6 +67,10 @@ class ImageConditionConfig:
         checkpoint) or "vgg16" (VGG16 logits of the crop, from local weights: --vgg16).
     encoder_channels, feature_dim: the learned encoder's stride-2 convolutions and its output size (the
         crop's 7 colour statistics follow it).
+    geometry_dropout: the share of each part's guide views whose training example has the geometry vector set to
+        zeros (the last views x geometry_dropout views, rounded half up). On few training shapes the geometry alone
+        identifies a training shape's texture, so a prior that always sees it learns to ignore the image;
+        without the geometry it has to read the texture from the image.
     """
 
     enabled: bool = False
@@ -83,6 +87,11 @@ class ImageConditionConfig:
     features: str = "learned"
     encoder_channels: tuple[int, ...] = (16, 32, 64)
     feature_dim: int = 32
+    geometry_dropout: float = 0.5
+
+    def drops_geometry(self, view: int) -> bool:
+        """Whether the training example of guide view `view` (0 .. views - 1) has its geometry zeroed."""
+        return view >= self.views - int(self.views * self.geometry_dropout + 0.5)
 
     @property
     def image_dim(self) -> int:

@@ -296,6 +296,7 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "features": _one_of(*IMAGE_FEATURES),
         "encoder_channels": _SIZES,
         "feature_dim": _POSITIVE,
+        "geometry_dropout": _between(0.0, 1.0),
     },
 }
 

@@ -156,7 +156,8 @@ class ImagePriorSource:
     """The examples of an image-guided top prior: every example of `base` (a top-level PriorSource) once per
     guide view of its shape and `blank_views` more times without an image; each adds "image": the part's crop
     (S, S, 4) float32 (`part_crops`, zeros without an image) or, for VGG16 features, its logits (1000,)
-    (zeros without an image). guides: the image-condition folder (RUN/image_condition, written by the stage)."""
+    (zeros without an image). In the views `image.drops_geometry` names, the geometry part of "cond" is zeros.
+    guides: the image-condition folder (RUN/image_condition, written by the stage)."""
 
     def __init__(self, base: PriorSource, guides: str | Path, image: ImageConditionConfig):
         if base.level != "top":
@@ -192,10 +193,22 @@ class ImagePriorSource:
         if view >= self.image.views:
             return example | {"image": blank_image(self.image)}
         guides = read_guides(self.root / f"{name}.npz")
+        if self.image.drops_geometry(view):
+            example = example | {"cond": self._without_geometry(example["cond"], name, part)}
         if self.image.features == "vgg16":
             return example | {"image": guides["vgg16"][view, part].astype(np.float32)}
         crops = part_crops(guides["images"][view], guides["part_ids"][view], self.num_parts, self.image.crop)
         return example | {"image": crops[part]}
+
+    def _without_geometry(self, cond: np.ndarray, name: str, part: int) -> np.ndarray:
+        """cond with its geometry values (first, or last in the "texture_first" order) set to zero."""
+        size = len(self.base._part_geometry(name, part))
+        cond = cond.copy()
+        if self.base.order == "texture_first":
+            cond[len(cond) - size :] = 0.0
+        else:
+            cond[:size] = 0.0
+        return cond
 
 
 def blank_image(image: ImageConditionConfig) -> np.ndarray:
