@@ -177,6 +177,8 @@ class ImagePriorSource:
                 + "; run `tmnet train image-condition` first"
             )
         self.per_item = image.views + image.blank_views
+        first = self.indices[0]
+        self.geometry_size = len(base._part_geometry(base.items[first][0], base.item_parts[first]))
 
     def __len__(self) -> int:
         return len(self.indices) * self.per_item
@@ -194,15 +196,15 @@ class ImagePriorSource:
             return example | {"image": blank_image(self.image)}
         guides = read_guides(self.root / f"{name}.npz")
         if self.image.drops_geometry(view):
-            example = example | {"cond": self._without_geometry(example["cond"], name, part)}
+            example = example | {"cond": self._without_geometry(example["cond"])}
         if self.image.features == "vgg16":
             return example | {"image": guides["vgg16"][view, part].astype(np.float32)}
         crops = part_crops(guides["images"][view], guides["part_ids"][view], self.num_parts, self.image.crop)
         return example | {"image": crops[part]}
 
-    def _without_geometry(self, cond: np.ndarray, name: str, part: int) -> np.ndarray:
+    def _without_geometry(self, cond: np.ndarray) -> np.ndarray:
         """cond with its geometry values (first, or last in the "texture_first" order) set to zero."""
-        size = len(self.base._part_geometry(name, part))
+        size = self.geometry_size  # the same for every part of a prior
         cond = cond.copy()
         if self.base.order == "texture_first":
             cond[len(cond) - size :] = 0.0
