@@ -146,6 +146,7 @@ def test_fig_16_trains_image_guided_priors_on_the_shared_stages(prepared_tables,
     (row,) = report["rows"]
     m = row["metrics"]
     assert m["shapes"] == len(prepared_tables.split("test")) and m["samples"] == 2
+    assert [r["shape"] for r in m["per_shape"]] == prepared_tables.split("test")
     for mode in ("guided", "unguided"):
         assert 0.0 < m[mode]["masked_ssim"] <= 1.0 and m[mode]["histogram_emd"] >= 0.0
     assert 0.0 < m["camera"]["estimated_iou"] <= 1.0 and m["camera"]["known_iou"] > 0.9

@@ -306,7 +306,7 @@ class Reproduction:
             report = E.evaluate_image_guided(
                 textures, data, run, test[: s.guided_shapes], s.guided_k, 0, progress=self.progress, sheet=sheet
             )
-            return {k: v for k, v in report.items() if k != "per_shape"} | {"previews": sheet.name}
+            return report | {"previews": sheet.name}
         if self.table == "table-4":
             div = E.texturing_diversity(
                 textures, geometry, data, run, test[: s.diversity_shapes], s.diversity_k, 0, s.views, s.size,

@@ -152,6 +152,9 @@ class PriorSource:
         return {"codes": codes, "cond": cond.astype(np.float32)}
 
 
+GUIDE_CACHE_SHAPES = 64  # about 0.5 MB of crops per shape of 8 parts at crop 32
+
+
 class ImagePriorSource:
     """The examples of an image-guided top prior: every example of `base` (a top-level PriorSource) once per
     guide view of its shape and `blank_views` more times without an image; each adds "image": the part's crop
@@ -179,6 +182,8 @@ class ImagePriorSource:
         self.per_item = image.views + image.blank_views
         first = self.indices[0]
         self.geometry_size = len(base._part_geometry(base.items[first][0], base.item_parts[first]))
+        # a shape's examples (parts x views) share one guide file: read it and cut its crops once
+        self._cache: dict[str, np.ndarray] = {}
 
     def __len__(self) -> int:
         return len(self.indices) * self.per_item
@@ -194,13 +199,30 @@ class ImagePriorSource:
         name, part = self.base.items[item][0], self.base.item_parts[item]
         if view >= self.image.views:
             return example | {"image": blank_image(self.image)}
-        guides = read_guides(self.root / f"{name}.npz")
         if self.image.drops_geometry(view):
             example = example | {"cond": self._without_geometry(example["cond"])}
+        return example | {"image": self._shape_inputs(name)[view, part]}
+
+    def _shape_inputs(self, name: str) -> np.ndarray:
+        """The image inputs of every view and part of shape `name`: (V, n, crop, crop, 4) crops, or
+        (V, n, 1000) VGG16 logits, float32 (the last GUIDE_CACHE_SHAPES shapes' are kept)."""
+        if name in self._cache:
+            return self._cache[name]
+        if len(self._cache) >= GUIDE_CACHE_SHAPES:
+            del self._cache[next(iter(self._cache))]
+        self._cache[name] = self._read_shape_inputs(name)
+        return self._cache[name]
+
+    def _read_shape_inputs(self, name: str) -> np.ndarray:
+        guides = read_guides(self.root / f"{name}.npz")
         if self.image.features == "vgg16":
-            return example | {"image": guides["vgg16"][view, part].astype(np.float32)}
-        crops = part_crops(guides["images"][view], guides["part_ids"][view], self.num_parts, self.image.crop)
-        return example | {"image": crops[part]}
+            return guides["vgg16"].astype(np.float32)
+        return np.stack(
+            [
+                part_crops(image, ids, self.num_parts, self.image.crop)
+                for image, ids in zip(guides["images"], guides["part_ids"], strict=True)
+            ]
+        )
 
     def _without_geometry(self, cond: np.ndarray) -> np.ndarray:
         """cond with its geometry values (first, or last in the "texture_first" order) set to zero."""
