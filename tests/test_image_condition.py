@@ -214,10 +214,10 @@ def test_image_guided_priors_train_evaluate_and_sample(prepared_tables, guided_r
     assert without["image"].any() and not blank["image"].any()
     textures = TextureModel.load(run)
     assert textures.image_guided
-    from tmnet_jax.pipeline.guided_eval import shape_vectors
+    from tmnet_jax.pipeline.guided_eval import run_latents, shape_vectors
 
     shape = prepared_tables.split("test")[0]
-    vectors = shape_vectors(textures, prepared_tables, run, shape)
+    vectors = shape_vectors(textures, prepared_tables, run_latents(textures, run), shape)
     data = read_guides(run / "image_condition" / f"{shape}.npz")
     crops = part_crops(data["images"][0], data["part_ids"][0], len(prepared_tables.parts), 16)
     key = jax.random.key(3)
@@ -227,6 +227,12 @@ def test_image_guided_priors_train_evaluate_and_sample(prepared_tables, guided_r
     assert set(guided) == set(vectors) and textures.sample_shape(vectors, key).keys() == guided.keys()
     for p in guided:
         np.testing.assert_array_equal(guided[p]["top"], again[p]["top"])  # a function of (key, geometry, image)
+    # classifier-free guidance: reproducible too; without a guide image it has nothing to amplify
+    strong = textures.sample_shape(vectors, key, images=inputs, guidance=2.0)
+    for p, drawn in textures.sample_shape(vectors, key, images=inputs, guidance=2.0).items():
+        np.testing.assert_array_equal(strong[p]["top"], drawn["top"])
+    for p, drawn in textures.sample_shape(vectors, key, guidance=2.0).items():
+        np.testing.assert_array_equal(textures.sample_shape(vectors, key)[p]["top"], drawn["top"])
     # what the seed part's top prior is conditioned on differs with and without the guide (after 4 steps the
     # drawn maps may still agree)
     seed, prior = textures.plan.seed, textures.priors["top", "seed"]
@@ -251,7 +257,9 @@ def _guide_image(prepared_tables, run, tmp_path, camera):
 @pytest.mark.slow
 def test_texture_with_a_guide_image_writes_the_guide_and_ranks_results(prepared_tables, guided_run, tmp_path, capsys):
     from tmnet_jax.cli import main
+    from tmnet_jax.cli.common import GUIDANCE_DEFAULT
     from tmnet_jax.geometry.cameras import read_camera, view_angle_error, write_camera
+    from tmnet_jax.sampling.textures import DEFAULT_GUIDANCE
 
     run, _ = guided_run
     camera = orbit_camera(35.0, 20.0, 3.0)
@@ -265,6 +273,7 @@ def test_texture_with_a_guide_image_writes_the_guide_and_ranks_results(prepared_
     print(f"estimated camera of the guide: {view_angle_error(estimated, camera):.2f} deg off, IoU "
           f"{summary['guide']['silhouette_iou']:.3f}")  # fmt: skip
     assert summary["guide"]["camera"] == "estimated from the silhouette" and summary["guide"]["silhouette_iou"] > 0.8
+    assert summary["guide"]["guidance"] == DEFAULT_GUIDANCE == GUIDANCE_DEFAULT
     assert (out / "guide" / "image.png").read_bytes() == image.read_bytes() and (out / "guide" / "masks.png").exists()
     ssim = {name: v["masked_ssim"] for name, v in summary["guide_similarity"].items()}
     assert summary["ranked"] == sorted(ssim, key=lambda n: -ssim[n])  # most similar first
@@ -345,7 +354,7 @@ def test_image_guided_evaluation_reports_guided_and_unguided(prepared_tables, gu
     report = evaluate_image_guided(
         TextureModel.load(run), prepared_tables, run, names, k=2, progress=False, sheet=tmp_path / "sheet.png"
     )
-    assert report["shapes"] == 1 and report["samples"] == 2
+    assert report["shapes"] == 1 and report["samples"] == 2 and report["guidance"] == 2.0
     for mode in ("guided", "unguided"):
         assert 0.0 < report[mode]["masked_ssim"] <= 1.0 and report[mode]["histogram_emd"] >= 0.0
     camera = report["camera"]
@@ -412,9 +421,9 @@ def test_vgg16_image_features_train_and_sample(prepared_tables, encoded_tables_r
         extractor,
     )
     np.testing.assert_allclose(textures.image_inputs(crops), guides["vgg16"][0], rtol=1e-4, atol=1e-4)
-    from tmnet_jax.pipeline.guided_eval import shape_vectors
+    from tmnet_jax.pipeline.guided_eval import run_latents, shape_vectors
 
-    vectors = shape_vectors(textures, prepared_tables, run, shape)
+    vectors = shape_vectors(textures, prepared_tables, run_latents(textures, run), shape)
     seed = textures.plan.seed
     drawn = textures.sample_shape({seed: vectors[seed]}, jax.random.key(0), images=textures.image_inputs(crops))
     assert drawn[seed]["patches"].shape[0] == 6

@@ -209,3 +209,32 @@ def test_clear_errors(tiny):
         sample(vec, jnp.zeros(8), key, temperature=0.0)
     with pytest.raises(ValueError, match=r"codes must have shape \(B, 8, 4\)"):
         vec(codes[:, :4], jnp.zeros((1, 8)))
+
+
+def test_classifier_free_guidance_draws_from_the_mixed_logits(tiny):
+    model = tiny["vector"]
+    c = model.config
+    cond, uncond = random_cond(c, jax.random.key(11), 2), random_cond(c, jax.random.key(12), 2)
+    key, scale, temperature = jax.random.key(13), 2.5, 0.5
+    codes = sample(model, cond, key, temperature=temperature, batch=2, uncond=uncond, guidance=scale)
+    # the full network on the drawn map gives every position's logits (they see earlier positions only)
+    guided, plain = forward(model, codes, cond), forward(model, codes, uncond)
+    mixed = (guided + scale * (guided - plain)).reshape(2, c.height * c.width, c.n_codes)
+    expected = jnp.stack(
+        [
+            jax.random.categorical(jax.random.fold_in(key, p), mixed[:, p] / temperature, axis=-1)
+            for p in range(mixed.shape[1])
+        ],
+        axis=1,
+    )
+    np.testing.assert_array_equal(np.asarray(expected).reshape(codes.shape), np.asarray(codes))
+    # scale 0 draws the plain conditional sample; a stronger scale changes the maps
+    np.testing.assert_array_equal(
+        np.asarray(sample(model, cond, key, temperature=temperature, batch=2, uncond=uncond, guidance=0.0)),
+        np.asarray(sample(model, cond, key, temperature=temperature, batch=2)),
+    )
+    assert not np.array_equal(np.asarray(codes), np.asarray(sample(model, cond, key, temperature=temperature, batch=2)))
+    with pytest.raises(ValueError, match="needs the cached sampler"):
+        sample(model, cond, key, method="naive", batch=2, uncond=uncond, guidance=1.0)
+    with pytest.raises(ValueError, match="guidance must be >= 0"):
+        sample(model, cond, key, batch=2, uncond=uncond, guidance=-1.0)

@@ -64,6 +64,9 @@ SIZE = bounded(int, 16, 4096)
 PATCH = bounded(int, 8, 2048)
 TEMPERATURE = bounded(float, 1e-3, 100.0)
 FRACTION = bounded(float, 0.0, 0.99)
+# classifier-free guidance strength of a guide image; far above ~10 the logits are all guide
+GUIDANCE = bounded(float, 0.0, 50.0)
+GUIDANCE_DEFAULT = 2.0  # the library's (tmnet_jax.sampling.textures.DEFAULT_GUIDANCE), kept off jax's import
 
 
 def parent(build) -> argparse.ArgumentParser:

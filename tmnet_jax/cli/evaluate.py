@@ -7,6 +7,8 @@ import sys
 
 from tmnet_jax.cli.common import (
     COUNT,
+    GUIDANCE,
+    GUIDANCE_DEFAULT,
     JSON_FILE,
     PATCH,
     QUIET,
@@ -41,6 +43,7 @@ def _eval_run(args: argparse.Namespace) -> int:
         diversity_k=args.diversity_k,
         guided_shapes=args.guided_shapes,
         guided_k=args.guided_k,
+        guidance=args.guidance,
         lpips=weights_file(args.lpips, "--lpips", "LPIPS v0.1 (VGG16 trunk + linear heads)"),
         fid_weights=weights_file(args.fid_weights, "--fid-weights", "pytorch-fid's pt_inception-2015-12-05"),
         reference=args.reference,
@@ -200,6 +203,12 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--guided-k", type=COUNT, default=4, help="image-guided runs: guided and unguided samples per shape (default 4)"
+    )
+    p.add_argument(
+        "--guidance",
+        type=GUIDANCE,
+        default=GUIDANCE_DEFAULT,
+        help=f"image-guided runs: the guided samples' classifier-free guidance (default {GUIDANCE_DEFAULT}; 0: plain)",
     )
     p.add_argument(
         "--fid-weights",

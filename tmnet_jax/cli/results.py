@@ -5,7 +5,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tmnet_jax.cli.common import COUNT, PAIRS, QUIET, RENDER, SAMPLING, TEMPERATURE, VGG16, bounded, weights_file
+from tmnet_jax.cli.common import (
+    COUNT,
+    GUIDANCE,
+    GUIDANCE_DEFAULT,
+    PAIRS,
+    QUIET,
+    RENDER,
+    SAMPLING,
+    TEMPERATURE,
+    VGG16,
+    bounded,
+    weights_file,
+)
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -86,6 +98,7 @@ def _texture(args: argparse.Namespace) -> int:
         camera=args.camera,
         best=args.best,
         lpips=lpips,
+        guidance=args.guidance,
         progress=not args.quiet,
     )
     if "guide" in summary:
@@ -181,6 +194,13 @@ def register(sub) -> None:
     p.add_argument("--camera", metavar="CAM.json", help="the guide image's camera (default: estimated)")
     p.add_argument("--best", action="store_true", help="list the results most similar to the image first")
     p.add_argument("--lpips", metavar="WEIGHTS.npz", help="rank by LPIPS with these weights (default: SSIM)")
+    p.add_argument(
+        "--guidance",
+        type=GUIDANCE,
+        default=GUIDANCE_DEFAULT,
+        help=f"how strongly the textures follow --image: classifier-free guidance, 0 = the paper's plain "
+        f"conditional sampling (default {GUIDANCE_DEFAULT})",
+    )
     p.set_defaults(func=_texture)
 
     p = sub.add_parser(

@@ -24,7 +24,13 @@ from tmnet_jax.runs.layout import TEXTURE_VAE, RunLayout, prior_stage
 from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_texture_vaes
 from tmnet_jax.sampling.geometry import GeneratedGeometry, GeometryModel
-from tmnet_jax.sampling.textures import TextureModel, geometry_vectors, textured_parts, transparent_fractions
+from tmnet_jax.sampling.textures import (
+    DEFAULT_GUIDANCE,
+    TextureModel,
+    geometry_vectors,
+    textured_parts,
+    transparent_fractions,
+)
 
 
 class Run:
@@ -169,9 +175,11 @@ class Run:
         temperature: float = 1.0,
         share_mirrored: bool = True,
         guide: np.ndarray | None = None,
+        guidance: float = DEFAULT_GUIDANCE,
     ) -> TexturedShape:
         """Texture k of a given shape (texture key fold_in(key(seed), k)), on the shape's own boxes; guide: the
-        part crops (n, S, S, 4) of a guide image for a run with image-guided priors (None: unguided)."""
+        part crops (n, S, S, 4) of a guide image for a run with image-guided priors (None: unguided), followed
+        with classifier-free guidance of strength `guidance` (0: plain conditional sampling)."""
         textures = self._need_textures()
         vectors = geometry_vectors(
             textures.config.prior_geometry, shape.exists, shape.latents, shape.features, shape.structure
@@ -184,7 +192,7 @@ class Run:
                 f"{self.workdir}: its priors are not image-guided; train a run with --set image_condition.enabled=true"
             )
         key = jax.random.fold_in(jax.random.key(seed), k)
-        drawn = textures.sample_shape(vectors, key, temperature, shared, images)
+        drawn = textures.sample_shape(vectors, key, temperature, shared, images, guidance if guide is not None else 0.0)
         layout = StructureLayout(self.category.num_parts)
         structure = {
             self.category.parts[i]: {"center": shape.structure[i, layout.center].tolist()}

@@ -54,7 +54,7 @@ from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.runs.restore import load_prior
 from tmnet_jax.runs.sources import prior_sources
 from tmnet_jax.sampling.geometry import GeometryModel
-from tmnet_jax.sampling.textures import TextureModel, geometry_vectors, textured_parts
+from tmnet_jax.sampling.textures import DEFAULT_GUIDANCE, TextureModel, geometry_vectors, textured_parts
 
 LPIPS_MISSING = "no LPIPS weights: pass --lpips WEIGHTS.npz (VGG16 + LPIPS v0.1 heads, see docs/evaluation.md)"
 FID_MISSING = (
@@ -238,6 +238,7 @@ def evaluate_run(
     fid_reference: int | None = None,
     guided_shapes: int = 8,
     guided_k: int = 4,
+    guidance: float = DEFAULT_GUIDANCE,
     seed: int = 0,
     vgg16=None,
     lpips: str | Path | None = None,
@@ -248,8 +249,8 @@ def evaluate_run(
     """Every metric of the module docstring on the data set's test split; written to json_path when given.
     lpips, fid_weights: local weight files (`tmnet_jax.models.lpips`, `tmnet_jax.models.fid_inception`);
     reference: the raw folder of ground-truth shapes (default: the one the manifest records); guided_shapes,
-    guided_k: held-out shapes and samples per shape of the image-guided evaluation (runs with image-guided
-    priors)."""
+    guided_k, guidance: held-out shapes, samples per shape and classifier-free guidance strength of the
+    image-guided evaluation (runs with image-guided priors)."""
     t0 = time.perf_counter()
     # weights and the reference folder first: a bad file is an error before minutes of evaluation
     lpips_model = load_lpips(lpips) if lpips is not None else None
@@ -285,7 +286,7 @@ def evaluate_run(
     )
     if textures.image_guided:
         report["image_guided"] = evaluate_image_guided(
-            textures, dataset, workdir, test[:guided_shapes], guided_k, seed, reference, progress
+            textures, dataset, workdir, test[:guided_shapes], guided_k, seed, reference, progress, guidance=guidance
         )
     shapes = generate_textured(workdir, geometry, textures, generated, seed, progress)
     report |= generation(

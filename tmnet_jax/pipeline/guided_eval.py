@@ -28,7 +28,7 @@ from tmnet_jax.geometry.render import Camera, Scene, contact_sheet
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.progress import Progress
 from tmnet_jax.runs.layout import RunLayout
-from tmnet_jax.sampling.textures import TextureModel, geometry_vectors, textured_parts
+from tmnet_jax.sampling.textures import DEFAULT_GUIDANCE, TextureModel, geometry_vectors, textured_parts
 
 EVAL_STREAM = 7919  # offsets the guide cameras' stream from the training renders' (same shape names)
 
@@ -45,11 +45,20 @@ def render_guide(textures: TextureModel, parts: dict[int, TexturedMesh], camera:
     return images[0], ids[0], part_crops(images[0], ids[0], len(textures.plan.parts), image.crop)
 
 
-def shape_vectors(textures: TextureModel, dataset: Dataset, workdir, name: str) -> dict[int, np.ndarray]:
-    """A prepared shape's geometry vectors for the run's priors (PartVAE latents from RUN when they need them)."""
+def run_latents(textures: TextureModel, workdir) -> dict[str, np.ndarray] | None:
+    """RUN's PartVAE latents per shape when the run's priors take them as geometry, else None (read once)."""
+    if textures.config.prior_geometry in ("part_latent", "latent"):
+        return RunLayout(workdir).read_part_latents()
+    return None
+
+
+def shape_vectors(
+    textures: TextureModel, dataset: Dataset, latents: dict[str, np.ndarray] | None, name: str
+) -> dict[int, np.ndarray]:
+    """A prepared shape's geometry vectors for the run's priors. latents: `run_latents`."""
     g = dataset.geometry(name)
     kind = textures.config.prior_geometry
-    latents = RunLayout(workdir).read_part_latents()[name] if kind in ("part_latent", "latent") else None
+    latents = latents[name] if kind in ("part_latent", "latent") else None
     features = dataset.normalizer.normalize(g["features"]).astype(np.float32)
     return geometry_vectors(kind, g["exists"].astype(bool), latents, features, g["structure"])
 
@@ -65,25 +74,28 @@ def score(guide: np.ndarray, foreground: np.ndarray, view: np.ndarray) -> dict[s
 def texture_against_guide(
     textures: TextureModel,
     dataset: Dataset,
-    workdir,
+    latents: dict[str, np.ndarray] | None,
     name: str,
     guide: tuple[np.ndarray, np.ndarray, np.ndarray],
     camera: Camera,
     normalization,
     k: int,
     seed: int,
+    guidance: float = 0.0,
 ) -> dict[str, list]:
     """k guided and k unguided textures of prepared shape `name`, each rendered from `camera` (frame:
-    `normalization`) and scored against the guide (image, part ids, crops): {"guided": [...], "unguided": [...],
+    `normalization`) and scored against the guide (image, part ids, crops); latents: `run_latents`; guidance:
+    the guided samples' classifier-free guidance strength: {"guided": [...], "unguided": [...],
     "renders": {"guided": [...], "unguided": [...]}}."""
     image, ids, crops = guide
     foreground = ids >= 0
-    vectors = shape_vectors(textures, dataset, workdir, name)
+    vectors = shape_vectors(textures, dataset, latents, name)
     vertices = dataset.geometry(name)["vertices"]
     out: dict[str, Any] = {"guided": [], "unguided": [], "renders": {"guided": [], "unguided": []}}
     for mode, inputs in (("guided", textures.image_inputs(crops)), ("unguided", None)):
         for j in range(k):
-            drawn = textures.sample_shape(vectors, jax.random.fold_in(jax.random.key(seed), j), images=inputs)
+            key = jax.random.fold_in(jax.random.key(seed), j)
+            drawn = textures.sample_shape(vectors, key, images=inputs, guidance=guidance)
             meshes = list(textured_parts(vertices, drawn, dataset.category, dataset.l).values())
             view = Scene(meshes, normalization).render(camera, image.shape[:2])
             out[mode].append(score(image, foreground, view))
@@ -106,12 +118,15 @@ def evaluate_image_guided(
     progress: bool = True,
     sheet: Path | None = None,
     sheet_shapes: int = 4,
+    guidance: float = DEFAULT_GUIDANCE,
 ) -> dict[str, Any]:
     """The module docstring's report over the held-out shapes `names`: {"guided": {masked_ssim, histogram_emd},
-    "unguided": {...}, "shapes", "samples", "relative": guided vs unguided, "camera": {known_iou, estimated_iou,
-    angle_error_deg (means), "seconds"}, "per_shape", "protocol"}. sheet: a PNG of the first sheet_shapes shapes,
-    a row each: the guide, the k guided results, the k unguided ones (all in the guide's view)."""
+    "unguided": {...}, "shapes", "samples", "guidance", "relative": guided vs unguided, "camera": {known_iou,
+    estimated_iou, angle_error_deg (means), "seconds"}, "per_shape", "protocol"}. sheet: a PNG of the first
+    sheet_shapes shapes, a row each: the guide, the k guided results, the k unguided ones (all in the guide's
+    view). guidance: the guided samples' classifier-free guidance strength (0: plain conditional sampling)."""
     reference_of, source = reference_parts(dataset, reference)
+    latents = run_latents(textures, workdir)
     rows, guided, unguided, cameras, tiles = [], [], [], [], []
     bar = Progress(len(names), label="image-guided", enabled=progress)
     for name in names:
@@ -130,7 +145,9 @@ def evaluate_image_guided(
                 "seconds": estimate.seconds,
             }
         )
-        result = texture_against_guide(textures, dataset, workdir, name, guide, camera, plain.normalization, k, seed)
+        result = texture_against_guide(
+            textures, dataset, latents, name, guide, camera, plain.normalization, k, seed, guidance
+        )
         guided += result["guided"]
         unguided += result["unguided"]
         if len(rows) < sheet_shapes:
@@ -153,6 +170,7 @@ def evaluate_image_guided(
         },
         "shapes": len(names),
         "samples": k,
+        "guidance": guidance,
         "camera": {m: float(np.mean([c[m] for c in cameras])) for m in cameras[0]} if cameras else None,
         "per_shape": rows,
         "protocol": {

@@ -42,6 +42,7 @@ from tmnet_jax.pipeline.guided import (
 from tmnet_jax.pipeline.render_compare import render_lpips
 from tmnet_jax.pipeline.results import gallery_item, holes_summary, write_gallery, write_summary, write_textured
 from tmnet_jax.progress import Progress
+from tmnet_jax.sampling.textures import DEFAULT_GUIDANCE
 
 
 def pairwise_diversity(renders: list[list[np.ndarray]]) -> float:
@@ -79,12 +80,13 @@ def texture_shape(
     camera: str | Path | None = None,
     best: bool = False,
     lpips=None,
+    guidance: float = DEFAULT_GUIDANCE,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Sample `num` textures for the shape in `shape_dir` into `out` (see the module docstring); returns the summary.
     share_mirrored: the second part of each mirror pair (from the shape's structure codes) takes its partner's
-    texture, as in `generate`. image, camera, best, lpips: the guide image (see the module docstring); every
-    input is checked before anything is written."""
+    texture, as in `generate`. image, camera, best, lpips: the guide image (see the module docstring), followed
+    with classifier-free guidance of strength `guidance`; every input is checked before anything is written."""
     if num < 1:
         raise ShapeError(f"--num must be at least 1, got {num}")
     if image is None and (camera is not None or best):
@@ -106,7 +108,8 @@ def texture_shape(
     bar = Progress(num, label="texture", enabled=progress)
     for k in range(num):
         t1 = time.perf_counter()
-        result = run.texture_one(shape, k, seed, temperature, share_mirrored, None if guide is None else guide.crops)
+        crops = None if guide is None else guide.crops
+        result = run.texture_one(shape, k, seed, temperature, share_mirrored, crops, guidance)
         renders.append(write_textured(out / result.name, result, views, size))
         transparent.append(result.record["transparent"])
         names.append(result.name)
@@ -142,7 +145,7 @@ def texture_shape(
         "holes": holes_summary(transparent),
     }
     if guide is not None:
-        summary["guide"] = guide.record()
+        summary["guide"] = guide.record() | {"guidance": guidance}
         summary["guide_similarity"] = {names[k]: {m: v for m, v in scores[k].items() if m != "text"} for k in order}
         summary["ranked"] = [names[k] for k in order] if best else None
     write_summary(out, summary)

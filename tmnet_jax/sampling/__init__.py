@@ -43,6 +43,10 @@ over the N = H * W raster positions, batched over samples:
   jobs running: about 140-220 tokens/s at batch 1, about 450-545 at batch 64 (see
   benchmarks/sampling.py).
 
+Classifier-free guidance (`sample(..., uncond=U, guidance=w)`, cached only): each position's
+code is drawn from l_c + w (l_c - l_u), the logits under `cond` and under `uncond` computed as one
+batch of twice the rows; w = 0 draws what `sample` draws without it.
+
 The samples equal up to float rounding of the logits (an argmax flip needs two
 Gumbel-perturbed logits within ~1e-6 of each other).
 """
@@ -57,7 +61,7 @@ from flax import nnx
 
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.models.pixelsnail import PixelSNAIL
-from tmnet_jax.sampling.cached import sample_cached, teacher_forced_logits
+from tmnet_jax.sampling.cached import sample_cached, sample_guided_cached, teacher_forced_logits
 from tmnet_jax.sampling.naive import sample_naive
 
 METHODS = {"naive": sample_naive, "cached": sample_cached}
@@ -90,12 +94,29 @@ def _sample(graphdef, state, cond, key, temperature, method: str, batch: int):
     return METHODS[method](model, cond, key, temperature, batch)
 
 
-def sample(model: PixelSNAIL, cond, key, method: str = "cached", temperature: float = 1.0, batch: int = 1) -> jax.Array:
+@partial(jax.jit, static_argnums=(0, 7))
+def _sample_guided(graphdef, state, cond, uncond, key, temperature, scale, batch: int):
+    model = nnx.merge(graphdef, state)
+    return sample_guided_cached(model, cond, uncond, key, temperature, scale, batch)
+
+
+def sample(
+    model: PixelSNAIL,
+    cond,
+    key,
+    method: str = "cached",
+    temperature: float = 1.0,
+    batch: int = 1,
+    uncond=None,
+    guidance: float = 0.0,
+) -> jax.Array:
     """Index maps (batch, H, W) int32 drawn from the prior, dropout off.
 
     cond: None (unconditioned model), a vector (cond_dim,) or (batch, cond_dim), or a
     top index map (Ht, Wt) or (batch, Ht, Wt); a single condition is shared by the batch.
     method: "cached" (fast) or "naive" (reference; same maps for the same key).
+    uncond: a vector-conditioned model's condition without the guide (shaped as cond), for classifier-free
+    guidance of strength `guidance` >= 0 (the module docstring; cached only).
     """
     if method not in METHODS:
         raise ShapeError(f"unknown sampling method {method!r}; expected one of: {', '.join(METHODS)}")
@@ -105,4 +126,15 @@ def sample(model: PixelSNAIL, cond, key, method: str = "cached", temperature: fl
         raise ShapeError(f"batch must be >= 1, got {batch}")
     cond, batch = _batched_cond(model, cond, int(batch))
     graphdef, state = nnx.split(model)
+    if uncond is not None:
+        if method != "cached" or not model.config.cond_is_vector:
+            raise ShapeError("classifier-free guidance needs the cached sampler and a vector-conditioned prior")
+        if not float(guidance) >= 0.0:
+            raise ShapeError(f"guidance must be >= 0, got {guidance}")
+        uncond, _ = _batched_cond(model, uncond, batch)
+        if uncond.shape != cond.shape:
+            raise ShapeError(f"uncond {uncond.shape} must be shaped as cond {cond.shape}")
+        return _sample_guided(
+            graphdef, state, cond, uncond, key, jnp.float32(temperature), jnp.float32(guidance), batch
+        )
     return _sample(graphdef, state, cond, key, jnp.float32(temperature), method, batch)

@@ -338,3 +338,25 @@ def sample_cached(model: PixelSNAIL, cond, key, temperature, batch: int):
 
     padded, _ = generate(model, w, feats, padded, draw, ())
     return padded[:, half:, half : half + c.width]
+
+
+def sample_guided_cached(model: PixelSNAIL, cond, uncond, key, temperature, scale, batch: int):
+    """Classifier-free guidance (Ho & Salimans 2022): draw (batch, H, W) int32 maps from the logits
+    l_c + scale (l_c - l_u) of the prior under `cond` (l_c) and under `uncond` (l_u), both (batch, C), one
+    batch of 2 batch rows sharing the drawn codes; the same Gumbel noise as `sample_cached`, so scale = 0
+    draws its maps. Call inside jit."""
+    c = model.config
+    half = c.kernel_size // 2
+    w, feats = freeze(model), condition(model, jnp.concatenate([cond, uncond]))
+    padded = jnp.full((2 * batch, c.height + half, c.width + 2 * half), -1, jnp.int32)
+
+    def draw(p, logits, padded, extra):
+        guided, plain = logits[:batch], logits[batch:]
+        mixed = guided + scale * (guided - plain)
+        code = jax.random.categorical(jax.random.fold_in(key, p), mixed / temperature, axis=-1)
+        at = (0, p // c.width + half, p % c.width + half)
+        codes = jnp.concatenate([code, code]).astype(jnp.int32)
+        return lax.dynamic_update_slice(padded, codes[:, None, None], at), extra
+
+    padded, _ = generate(model, w, feats, padded, draw, ())
+    return padded[:batch, half:, half : half + c.width]

@@ -55,6 +55,11 @@ from tmnet_jax.runs.restore import load_prior, load_texture_vaes
 from tmnet_jax.runs.sources import blank_image
 from tmnet_jax.sampling import sample
 
+# classifier-free guidance of the guide image by default (`tmnet texture --guidance`): on 8 held-out procedural
+# chairs x 4 samples at CPU scale, 0 / 1 / 2 / 4 gave Lab histogram EMD 25.6 / 24.2 / 23.5 / 22.6 to the guide
+# (unguided 29.0) and masked SSIM 0.616 / 0.620 / 0.618 / 0.616 (docs/image-guided.md)
+DEFAULT_GUIDANCE = 2.0
+
 
 @dataclass
 class TextureModel:
@@ -139,18 +144,33 @@ class TextureModel:
         return crops.astype(np.float32)
 
     def _draw(
-        self, key_name: str, cond: np.ndarray, key, temperature: float, images: np.ndarray | None = None
+        self,
+        key_name: str,
+        cond: np.ndarray,
+        key,
+        temperature: float,
+        images: np.ndarray | None = None,
+        guidance: float = 0.0,
     ) -> tuple[np.ndarray, ...]:
         """Index maps per level of len(cond) parts: each level's prior conditioned on the level above (the top
-        on `cond`, and on `images` (one image input per row) when it is image-guided); level n draws from
+        on `cond`, and on `images` (one image input per row) when it is image-guided, with classifier-free
+        guidance of strength `guidance` against the same rows without an image); level n draws from
         fold_in(key, n)."""
         maps, cond = [], jnp.asarray(cond)
         for n, level in enumerate(self.levels):
             k = jax.random.fold_in(key, n)
-            prior = self.priors[level, key_name]
+            prior, uncond = self.priors[level, key_name], None
             if isinstance(prior, ImagePrior):
+                if guidance > 0.0:
+                    blank = np.stack([blank_image(self.config.image_condition)] * len(cond))
+                    uncond = prior.condition(cond, jnp.asarray(blank))
                 cond, prior = prior.condition(cond, jnp.asarray(images)), prior.prior
-            cond = sample(prior, cond, k, temperature=temperature, batch=len(cond))
+            if uncond is None:
+                cond = sample(prior, cond, k, temperature=temperature, batch=len(cond))
+            else:
+                cond = sample(
+                    prior, cond, k, temperature=temperature, batch=len(cond), uncond=uncond, guidance=guidance
+                )
             maps.append(np.asarray(cond))
         return tuple(maps)
 
@@ -161,6 +181,7 @@ class TextureModel:
         temperature: float = 1.0,
         shared: Mapping[int, int] | None = None,
         images: np.ndarray | None = None,
+        guidance: float = 0.0,
     ) -> dict[int, dict]:
         """Textures of one shape: geometry maps present part index -> geometry vector (G,) (the run's seed
         part, `plan.seed`, must be present). Returns part -> {"patches" (6, l, l, C) in [-1, 1],
@@ -168,7 +189,9 @@ class TextureModel:
 
         shared: part -> another present part whose texture it reuses instead of sampling its own
         (the mirror partner of a symmetric pair, so that both legs of a pair match).
-        images: image-guided runs: every part's image input (`image_inputs`; None: unguided)."""
+        images: image-guided runs: every part's image input (`image_inputs`; None: unguided).
+        guidance: classifier-free guidance strength of the image (0: plain conditional sampling, as the
+        paper); it takes effect with `images` only."""
         plan = self.plan
         seed = plan.seed
         if seed not in geometry:
@@ -187,10 +210,10 @@ class TextureModel:
             raise TmnetError(f"parts {untrained} have no trained prior: give them another part's texture (shared)")
         order = self.config.prior_condition_order
         if images is None:
-            images = self.image_inputs(None)
+            images, guidance = self.image_inputs(None), 0.0
         row = (lambda parts: None) if images is None else (lambda parts: images[parts])  # noqa: E731
         seed_maps = self._draw(
-            SEED, prior_condition(geometry[seed])[None], jax.random.fold_in(key, 0), temperature, row([seed])
+            SEED, prior_condition(geometry[seed])[None], jax.random.fold_in(key, 0), temperature, row([seed]), guidance
         )
         seed_patches = self.decode(seed_maps, [seed])
         out = {seed: {"patches": seed_patches[0]} | {lv: m[0] for lv, m in zip(self.levels, seed_maps)}}
@@ -201,7 +224,7 @@ class TextureModel:
             parts = [p for p in others if plan.key_of(p) == prior_key]
             texture = None if feature is None else np.broadcast_to(feature, (len(parts),) + feature.shape)
             cond = prior_condition(np.stack([geometry[p] for p in parts]), texture, order)
-            maps = self._draw(prior_key, cond, jax.random.fold_in(key, 1 + n), temperature, row(parts))
+            maps = self._draw(prior_key, cond, jax.random.fold_in(key, 1 + n), temperature, row(parts), guidance)
             patches = self.decode(maps, parts)
             for k, p in enumerate(parts):
                 out[p] = {"patches": patches[k]} | {lv: m[k] for lv, m in zip(self.levels, maps)}
