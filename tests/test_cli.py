@@ -135,53 +135,6 @@ def test_represent_skips_a_bad_shape_and_goes_on(cli, tmp_path):
     assert (out / "good_chair" / "boxes" / "seat.obj").exists()
 
 
-@pytest.mark.slow
-def test_demo_end_to_end_at_micro_size(tmp_path, micro_config_file):
-    """The demo's whole chain (synth, prepare, train all, generate, texture, interpolate, eval, gallery) with micro
-    networks; the real demo runs the same code with the tiny config (README)."""
-    out = tmp_path / "demo"
-    short = [
-        f"{stage}.steps=4"
-        for stage in ("part_vae_train", "sp_vae_train", "texture_train", "prior_top_train", "prior_bottom_train")
-    ]
-    result = tmnet(
-        "demo",
-        "--out",
-        out,
-        "--config",
-        micro_config_file,
-        "--shapes",
-        "10",
-        "--generate",
-        "2",
-        "--views",
-        "2",
-        "--size",
-        "48",
-        "--quiet",
-        *[a for kv in short for a in ("--set", kv)],
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert "gallery:" in result.stdout
-    summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["seconds"]) == {"data", "training", "generate", "texture", "guided", "interpolate", "evaluate"}
-    page = (out / "index.html").read_text()
-    for name in summary["generated"] + summary["textured"]:
-        assert name in page
-    assert (out / "eval.json").exists() and (out / "generated" / summary["generated"][0] / "shape.glb").exists()
-    assert len(summary["interpolated"]["steps"]) == 5 and (out / "interpolated" / "strip.png").exists()
-    manifest = json.loads((out / "dataset" / "manifest.json").read_text())
-    assert summary["textured_shape"] in manifest["splits"]["test"]
-    assert summary["generated_holes"][manifest["seed_part"]]["of"] == 2
-    # the held-out chair textured again from a render of another held-out chair, shown in the gallery
-    guided = summary["guided"]
-    assert guided["shape"] == summary["textured_shape"] and guided["guide"] != guided["shape"]
-    assert "guided/guide/masks.png" in page and len(list((out / "guided").glob("*/guide_view.png"))) == 4
-    assert (out / "guided" / "guide" / "camera.json").exists() and "image_guided" in json.loads(
-        (out / "eval.json").read_text()
-    )
-
-
 def test_demo_textures_the_held_out_shape_with_most_holes(tmp_path):
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.fileio import atomic_write_npz

@@ -354,7 +354,7 @@ def test_image_guided_evaluation_reports_guided_and_unguided(prepared_tables, gu
     report = evaluate_image_guided(
         TextureModel.load(run), prepared_tables, run, names, k=2, progress=False, sheet=tmp_path / "sheet.png"
     )
-    assert report["shapes"] == 1 and report["samples"] == 2 and report["guidance"] == 2.0
+    assert report["shapes"] == 1 and report["samples"] == 2 and report["guidance"] == 0.0
     for mode in ("guided", "unguided"):
         assert 0.0 < report[mode]["masked_ssim"] <= 1.0 and report[mode]["histogram_emd"] >= 0.0
     camera = report["camera"]

@@ -1,5 +1,6 @@
 """A non-editable install works on its own: the package (configs included) built as a wheel, installed
-into a fresh virtual environment and run from a folder outside the checkout."""
+into a fresh virtual environment and run from a folder outside the checkout. Its `tmnet demo` at micro size
+is also the test of the demo's whole chain."""
 
 from __future__ import annotations
 
@@ -119,9 +120,12 @@ def test_non_editable_install_runs_the_demo_outside_the_checkout(tmp_path):
         timeout=1500,
     )
     assert demo.returncode == 0, demo.stderr[-3000:]
-    summary = json.loads((work / "demo" / "summary.json").read_text())
-    assert summary["config"] == "tiny" and (work / "demo" / "index.html").exists()
-    assert json.loads((work / "demo" / "run" / "texture_vae" / "config.json").read_text())["name"] == "tiny"
+    assert "gallery:" in demo.stdout
+    out = work / "demo"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"] == "tiny"
+    assert json.loads((out / "run" / "texture_vae" / "config.json").read_text())["name"] == "tiny"
+    _check_demo(out, summary)
     info = subprocess.run(
         [
             str(env_dir / "bin" / "tmnet"),
@@ -141,3 +145,23 @@ def test_non_editable_install_runs_the_demo_outside_the_checkout(tmp_path):
     )
     # the packaged chair config is found (and refused for this 64-px data set with one line)
     assert info.returncode == 2 and "patches are 64 px but the config says l = 256" in info.stderr
+
+
+def _check_demo(out: Path, summary: dict) -> None:
+    """The demo's whole chain (synth, prepare, train all, generate, texture, guided texture, interpolate, eval,
+    gallery) left every result and its gallery card (the real demo runs the same code at the tiny size)."""
+    assert set(summary["seconds"]) == {"data", "training", "generate", "texture", "guided", "interpolate", "evaluate"}
+    page = (out / "index.html").read_text()
+    for name in summary["generated"] + summary["textured"]:
+        assert name in page
+    assert (out / "eval.json").exists() and (out / "generated" / summary["generated"][0] / "shape.glb").exists()
+    assert len(summary["interpolated"]["steps"]) == 5 and (out / "interpolated" / "strip.png").exists()
+    manifest = json.loads((out / "dataset" / "manifest.json").read_text())
+    assert summary["textured_shape"] in manifest["splits"]["test"]
+    assert summary["generated_holes"][manifest["seed_part"]]["of"] == 2
+    # the held-out chair textured again from a render of another chair, shown in the gallery
+    guided = summary["guided"]
+    assert guided["shape"] == summary["textured_shape"] and guided["guide"] != guided["shape"]
+    assert "guided/guide/masks.png" in page and len(list((out / "guided").glob("*/guide_view.png"))) == 4
+    assert (out / "guided" / "guide" / "camera.json").exists()
+    assert "image_guided" in json.loads((out / "eval.json").read_text())

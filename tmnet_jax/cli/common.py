@@ -66,7 +66,7 @@ TEMPERATURE = bounded(float, 1e-3, 100.0)
 FRACTION = bounded(float, 0.0, 0.99)
 # classifier-free guidance strength of a guide image; far above ~10 the logits are all guide
 GUIDANCE = bounded(float, 0.0, 50.0)
-GUIDANCE_DEFAULT = 2.0  # the library's (tmnet_jax.sampling.textures.DEFAULT_GUIDANCE), kept off jax's import
+GUIDANCE_DEFAULT = 0.0  # the library's (tmnet_jax.sampling.textures.DEFAULT_GUIDANCE), kept off jax's import
 
 
 def parent(build) -> argparse.ArgumentParser:

@@ -55,10 +55,10 @@ from tmnet_jax.runs.restore import load_prior, load_texture_vaes
 from tmnet_jax.runs.sources import blank_image
 from tmnet_jax.sampling import sample
 
-# classifier-free guidance of the guide image by default (`tmnet texture --guidance`): on 8 held-out procedural
-# chairs x 4 samples at CPU scale, 0 / 1 / 2 / 4 gave Lab histogram EMD 25.6 / 24.2 / 23.5 / 22.6 to the guide
-# (unguided 29.0) and masked SSIM 0.616 / 0.620 / 0.618 / 0.616 (docs/image-guided.md)
-DEFAULT_GUIDANCE = 2.0
+# classifier-free guidance of the guide image (`tmnet texture --guidance`): off by default, the paper's plain
+# conditional sampling. It brought the fig-16 run's samples closer to the guide (Lab EMD 25.6 -> 23.5 at 2) and
+# the demo's run further away (28.5 -> 30.3), docs/image-guided.md
+DEFAULT_GUIDANCE = 0.0
 
 
 @dataclass
