@@ -77,9 +77,9 @@ NOTES = {
     "table-4": "The fooling rate needs people: open the study page and score its CSVs with `tmnet study --score`.",
     "table-5": "The paper's Table 5 measures textured autoencoding: compare with SSIM colour.",
     "fig-16": "Each held-out shape is textured from a render of its ground truth (the guide) and without it, "
-    "and rendered in the guide's view (guided: plain conditional sampling, `guidance` 0 in the report): SSIM over the guide's foreground (higher is closer) and the earth mover's "
-    "distance between Lab colour histograms (lower is closer). The picture: per shape, the guide, the guided "
-    "results, then the unguided ones.",
+    "and rendered in the guide's view: SSIM over the guide's foreground (higher is closer) and the earth mover's "
+    "distance between Lab colour histograms (lower is closer). Guided is plain conditional sampling (`guidance` "
+    "0). The picture: per shape, the guide, the guided results, then the unguided ones.",
     "fig-19": "Seed colour distance: mean distance between each other part's mean opaque RGB and the seed part's "
     "(0 = the same colour). * TextureVAE features, this project only.",
     "fig-21": "Seed colour distance: mean distance between each other part's mean opaque RGB and the seed part's "
