@@ -3,7 +3,18 @@ a small prepared data set, the micro run config; and 4 simulated CPU devices for
 
 from __future__ import annotations
 
-import jax
+import os
+import tempfile
+
+# XLA's compilations dominate the micro-size tests, and many tests (and the processes they start, which
+# inherit the environment) compile the same functions: share them through JAX's persistent compilation
+# cache, in one folder per user that later runs reuse. A size limit turns on the cache's file lock, so
+# that the pytest-xdist workers never read an entry another is writing.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), f"tmnet-jax-xla-{os.getuid()}"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 << 30))
+
+import jax  # noqa: E402
 
 jax.config.update("jax_num_cpu_devices", 4)  # before any JAX computation creates the backend
 

@@ -206,12 +206,15 @@ def test_image_guided_priors_train_evaluate_and_sample(prepared_tables, guided_r
     # the training examples: view 0 with the geometry, view 1 without (geometry_dropout 0.5 of 2 views), blank
     from tmnet_jax.runs.sources import prior_sources
 
-    _, source, _ = prior_sources(run, prepared_tables, "top", "seed", config=resolved)
+    _, source, test = prior_sources(run, prepared_tables, "top", "seed", config=resolved)
     with_geometry, without, blank = source[0], source[1], source[2]
     size = 8 + n  # PartVAE latent and the one-hot of the part
     assert with_geometry["cond"][:size].any() and not without["cond"][:size].any()
     np.testing.assert_array_equal(with_geometry["cond"], blank["cond"])
     assert without["image"].any() and not blank["image"].any()
+    # held out: every view keeps the geometry, as when sampling
+    np.testing.assert_array_equal(test[0]["cond"], test[1]["cond"])
+    assert test[1]["cond"][:size].any() and test[1]["image"].any()
     textures = TextureModel.load(run)
     assert textures.image_guided
     from tmnet_jax.pipeline.guided_eval import run_latents, shape_vectors

@@ -159,13 +159,16 @@ class ImagePriorSource:
     """The examples of an image-guided top prior: every example of `base` (a top-level PriorSource) once per
     guide view of its shape and `blank_views` more times without an image; each adds "image": the part's crop
     (S, S, 4) float32 (`part_crops`, zeros without an image) or, for VGG16 features, its logits (1000,)
-    (zeros without an image). In the views `image.drops_geometry` names, the geometry part of "cond" is zeros.
-    guides: the image-condition folder (RUN/image_condition, written by the stage)."""
+    (zeros without an image). With `geometry_dropout` (training), the geometry part of "cond" is zeros in the
+    views `image.drops_geometry` names; without it (held-out evaluation) every example keeps its geometry, as
+    when sampling. guides: the image-condition folder (RUN/image_condition, written by the stage)."""
 
-    def __init__(self, base: PriorSource, guides: str | Path, image: ImageConditionConfig):
+    def __init__(
+        self, base: PriorSource, guides: str | Path, image: ImageConditionConfig, geometry_dropout: bool = True
+    ):
         if base.level != "top":
             raise DatasetError("only the top priors are image-guided")
-        self.base, self.root, self.image = base, Path(guides), image
+        self.base, self.root, self.image, self.geometry_dropout = base, Path(guides), image, geometry_dropout
         self.settings = image.render_settings()
         self.num_parts = len(base.dataset.parts)
         index = self.root / "index.json"
@@ -199,7 +202,7 @@ class ImagePriorSource:
         name, part = self.base.items[item][0], self.base.item_parts[item]
         if view >= self.image.views:
             return example | {"image": blank_image(self.image)}
-        if self.image.drops_geometry(view):
+        if self.geometry_dropout and self.image.drops_geometry(view):
             example = example | {"cond": self._without_geometry(example["cond"])}
         return example | {"image": self._shape_inputs(name)[view, part]}
 
@@ -274,5 +277,5 @@ def prior_sources(
     if level == "top" and config.image_condition.enabled:
         guides = layout.image_condition_dir
         train = ImagePriorSource(train, guides, config.image_condition)
-        test = None if test is None else ImagePriorSource(test, guides, config.image_condition)
+        test = None if test is None else ImagePriorSource(test, guides, config.image_condition, geometry_dropout=False)
     return index, train, test
