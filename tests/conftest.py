@@ -6,13 +6,14 @@ from __future__ import annotations
 import os
 import tempfile
 
+from tmnet_jax.compile_cache import configure_compile_cache  # imports no JAX
+
 # XLA's compilations dominate the micro-size tests, and many tests (and the processes they start, which
 # inherit the environment) compile the same functions: share them through JAX's persistent compilation
-# cache, in one folder per user that later runs reuse. A size limit turns on the cache's file lock, so
-# that the pytest-xdist workers never read an entry another is writing.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), f"tmnet-jax-xla-{os.getuid()}"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 << 30))
+# cache (the tmnet command's, tmnet_jax.compile_cache), in one folder per user that later runs reuse.
+configure_compile_cache(
+    os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(tempfile.gettempdir(), f"tmnet-jax-xla-{os.getuid()}")
+)
 
 import jax  # noqa: E402
 

@@ -70,13 +70,17 @@ def test_train_all_runs_every_stage_and_resumes(full_run, capsys):
     assert out.count("held-out NLL") == 4 and "held-out test" in out  # and evaluated again
 
 
-def _generate(run: Path, out: Path, *extra: str) -> None:
+def _generate(run: Path, out: Path, *extra: str, cache: Path | None = None) -> None:
+    """`tmnet generate` in a fresh process; cache: its --compile-cache folder (None: the tests' shared one)."""
     env = dict(os.environ, JAX_PLATFORMS="cpu")
+    if cache is not None:
+        env.pop("JAX_COMPILATION_CACHE_DIR", None)
     subprocess.run(
         [
             sys.executable,
             "-m",
             "tmnet_jax.cli",
+            *(["--compile-cache", str(cache)] if cache is not None else []),
             "generate",
             "--workdir",
             str(run),
@@ -98,8 +102,12 @@ def _generate(run: Path, out: Path, *extra: str) -> None:
 
 def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tmp_path):
     run, _ = full_run
-    _generate(run, tmp_path / "a", "--num", "2", "--seed", "3")
-    _generate(run, tmp_path / "b", "--num", "1", "--seed", "3")
+    cache = tmp_path / "xla"
+    _generate(run, tmp_path / "a", "--num", "2", "--seed", "3", cache=cache)
+    compiled = sorted(p.name for p in cache.glob("*-cache"))
+    assert compiled  # the first process wrote its compiled programs
+    _generate(run, tmp_path / "b", "--num", "1", "--seed", "3", cache=cache)
+    assert sorted(p.name for p in cache.glob("*-cache")) == compiled  # the second one compiled nothing new
     shape = tmp_path / "a" / "shape_3_0000"
     for name in (
         "shape.glb",

@@ -12,6 +12,7 @@ import warnings
 
 from tmnet_jax import __version__
 from tmnet_jax.cli import data, demo, evaluate, geometry, imports, reproduce, results, study, train
+from tmnet_jax.compile_cache import configure_compile_cache
 from tmnet_jax.errors import TmnetError
 
 # The command groups in the order `tmnet --help` lists them; each registers its commands.
@@ -29,6 +30,12 @@ class OneLineParser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="tmnet", description="TM-NET textured mesh generation in JAX.")
     parser.add_argument("--version", action="version", version=f"tmnet-jax {__version__}")
+    parser.add_argument(
+        "--compile-cache",
+        metavar="DIR",
+        help="keep compiled programs in DIR, so that the next process need not compile them again; off: none "
+        "(default: $TMNET_COMPILE_CACHE, else ~/.cache/tmnet-jax/xla; docs/cli.md#compilation-cache)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for group in GROUPS:
         group.register(sub)
@@ -42,6 +49,7 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:
 def main(argv: list[str] | None = None) -> int:
     warnings.formatwarning = _one_line_warning
     args = build_parser().parse_args(argv)
+    configure_compile_cache(args.compile_cache)
     try:
         return args.func(args)
     except TmnetError as exc:
