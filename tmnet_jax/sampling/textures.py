@@ -165,12 +165,7 @@ class TextureModel:
                     blank = np.stack([blank_image(self.config.image_condition)] * len(cond))
                     uncond = prior.condition(cond, jnp.asarray(blank))
                 cond, prior = prior.condition(cond, jnp.asarray(images)), prior.prior
-            if uncond is None:
-                cond = sample(prior, cond, k, temperature=temperature, batch=len(cond))
-            else:
-                cond = sample(
-                    prior, cond, k, temperature=temperature, batch=len(cond), uncond=uncond, guidance=guidance
-                )
+            cond = sample(prior, cond, k, temperature=temperature, batch=len(cond), uncond=uncond, guidance=guidance)
             maps.append(np.asarray(cond))
         return tuple(maps)
 
