@@ -107,7 +107,9 @@ def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tm
     compiled = sorted(p.name for p in cache.glob("*-cache"))
     assert compiled  # the first process wrote its compiled programs
     _generate(run, tmp_path / "b", "--num", "1", "--seed", "3", cache=cache)
-    assert sorted(p.name for p in cache.glob("*-cache")) == compiled  # the second one compiled nothing new
+    # the second one finds them (it may add a program whose compile time crossed the 0.5 s threshold on a busy
+    # machine, so only "kept" is asserted; benchmarks/startup.py counts new entries on a quiet one)
+    assert set(compiled) <= {p.name for p in cache.glob("*-cache")}
     shape = tmp_path / "a" / "shape_3_0000"
     for name in (
         "shape.glb",
