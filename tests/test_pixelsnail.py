@@ -238,3 +238,33 @@ def test_classifier_free_guidance_draws_from_the_mixed_logits(tiny):
         sample(model, cond, key, method="naive", batch=2, uncond=uncond, guidance=1.0)
     with pytest.raises(ValueError, match="guidance must be >= 0"):
         sample(model, cond, key, batch=2, uncond=uncond, guidance=-1.0)
+
+
+@pytest.mark.parametrize("kind", list(TINY))
+def test_bfloat16_compute_agrees_with_float32(kind, capsys):
+    # The same float32 parameters (same seed), computed in bfloat16: teacher-forced logits of a fixed
+    # code map keep their argmax at >= 99 % of positions (whole-map forward and the cached step), and
+    # the logits stay float32. Sampled maps may part after the first differing draw.
+    f32 = from_preset("tiny", seed=3, **TINY[kind])
+    bf16 = from_preset("tiny", seed=3, dtype="bfloat16", **TINY[kind])
+    c = f32.config
+    codes = random_codes(c, jax.random.key(5), 8)
+    cond = random_cond(c, jax.random.key(6), 8)
+    want = forward(f32, codes, cond)
+    for got in (forward(bf16, codes, cond), teacher_forced_logits(bf16, codes, cond)):
+        assert got.dtype == jnp.float32
+        agree = float(jnp.mean(jnp.argmax(got, -1) == jnp.argmax(want, -1)))
+        worst = float(jnp.max(jnp.abs(got - want)))
+        with capsys.disabled():
+            print(f"\n{kind}: bfloat16 argmax agreement {agree:.4f}, largest logit difference {worst:.4f}")
+        assert agree >= 0.99
+        assert 0.0 < worst < 0.1  # bfloat16 rounds (not 0) but stays close
+    maps = sample(bf16, cond, jax.random.key(7), batch=8)
+    assert maps.shape == (8, c.height, c.width) and maps.dtype == jnp.int32
+
+
+def test_dtype_errors_and_parameter_dtype():
+    with pytest.raises(ValueError, match="dtype must be one of"):
+        PixelSNAILConfig(dtype="float64")
+    model = from_preset("tiny", param_dtype="bfloat16")
+    assert {x.dtype for x in jax.tree.leaves(nnx.state(model, nnx.Param))} == {jnp.dtype(jnp.bfloat16)}

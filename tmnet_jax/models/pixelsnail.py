@@ -47,6 +47,7 @@ from flax import nnx
 from tmnet_jax.errors import ShapeError
 
 COND_KINDS = ("none", "vector", "top_map", "quantized_vector")
+DTYPES = ("float32", "bfloat16", "float16")
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,10 @@ class PixelSNAILConfig:
         in-place ELU overwrites a residual block's input: the block returns
         elu(x) + gate instead of x + gate, and attention keys see elu(block
         input). Only for running weights converted from PyTorch.
+    dtype: the compute dtype of the main stream and the conditioning ResNet ("float32",
+        "bfloat16" for accelerators); the attention softmax, the vector condition's MLP and
+        codebook and the logits stay float32. param_dtype: the parameters' dtype (keep
+        "float32" for training: bfloat16 parameters lose small updates).
     """
 
     height: int = 96
@@ -99,10 +104,16 @@ class PixelSNAILConfig:
     cond_sub_dim: int = 16
     cond_codes: int = 256
     torch_inplace_elu: bool = False
+    dtype: str = "float32"
+    param_dtype: str = "float32"
 
     def __post_init__(self):
         def bad(msg):
             raise ValueError(f"PixelSNAILConfig: {msg}")
+
+        for name in ("dtype", "param_dtype"):
+            if getattr(self, name) not in DTYPES:
+                bad(f"{name} must be one of {', '.join(DTYPES)}, got {getattr(self, name)!r}")
 
         if self.kernel_size < 3 or self.kernel_size % 2 == 0:
             bad(f"kernel_size must be odd and >= 3 (a 1-wide kernel sees the current position), got {self.kernel_size}")
@@ -315,23 +326,24 @@ class WNConv(nnx.Module):
         return mask.at[-1, self.causal :].set(0.0) if self.causal else mask
 
     def kernel(self):
-        """The normalised kernel (kh, kw, in, out)."""
-        v = self.v[...]
+        """The normalised kernel (kh, kw, in, out), float32 (the norm of bfloat16 parameters too)."""
+        v = self.v[...].astype(jnp.float32)
         v = v * self._mask(v.shape[0], v.shape[1])
-        return self.g[...] * v / jnp.sqrt(jnp.sum(v**2, axis=(0, 1, 2)))
+        return self.g[...].astype(jnp.float32) * v / jnp.sqrt(jnp.sum(v**2, axis=(0, 1, 2)))
 
     def bias(self):
         return None if self.b is None else self.b[...]
 
     def __call__(self, x, padding):
-        """x (B, H, W, in), padding ((top, bottom), (left, right)) -> (B, H', W', out)."""
-        y = jax.lax.conv_general_dilated(x, self.kernel(), (1, 1), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
-        return y if self.b is None else y + self.b[...]
+        """x (B, H, W, in), padding ((top, bottom), (left, right)) -> (B, H', W', out), in x's dtype."""
+        kernel = self.kernel().astype(x.dtype)
+        y = jax.lax.conv_general_dilated(x, kernel, (1, 1), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        return y if self.b is None else y + self.b[...].astype(x.dtype)
 
     def point(self, x):
-        """A 1x1 conv on (..., in) -> (..., out)."""
-        y = x @ self.kernel()[0, 0]
-        return y if self.b is None else y + self.b[...]
+        """A 1x1 conv on (..., in) -> (..., out), in x's dtype."""
+        y = x @ self.kernel()[0, 0].astype(x.dtype)
+        return y if self.b is None else y + self.b[...].astype(x.dtype)
 
 
 class GatedResBlock(nnx.Module):
@@ -431,10 +443,10 @@ class CausalAttention(nnx.Module):
         q = heads(self.query.point(query))
         k = heads(self.key.point(key))
         v = heads(self.value.point(key))
-        scores = jnp.einsum("bqhd,bkhd->bhqk", q, k) / math.sqrt(q.shape[-1])
+        scores = jnp.einsum("bqhd,bkhd->bhqk", q, k).astype(jnp.float32) / math.sqrt(q.shape[-1])
         mask = causal_attention_mask(n)
         attn = jax.nn.softmax(jnp.where(mask, scores, -1e9), axis=-1) * (jnp.arange(n) > 0)[:, None]
-        attn = self.dropout(attn, deterministic=deterministic, rngs=rngs)
+        attn = self.dropout(attn, deterministic=deterministic, rngs=rngs).astype(v.dtype)
         return jnp.einsum("bhqk,bkhd->bqhd", attn, v).reshape(b, h, w, -1)
 
 
@@ -589,6 +601,9 @@ class PixelSNAIL(nnx.Module):
             ]
         )
         self.out = WNConv(c.channel, c.n_codes, (1, 1), rngs)
+        if c.param_dtype != "float32":
+            params = nnx.state(self, nnx.Param)
+            nnx.update(self, jax.tree.map(lambda x: x.astype(c.param_dtype), params))
 
     def check_cond(self, cond, batch: int | None = None):
         """Raise ShapeError unless cond fits this model (batch-leading, as __call__ takes it)."""
@@ -620,11 +635,11 @@ class PixelSNAIL(nnx.Module):
         if c.cond_kind == "none":
             return None
         if c.cond_kind == "vector":
-            return self.cond_mlp(jnp.asarray(cond, jnp.float32))[:, None, None, :]
+            return self.cond_mlp(jnp.asarray(cond, jnp.float32))[:, None, None, :].astype(c.dtype)
         if c.cond_kind == "quantized_vector":
-            onehot = jax.nn.one_hot(self.cond_tokens(jnp.asarray(cond, jnp.float32)), c.cond_codes)
+            onehot = jax.nn.one_hot(self.cond_tokens(jnp.asarray(cond, jnp.float32)), c.cond_codes, dtype=c.dtype)
         else:
-            onehot = jax.nn.one_hot(cond, c.n_codes)
+            onehot = jax.nn.one_hot(cond, c.n_codes, dtype=c.dtype)
         return self.cond_net(onehot, deterministic=deterministic, rngs=rngs)
 
     @staticmethod
@@ -656,13 +671,13 @@ class PixelSNAIL(nnx.Module):
         feats = self.cond_features(cond, deterministic, rngs)
         if c.cond_on_half_grid:
             feats = self.upsample(feats)
-        out = self.input_layer(jax.nn.one_hot(codes, c.n_codes))
-        bg = jnp.broadcast_to(background(c.height, c.width), (shape[0], c.height, c.width, 2))
+        out = self.input_layer(jax.nn.one_hot(codes, c.n_codes, dtype=c.dtype))
+        bg = jnp.broadcast_to(background(c.height, c.width).astype(c.dtype), (shape[0], c.height, c.width, 2))
         for block in self.blocks:
             out = block(out, bg, feats, deterministic=deterministic, rngs=rngs)
         for block in self.out_res:
             out = block(out, deterministic=deterministic, rngs=rngs)
-        return self.out.point(jax.nn.elu(out))
+        return self.out.point(jax.nn.elu(out)).astype(jnp.float32)
 
 
 def token_nll(model: PixelSNAIL, codes, cond, deterministic: bool = True, rngs: nnx.Rngs | None = None):

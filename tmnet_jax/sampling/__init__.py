@@ -29,19 +29,21 @@ over the N = H * W raster positions, batched over samples:
     shifted into the rows-above buffer;
   * attention: keys and values of all positions (B, n_head, N, dh) per block; each
     step stores p's and attends from p's query to positions < p (the same masking
-    and zero output at p = 0 as the full model);
+    and zero output at p = 0 as the full model), reading only the chunks of whole
+    rows (about N / 8 positions each) that hold positions < p, with a running softmax;
+  * the condition's projection into every residual block is added to the second
+    conv's rows-above part once per row (a vector condition: the same each row), so
+    no step reads those weights;
   * 1x1 layers (attention's gated blocks, the output) run on the one position.
 
   Cost: the convolutions do the work of one full forward pass in total (plus
   (W + k - 1) / W on the rows-above matmuls), most of it in per-row matmuls of
-  B W rows; attention reads all N cached keys and values each step (masked, so
-  fixed shapes), 2x the triangular minimum. Per step at batch 1 the weights read are
-  the per-position ones only: the last kernel rows' left halves and the 1x1 layers
-  (rosinality-top: about 40 MB of its 340 MB). The caches are updated in place (the
-  loop body copies none of them; `_row_conv` orders its write before its read so
-  that XLA can). rosinality-top at full size on a 2-core CPU, measured with other
-  jobs running: about 140-220 tokens/s at batch 1, about 450-545 at batch 64 (see
-  benchmarks/sampling.py).
+  B W rows; attention reads about p + N / 8 cached keys and values at step p. Per
+  step at batch 1 the weights read are the per-position ones only: the last kernel
+  rows' left halves and the 1x1 layers (rosinality-top: about 40 MB of its 340 MB).
+  The caches are updated in place (the loop body copies none of them; `_row_conv`
+  orders its write before its read so that XLA can). Speeds, with the fraction of
+  the machine's floor: benchmarks/sampling.py, docs/benchmarks.md#sampling.
 
 Classifier-free guidance (`sample(..., uncond=U, guidance=w)`, cached only): each position's
 code is drawn from l_c + w (l_c - l_u), the logits under `cond` and under `uncond` computed as one

@@ -54,7 +54,8 @@ def _block_weights(block: GatedResBlock) -> dict:
 
 
 def freeze(model: PixelSNAIL) -> dict:
-    """Every normalised kernel and bias of the model, computed once before the loop."""
+    """Every normalised kernel and bias of the model, computed once before the loop, in the
+    config's compute dtype."""
     blocks = []
     for blk in model.blocks:
         w = {"res": [_block_weights(r) for r in blk.res]}
@@ -70,13 +71,14 @@ def freeze(model: PixelSNAIL) -> dict:
         else:
             w["out"] = _point(blk.out)
         blocks.append(w)
-    return {
+    frozen = {
         "horizontal": (model.horizontal.kernel(), model.horizontal.bias()),
         "vertical": (model.vertical.kernel(), model.vertical.bias()),
         "blocks": blocks,
         "out_res": [_block_weights(r) for r in model.out_res],
         "out": _point(model.out),
     }
+    return jax.tree.map(lambda a: a.astype(model.config.dtype), frozen)
 
 
 def condition(model: PixelSNAIL, cond):
@@ -97,15 +99,16 @@ def init_cache(model: PixelSNAIL, batch: int) -> dict:
     c = model.config
     k, pad = c.kernel_size, c.kernel_size // 2
     wp = c.width + 2 * pad
+    zeros = partial(jnp.zeros, dtype=c.dtype)
     above, rows, attn = [], [], []
     for blk in model.blocks:
         above.append(
-            [(jnp.zeros((batch, wp, k - 1, c.channel)), jnp.zeros((batch, wp, k - 1, c.res_channel))) for _ in blk.res]
+            [(zeros((batch, wp, k - 1, c.channel)), zeros((batch, wp, k - 1, c.res_channel))) for _ in blk.res]
         )
-        rows.append([(jnp.zeros((batch, wp, c.channel)), jnp.zeros((batch, wp, c.res_channel))) for _ in blk.res])
+        rows.append([(zeros((batch, wp, c.channel)), zeros((batch, wp, c.res_channel))) for _ in blk.res])
         if blk.attention:
             n, dh = c.height * c.width, (c.channel // 2) // c.n_head
-            attn.append((jnp.zeros((batch, c.n_head, n, dh)), jnp.zeros((batch, c.n_head, n, dh))))
+            attn.append((zeros((batch, c.n_head, n, dh)), zeros((batch, c.n_head, n, dh))))
         else:
             attn.append(())
     return {"above": above, "rows": rows, "attn": attn}
@@ -159,10 +162,13 @@ def _above_conv(above, cw: dict, width: int, rows: int):
     return out if cw["b"] is None else out + cw["b"]
 
 
-def row_start(w: dict, above, width: int, i) -> list:
+def row_start(w: dict, above, width: int, i, cond_row=None) -> list:
     """Per causal conv (nested as `above`), its rows-above part for the whole current row i
-    (B, W, out). Rows 0 .. k - 2 skip the buffer rows above the map (a lax.switch over the
-    number of rows inside it)."""
+    (B, W, out); the second conv's part also holds the condition's projection, so that no
+    per-position step reads the condition weights. cond_row: None, (B, C) (a vector) or
+    (B, W // 2, C) (row i // 2 of a half-grid condition, repeated 2x along the columns here).
+    Rows 0 .. k - 2 skip the buffer rows above the map (a lax.switch over the number of rows
+    inside it)."""
     kr = above[0][0][0].shape[2] if above and above[0] else 0
 
     def part(rows):
@@ -174,9 +180,17 @@ def row_start(w: dict, above, width: int, i) -> list:
             for bw, bab in zip(w["blocks"], above)
         ]
 
-    if kr == 0:
-        return part(0)(above)
-    return lax.switch(jnp.minimum(i, kr), [part(rows) for rows in range(kr + 1)], above)
+    pre = part(0)(above) if kr == 0 else lax.switch(jnp.minimum(i, kr), [part(rows) for rows in range(kr + 1)], above)
+    if cond_row is None:
+        return pre
+    if cond_row.ndim == 3:
+        cond_row = jnp.repeat(cond_row, 2, axis=1)  # (B, W, C)
+    else:
+        cond_row = cond_row[:, None]  # (B, 1, C)
+    return [
+        [(p1, p2 + cond_row @ rw["cond"]) for rw, (p1, p2) in zip(bw["res"], bpre)]
+        for bw, bpre in zip(w["blocks"], pre)
+    ]
 
 
 def row_end(above, rows):
@@ -198,14 +212,13 @@ def _row_conv(row, x, cw: dict, pre, j, k: int):
     return y, row
 
 
-def _causal_block(w: dict, rows, pre, x, cond, j, k: int, inplace_elu: bool):
-    """A causal gated residual block at column j of the current row: x (B, C) -> (B, C), updated rows."""
+def _causal_block(w: dict, rows, pre, x, j, k: int, inplace_elu: bool):
+    """A causal gated residual block at column j of the current row: x (B, C) -> (B, C), updated rows
+    (the condition's projection is in `pre`, see `row_start`)."""
     (r1, r2), (p1, p2) = rows, pre
     e = jax.nn.elu(x)
     h, r1 = _row_conv(r1, e, w["conv1"], p1, j, k)
     h, r2 = _row_conv(r2, jax.nn.elu(h), w["conv2"], p2, j, k)
-    if cond is not None:
-        h = h + cond @ w["cond"]
     return glu_residual(e if inplace_elu else x, h), (r1, r2)
 
 
@@ -219,48 +232,69 @@ def _point_block(w: dict, x, aux=None, inplace_elu: bool = False):
     return glu_residual(e if inplace_elu else x, h)
 
 
-def _attention(w: dict, keys, values, query, key, p, n_head: int):
+def _key_chunk(n: int, width: int) -> int:
+    """Positions per attention chunk: whole rows dividing the n = H W positions, about n / 8."""
+    rows = n // width
+    per_chunk = max(1, rows // 8)
+    while rows % per_chunk:
+        per_chunk -= 1
+    return width * per_chunk
+
+
+def _attention(w: dict, keys, values, query, key, p, n_head: int, chunk: int):
     """Store position p's key and value, attend from its query to positions < p.
-    keys, values: (B, n_head, N, dh)."""
+    keys, values: (B, n_head, N, dh), N a multiple of `chunk`. Only the chunks holding positions
+    < p are read (a loop over chunks with a running softmax, as flash attention), so the reads
+    grow with p as the causal work does instead of costing all N keys at every step."""
     batch, _, n, dh = keys.shape
     keys = lax.dynamic_update_slice(keys, _linear(w["k"], key).reshape(batch, n_head, 1, dh), (0, 0, p, 0))
     values = lax.dynamic_update_slice(values, _linear(w["v"], key).reshape(batch, n_head, 1, dh), (0, 0, p, 0))
-    q = _linear(w["q"], query).reshape(batch, n_head, dh)
-    scores = jnp.einsum("bhd,bhnd->bhn", q, keys) / math.sqrt(dh)
-    attn = jax.nn.softmax(jnp.where(jnp.arange(n) < p, scores, -1e9), axis=-1) * (p > 0)
-    out = jnp.einsum("bhn,bhnd->bhd", attn, values)
-    return out.reshape(batch, n_head * dh), keys, values
+    q = _linear(w["q"], query).reshape(batch, n_head, dh) / math.sqrt(dh)
+
+    def chunk_body(c, carry):
+        top, total, acc = carry  # running max, softmax denominator, weighted values
+        start = c * chunk
+        k_c = lax.dynamic_slice_in_dim(keys, start, chunk, axis=2)
+        v_c = lax.dynamic_slice_in_dim(values, start, chunk, axis=2)
+        scores = jnp.einsum("bhd,bhnd->bhn", q, k_c)
+        scores = jnp.where(start + jnp.arange(chunk) < p, scores, -jnp.inf)
+        new_top = jnp.maximum(top, scores.max(-1))
+        e = jnp.exp(scores - new_top[..., None])
+        scale = jnp.exp(top - new_top)
+        return new_top, total * scale + e.sum(-1), acc * scale[..., None] + jnp.einsum("bhn,bhnd->bhd", e, v_c)
+
+    init = (jnp.full((batch, n_head), -1e30), jnp.zeros((batch, n_head)), jnp.zeros((batch, n_head, dh)))
+    _, total, acc = lax.fori_loop(0, (jnp.maximum(p, 1) - 1) // chunk + 1, chunk_body, init)
+    out = acc / jnp.maximum(total, 1e-30)[..., None] * (p > 0)
+    return out.reshape(batch, n_head * dh).astype(keys.dtype), keys, values
 
 
-def step(model: PixelSNAIL, w: dict, feats, pre, rows, attn, padded, i, j):
+def step(model: PixelSNAIL, w: dict, pre, rows, attn, padded, i, j):
     """Logits (B, n_codes) at position (i, j) from the codes at earlier positions in `padded`
-    (see `pad_codes`), the rows-above parts `pre` of row i (`row_start`) and the per-position
-    caches `rows` and `attn` (see `init_cache`), which it returns updated. `model` supplies
-    only the structure; weights come from `freeze`, features from `condition`."""
+    (see `pad_codes`), the rows-above parts `pre` of row i (`row_start`, the condition included)
+    and the per-position caches `rows` and `attn` (see `init_cache`), which it returns updated.
+    `model` supplies only the structure; weights come from `freeze`."""
     c = model.config
     k = c.kernel_size
     p = i * c.width + j
     batch = padded.shape[0]
     out = _input_step(w, padded, i, j, k)
-    if c.cond_on_half_grid:
-        cond = feats[:, i // 2, j // 2]
-    else:
-        cond = feats  # (B, C) or None
+    chunk = _key_chunk(c.height * c.width, c.width)
     bi, bj = background_at(i, j, c.height, c.width)
-    bg = jnp.broadcast_to(jnp.stack([bi, bj]), (batch, 2))
+    bg = jnp.broadcast_to(jnp.stack([bi, bj]).astype(c.dtype), (batch, 2))
     new_rows, new_attn = [], []
     for blk, bw, bpre, brows, battn in zip(model.blocks, w["blocks"], pre, rows, attn):
         x = out
         block_rows = []
         for rw, rpre, rrows in zip(bw["res"], bpre, brows):
-            out, rrows = _causal_block(rw, rrows, rpre, out, cond, j, k, c.torch_inplace_elu)
+            out, rrows = _causal_block(rw, rrows, rpre, out, j, k, c.torch_inplace_elu)
             block_rows.append(rrows)
         new_rows.append(block_rows)
         if blk.attention:
             x_key = jax.nn.elu(x) if blk.elu_key_input else x
             key = _point_block(bw["key"], jnp.concatenate([x_key, out, bg], -1), inplace_elu=c.torch_inplace_elu)
             query = _point_block(bw["query"], jnp.concatenate([out, bg], -1), inplace_elu=c.torch_inplace_elu)
-            a, keys, values = _attention(bw, *battn, query, key, p, c.n_head)
+            a, keys, values = _attention(bw, *battn, query, key, p, c.n_head, chunk)
             new_attn.append((keys, values))
             out = _point_block(bw["out_res"], out, aux=a, inplace_elu=c.torch_inplace_elu)
         else:
@@ -268,7 +302,7 @@ def step(model: PixelSNAIL, w: dict, feats, pre, rows, attn, padded, i, j):
             out = _linear(bw["out"], jnp.concatenate([out, bg], -1))
     for rw in w["out_res"]:
         out = _point_block(rw, out, inplace_elu=c.torch_inplace_elu)
-    return _linear(w["out"], jax.nn.elu(out)), new_rows, new_attn
+    return _linear(w["out"], jax.nn.elu(out)).astype(jnp.float32), new_rows, new_attn
 
 
 def generate(model: PixelSNAIL, w: dict, feats, padded, emit, extra):
@@ -282,11 +316,12 @@ def generate(model: PixelSNAIL, w: dict, feats, padded, emit, extra):
 
     def row_body(i, carry):
         above, rows, attn, padded, extra = carry
-        pre = row_start(w, above, c.width, i)
+        cond_row = feats[:, i // 2] if c.cond_on_half_grid else feats
+        pre = row_start(w, above, c.width, i, cond_row)
 
         def col_body(j, carry):
             rows, attn, padded, extra = carry
-            logits, rows, attn = step(model, w, feats, pre, rows, attn, padded, i, j)
+            logits, rows, attn = step(model, w, pre, rows, attn, padded, i, j)
             padded, extra = emit(i * c.width + j, logits, padded, extra)
             return rows, attn, padded, extra
 
