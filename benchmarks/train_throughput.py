@@ -18,6 +18,7 @@ import platform
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -90,21 +91,22 @@ def main() -> None:
         type=int,
         help="parts per device (default: the config's batch; 2 for 256-px configs on a CPU)",
     )
+    parser.add_argument("--json", type=Path, help="write the JSON here (it is printed either way)")
     args = parser.parse_args()
     results = [measure(name, args.steps, args.batch_per_device) for name in args.configs]
-    json.dump(
-        {
-            "benchmark": "train_throughput",
-            "machine": platform.node(),
-            "python": sys.version.split()[0],
-            "jax": jax.__version__,
-            "backend": jax.default_backend(),
-            "results": results,
-        },
-        sys.stdout,
-        indent=2,
-    )
-    print()
+    result = {
+        "benchmark": "train_throughput",
+        "machine": platform.node(),
+        "python": sys.version.split()[0],
+        "jax": jax.__version__,
+        "backend": jax.default_backend(),
+        "results": results,
+    }
+    if args.json:
+        from tmnet_jax.fileio import atomic_write_json
+
+        atomic_write_json(args.json, result)
+    print(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

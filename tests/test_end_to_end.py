@@ -332,9 +332,9 @@ def test_inference_api_matches_the_cli_results(full_run, tmp_path):
     from tmnet_jax.pipeline.results import write_textured
 
     run, _ = full_run
-    _generate(run, tmp_path / "cli", "--num", "2", "--seed", "4")
+    _generate(run, tmp_path / "cli", "--num", "2", "--seed", "4")  # both shapes in one batch (--batch-shapes 8)
     loaded = load_run(run)
-    shapes = loaded.generate(2, seed=4)
+    shapes = loaded.generate(2, seed=4)  # one at a time: the same results
     assert [s.name for s in shapes] == ["shape_4_0000", "shape_4_0001"]
     write_textured(tmp_path / "api" / shapes[1].name, shapes[1], views=2, size=64)
     for name in ("shape.obj", "structure.json"):

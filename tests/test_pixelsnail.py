@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from flax import nnx
 
+from tmnet_jax.errors import ShapeError
 from tmnet_jax.models.pixelsnail import PRESETS, PixelSNAILConfig, from_preset, param_count, preset_config
 from tmnet_jax.sampling import sample, teacher_forced_logits
 
@@ -220,12 +221,15 @@ def test_classifier_free_guidance_draws_from_the_mixed_logits(tiny):
     # the full network on the drawn map gives every position's logits (they see earlier positions only)
     guided, plain = forward(model, codes, cond), forward(model, codes, uncond)
     mixed = (guided + scale * (guided - plain)).reshape(2, c.height * c.width, c.n_codes)
-    expected = jnp.stack(
+    # row b, position p: the noise of fold_in(fold_in(key, b), p)
+    expected = jnp.array(
         [
-            jax.random.categorical(jax.random.fold_in(key, p), mixed[:, p] / temperature, axis=-1)
-            for p in range(mixed.shape[1])
-        ],
-        axis=1,
+            [
+                jax.random.categorical(jax.random.fold_in(jax.random.fold_in(key, b), p), mixed[b, p] / temperature)
+                for p in range(mixed.shape[1])
+            ]
+            for b in range(2)
+        ]
     )
     np.testing.assert_array_equal(np.asarray(expected).reshape(codes.shape), np.asarray(codes))
     # scale 0 draws the plain conditional sample; a stronger scale changes the maps
@@ -268,3 +272,34 @@ def test_dtype_errors_and_parameter_dtype():
         PixelSNAILConfig(dtype="float64")
     model = from_preset("tiny", param_dtype="bfloat16")
     assert {x.dtype for x in jax.tree.leaves(nnx.state(model, nnx.Param))} == {jnp.dtype(jnp.bfloat16)}
+
+
+@pytest.mark.parametrize("kind", ["vector", "top_map"])
+def test_first_rows_logits_are_the_full_maps_first_rows(tiny, kind):
+    # what the reference sampler runs at every position: the network on the rows so far
+    model = tiny[kind]
+    c = model.config
+    codes, cond = random_codes(c, jax.random.key(8), 2), random_cond(c, jax.random.key(9), 2)
+    full = forward(model, codes, cond)
+    for rows in (1, 3, c.height):
+        np.testing.assert_allclose(model.first_rows_logits(codes[:, :rows], cond), full[:, :rows], atol=LOGIT_ATOL)
+
+
+def test_a_map_depends_only_on_its_row_key(tiny):
+    # maps drawn one at a time equal the same maps drawn in one batch with their keys, in any order
+    model = tiny["vector"]
+    c = model.config
+    cond = random_cond(c, jax.random.key(12), 3)
+    keys = jax.random.split(jax.random.key(13), 3)
+    batched = sample(model, cond, keys, batch=3)
+    for b in range(3):
+        alone = sample(model, cond[b : b + 1], keys[b : b + 1], batch=1)
+        np.testing.assert_array_equal(np.asarray(alone[0]), np.asarray(batched[b]))
+    order = jnp.array([2, 0, 1])
+    np.testing.assert_array_equal(np.asarray(sample(model, cond[order], keys[order], batch=3)), batched[order])
+    # one key: row b draws with fold_in(key, b)
+    one = sample(model, cond, keys[0], batch=3)
+    rows = jax.vmap(lambda b: jax.random.fold_in(keys[0], b))(jnp.arange(3))
+    np.testing.assert_array_equal(np.asarray(one), np.asarray(sample(model, cond, rows, batch=3)))
+    with pytest.raises(ShapeError, match="one key or one per row"):
+        sample(model, cond, keys[:2], batch=3)

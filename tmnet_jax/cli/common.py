@@ -67,6 +67,7 @@ FRACTION = bounded(float, 0.0, 0.99)
 # classifier-free guidance strength of a guide image; far above ~10 the logits are all guide
 GUIDANCE = bounded(float, 0.0, 50.0)
 GUIDANCE_DEFAULT = 0.0  # the library's (tmnet_jax.sampling.textures.DEFAULT_GUIDANCE), kept off jax's import
+BATCH_SHAPES = 8  # the library's (tmnet_jax.pipeline.generate.DEFAULT_BATCH_SHAPES), kept off jax's import
 
 
 def parent(build) -> argparse.ArgumentParser:

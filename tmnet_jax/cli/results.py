@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from tmnet_jax.cli.common import (
+    BATCH_SHAPES,
     COUNT,
     GUIDANCE,
     GUIDANCE_DEFAULT,
@@ -34,6 +35,7 @@ def _generate(args: argparse.Namespace) -> int:
             views=args.views,
             size=args.size,
             share_mirrored=args.share_mirrored,
+            batch=args.batch_shapes,
             progress=not args.quiet,
         )
         per_shape = sum(summary["seconds_per_shape"]) / max(len(summary["seconds_per_shape"]), 1)
@@ -152,6 +154,13 @@ def register(sub) -> None:
     p.add_argument("--num", type=COUNT, default=16, help="number of shapes (default 16)")
     p.add_argument("--temperature", type=TEMPERATURE, default=1.0, help="scale of the SP-VAE prior draws (default 1.0)")
     p.add_argument("--geometry-only", action="store_true", help="untextured shapes (the boxes) only")
+    p.add_argument(
+        "--batch-shapes",
+        type=COUNT,
+        default=BATCH_SHAPES,
+        help=f"textured shapes drawn together, their parts in one batch per prior (default {BATCH_SHAPES}; the "
+        "results do not depend on it, the speed and the memory do)",
+    )
     p.add_argument(
         "--data", help="geometry only: training data set, to also report novelty (nearest training shape by Chamfer)"
     )

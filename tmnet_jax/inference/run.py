@@ -111,28 +111,47 @@ class Run:
         decoder -> seed texture features -> the other parts' priors, with texture key fold_in(key(seed), k).
         share_mirrored: the second part of each mirror pair takes its partner's texture (the paper samples
         every part on its own: False)."""
+        return self.generate_batch([k], seed, temperature, share_mirrored)[0]
+
+    def generate_batch(
+        self, ks: list[int], seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True
+    ) -> list[TexturedShape]:
+        """Textured shapes ks of `seed`, their textures drawn together (every shape's seed part in one batch per
+        level, then all their other parts): each equals `generate_one(k)`, whatever it is batched with."""
         textures = self._need_textures()
-        sample = self.geometry.decode(self.geometry.sample_latents(1, seed=seed, temperature=temperature, start=k))[0]
-        vectors = geometry_vectors(
-            textures.config.prior_geometry, sample.exists, sample.part_latents, sample.features, sample.structure
-        )
-        mirrored = mirror_sources(sample.shape.pairs, sample.shape.exists) if share_mirrored else {}
-        shared = self._shared(mirrored, vectors)
-        drawn = textures.sample_shape(vectors, jax.random.fold_in(jax.random.key(seed), k), temperature, shared)
-        return self._textured(
-            sample_name(seed, k),
-            sample.shape.vertices,
-            drawn,
-            structure_record(sample, self.part_names),
-            shared,
-            sample,
-        )
+        samples, vectors, shared = [], [], []
+        for k in ks:
+            sample = self.geometry.decode(self.geometry.sample_latents(1, seed=seed, temperature=temperature, start=k))
+            sample = sample[0]
+            geometry = geometry_vectors(
+                textures.config.prior_geometry, sample.exists, sample.part_latents, sample.features, sample.structure
+            )
+            mirrored = mirror_sources(sample.shape.pairs, sample.shape.exists) if share_mirrored else {}
+            samples.append(sample)
+            vectors.append(geometry)
+            shared.append(self._shared(mirrored, geometry))
+        keys = [jax.random.fold_in(jax.random.key(seed), k) for k in ks]
+        drawn = textures.sample_shapes(vectors, keys, temperature, shared)
+        return [
+            self._textured(
+                sample_name(seed, k),
+                sample.shape.vertices,
+                textures_k,
+                structure_record(sample, self.part_names),
+                shared_k,
+                sample,
+            )
+            for k, sample, textures_k, shared_k in zip(ks, samples, drawn, shared)
+        ]
 
     def generate(
-        self, num: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True
+        self, num: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True, batch: int = 1
     ) -> list[TexturedShape]:
-        """Textured shapes 0 .. num - 1 of `seed` (see `generate_one`)."""
-        return [self.generate_one(k, seed, temperature, share_mirrored) for k in range(num)]
+        """Textured shapes 0 .. num - 1 of `seed` (see `generate_one`), `batch` shapes drawn at a time."""
+        out = []
+        for start in range(0, num, batch):
+            out += self.generate_batch(list(range(start, min(num, start + batch))), seed, temperature, share_mirrored)
+        return out
 
     # -- texturing a given shape ------------------------------------------------------------------
     def boxed_input(self, shape_dir: str | Path) -> BoxedInput:

@@ -668,11 +668,19 @@ class PixelSNAIL(nnx.Module):
         if not jnp.issubdtype(jnp.asarray(codes).dtype, jnp.integer):
             raise ShapeError(f"codes must be integer, got dtype {jnp.asarray(codes).dtype}")
         self.check_cond(cond, batch=shape[0])
+        return self.first_rows_logits(codes, cond, deterministic, rngs)
+
+    def first_rows_logits(self, codes, cond=None, deterministic: bool = True, rngs: nnx.Rngs | None = None):
+        """The network on the first h <= H rows of a map only: codes (B, h, W) int -> logits (B, h, W, n_codes),
+        equal to `__call__`'s first h rows (causality). The reference sampler runs this on the rows generated so
+        far at every position (benchmarks/sampling.py times that); no checks, `__call__` makes them."""
+        c = self.config
+        batch, rows = codes.shape[:2]
         feats = self.cond_features(cond, deterministic, rngs)
         if c.cond_on_half_grid:
-            feats = self.upsample(feats)
+            feats = self.upsample(feats)[:, :rows]
         out = self.input_layer(jax.nn.one_hot(codes, c.n_codes, dtype=c.dtype))
-        bg = jnp.broadcast_to(background(c.height, c.width).astype(c.dtype), (shape[0], c.height, c.width, 2))
+        bg = jnp.broadcast_to(background(c.height, c.width)[:rows].astype(c.dtype), (batch, rows, c.width, 2))
         for block in self.blocks:
             out = block(out, bg, feats, deterministic=deterministic, rngs=rngs)
         for block in self.out_res:

@@ -81,6 +81,11 @@ def generate_geometry(
     return summary
 
 
+# shapes drawn together by `tmnet generate`: more fills the CPU's matmuls better (batch 8 x 4 parts); the
+# sampler's memory grows with it (about 0.2 GB per shape at the paper's sizes)
+DEFAULT_BATCH_SHAPES = 8
+
+
 def generate(
     workdir: str | Path,
     num: int,
@@ -92,23 +97,27 @@ def generate(
     views: int = 12,
     size: int = 256,
     share_mirrored: bool = True,
+    batch: int = DEFAULT_BATCH_SHAPES,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Sample `num` textured shapes from scratch into `out` (see `Run.generate_one`); returns the summary."""
+    """Sample `num` textured shapes from scratch into `out` (see `Run.generate_batch`), `batch` shapes drawn
+    together (the results do not depend on it); returns the summary. seconds_per_shape: a batch's wall time
+    shared out over its shapes."""
     run = load_run(workdir, vgg16=vgg16)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     samples, items, seconds, transparent = [], [], [], []
     bar = Progress(num, label="generate", enabled=progress)
-    for k in range(num):
+    for start in range(0, num, batch):
         t0 = time.perf_counter()
-        result = run.generate_one(k, seed, temperature, share_mirrored)
-        write_textured(out / result.name, result, views, size)
-        samples.append(result.geometry)
-        transparent.append(result.record["transparent"])
-        seconds.append(time.perf_counter() - t0)
-        items.append(gallery_item(result.name, f"{int(result.geometry.exists.sum())} parts"))
-        bar.update(1)
+        results = run.generate_batch(list(range(start, min(num, start + batch))), seed, temperature, share_mirrored)
+        for result in results:
+            write_textured(out / result.name, result, views, size)
+            samples.append(result.geometry)
+            transparent.append(result.record["transparent"])
+            items.append(gallery_item(result.name, f"{int(result.geometry.exists.sum())} parts"))
+        seconds += [(time.perf_counter() - t0) / len(results)] * len(results)
+        bar.update(len(results))
     bar.close()
     write_gallery(out, f"tmnet generate: {num} shapes from {workdir} (seed {seed}, temperature {temperature})", items)
     summary = {

@@ -1,9 +1,11 @@
 """Sampling index maps from a PixelSNAIL prior: `sample(model, cond, key, method=...)`.
 
-Two samplers that draw the same maps for the same key (position p's code is drawn
-from softmax(logits / temperature) with the Gumbel noise of
-`jax.random.fold_in(key, p)`), each one jitted function around a `lax.fori_loop`
-over the N = H * W raster positions, batched over samples:
+Two samplers that draw the same maps for the same key (position p's code of row b is
+drawn from softmax(logits / temperature) with the Gumbel noise of
+`jax.random.fold_in(row_key_b, p)`, the row keys given or fold_in(key, b) of one key,
+`draws.py`), each one jitted function around a `lax.fori_loop` over the N = H * W
+raster positions, batched over samples. A map depends only on its row key, so maps
+drawn one by one equal the same maps drawn in one batch with their keys:
 
 - "naive" (`naive.py`): the reference behaviour, the full network on the whole map
   at every position: N forward passes, about N / 2 times the work of one.
@@ -116,6 +118,7 @@ def sample(
 
     cond: None (unconditioned model), a vector (cond_dim,) or (batch, cond_dim), or a
     top index map (Ht, Wt) or (batch, Ht, Wt); a single condition is shared by the batch.
+    key: one key (row b draws with fold_in(key, b)) or one key per row (batch,).
     method: "cached" (fast) or "naive" (reference; same maps for the same key).
     uncond: a vector-conditioned model's condition without the guide (shaped as cond), for classifier-free
     guidance of strength `guidance` >= 0 (the module docstring; cached only).
@@ -127,6 +130,8 @@ def sample(
     if int(batch) < 1:
         raise ShapeError(f"batch must be >= 1, got {batch}")
     cond, batch = _batched_cond(model, cond, int(batch))
+    if jnp.shape(key) not in ((), (batch,)):
+        raise ShapeError(f"key must be one key or one per row ({batch},), got shape {jnp.shape(key)}")
     graphdef, state = nnx.split(model)
     if uncond is not None:
         if method != "cached" or not model.config.cond_is_vector:

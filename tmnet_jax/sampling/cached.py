@@ -22,6 +22,7 @@ from flax import nnx
 from jax import lax
 
 from tmnet_jax.models.pixelsnail import GatedResBlock, PixelSNAIL, WNConv, background_at, glu_residual
+from tmnet_jax.sampling.draws import draw, row_keys
 
 
 def _point(conv: WNConv):
@@ -360,18 +361,19 @@ def teacher_forced_logits(model: PixelSNAIL, codes, cond=None):
 
 
 def sample_cached(model: PixelSNAIL, cond, key, temperature, batch: int):
-    """Draw (batch, H, W) int32 maps; call inside jit (see `tmnet_jax.sampling.sample`)."""
+    """Draw (batch, H, W) int32 maps (key: one, or one per row); call inside jit (see `tmnet_jax.sampling.sample`)."""
     c = model.config
     half = c.kernel_size // 2
     w, feats = freeze(model), condition(model, cond)
     padded = jnp.full((batch, c.height + half, c.width + 2 * half), -1, jnp.int32)
 
-    def draw(p, logits, padded, extra):
-        code = jax.random.categorical(jax.random.fold_in(key, p), logits / temperature, axis=-1)
-        at = (0, p // c.width + half, p % c.width + half)
-        return lax.dynamic_update_slice(padded, code.astype(jnp.int32)[:, None, None], at), extra
+    keys = row_keys(key, batch)
 
-    padded, _ = generate(model, w, feats, padded, draw, ())
+    def emit(p, logits, padded, extra):
+        at = (0, p // c.width + half, p % c.width + half)
+        return lax.dynamic_update_slice(padded, draw(keys, p, logits, temperature)[:, None, None], at), extra
+
+    padded, _ = generate(model, w, feats, padded, emit, ())
     return padded[:, half:, half : half + c.width]
 
 
@@ -385,13 +387,13 @@ def sample_guided_cached(model: PixelSNAIL, cond, uncond, key, temperature, scal
     w, feats = freeze(model), condition(model, jnp.concatenate([cond, uncond]))
     padded = jnp.full((2 * batch, c.height + half, c.width + 2 * half), -1, jnp.int32)
 
-    def draw(p, logits, padded, extra):
-        guided, plain = logits[:batch], logits[batch:]
-        mixed = guided + scale * (guided - plain)
-        code = jax.random.categorical(jax.random.fold_in(key, p), mixed / temperature, axis=-1)
-        at = (0, p // c.width + half, p % c.width + half)
-        codes = jnp.concatenate([code, code]).astype(jnp.int32)
-        return lax.dynamic_update_slice(padded, codes[:, None, None], at), extra
+    keys = row_keys(key, batch)
 
-    padded, _ = generate(model, w, feats, padded, draw, ())
+    def emit(p, logits, padded, extra):
+        guided, plain = logits[:batch], logits[batch:]
+        code = draw(keys, p, guided + scale * (guided - plain), temperature)
+        at = (0, p // c.width + half, p % c.width + half)
+        return lax.dynamic_update_slice(padded, jnp.concatenate([code, code])[:, None, None], at), extra
+
+    padded, _ = generate(model, w, feats, padded, emit, ())
     return padded[:batch, half:, half : half + c.width]

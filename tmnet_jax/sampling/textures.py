@@ -20,14 +20,16 @@ of the part's crop of a guide image (`tmnet_jax.data.image_condition.part_crops`
 into what the prior takes), or of a zero crop when there is no guide (unguided sampling, trained for).
 
 Keys: the seed part draws from fold_in(key, 0), the n-th prior of the other
-parts from fold_in(key, 1 + n) (each level from sub-key 0 / 1 of those), so a
-shape's textures are a function of (key, geometry, temperature).
+parts from fold_in(key, 1 + n) (each level from sub-key 0 / 1 of those, row r of a
+batch from fold_in(sub-key, r)), so a shape's textures are a function of (key,
+geometry, temperature), also when `sample_shapes` draws several shapes in one batch.
 
 `textured_parts` turns sampled patches into textured box meshes.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -147,26 +149,34 @@ class TextureModel:
         self,
         key_name: str,
         cond: np.ndarray,
-        key,
+        groups: list[tuple[jax.Array, int]],
         temperature: float,
         images: np.ndarray | None = None,
         guidance: float = 0.0,
+        timings: dict[str, float] | None = None,
     ) -> tuple[np.ndarray, ...]:
-        """Index maps per level of len(cond) parts: each level's prior conditioned on the level above (the top
+        """Index maps per level of len(cond) rows: each level's prior conditioned on the level above (the top
         on `cond`, and on `images` (one image input per row) when it is image-guided, with classifier-free
-        guidance of strength `guidance` against the same rows without an image); level n draws from
-        fold_in(key, n)."""
+        guidance of strength `guidance` against the same rows without an image). The rows come in groups
+        (call key, rows), one per shape: at level n, row r of a group draws with fold_in(fold_in(key, n), r),
+        so a shape's maps do not depend on what it is batched with. timings: adds each level's wall seconds
+        under "<seed|others>_<level>_s"."""
         maps, cond = [], jnp.asarray(cond)
+        phase = "seed" if key_name == SEED else "others"
         for n, level in enumerate(self.levels):
-            k = jax.random.fold_in(key, n)
+            start = time.perf_counter()
+            keys = jnp.stack(
+                [jax.random.fold_in(jax.random.fold_in(k, n), r) for k, rows in groups for r in range(rows)]
+            )
             prior, uncond = self.priors[level, key_name], None
             if isinstance(prior, ImagePrior):
                 if guidance > 0.0:
                     blank = np.stack([blank_image(self.config.image_condition)] * len(cond))
                     uncond = prior.condition(cond, jnp.asarray(blank))
                 cond, prior = prior.condition(cond, jnp.asarray(images)), prior.prior
-            cond = sample(prior, cond, k, temperature=temperature, batch=len(cond), uncond=uncond, guidance=guidance)
+            cond = sample(prior, cond, keys, temperature=temperature, batch=len(cond), uncond=uncond, guidance=guidance)
             maps.append(np.asarray(cond))
+            _add_time(timings, f"{phase}_{level}_s", start)
         return tuple(maps)
 
     def sample_shape(
@@ -177,6 +187,7 @@ class TextureModel:
         shared: Mapping[int, int] | None = None,
         images: np.ndarray | None = None,
         guidance: float = 0.0,
+        timings: dict[str, float] | None = None,
     ) -> dict[int, dict]:
         """Textures of one shape: geometry maps present part index -> geometry vector (G,) (the run's seed
         part, `plan.seed`, must be present). Returns part -> {"patches" (6, l, l, C) in [-1, 1],
@@ -186,14 +197,96 @@ class TextureModel:
         (the mirror partner of a symmetric pair, so that both legs of a pair match).
         images: image-guided runs: every part's image input (`image_inputs`; None: unguided).
         guidance: classifier-free guidance strength of the image (0: plain conditional sampling, as the
-        paper); it takes effect with `images` only."""
+        paper); it takes effect with `images` only.
+        timings: if given, wall seconds are added to it per phase: "seed_top_s", "seed_bottom_s",
+        "others_top_s", "others_bottom_s" (and "_middle_s" for atlases), "decode_s", "features_s"."""
+        return self.sample_shapes([geometry], [key], temperature, [shared], [images], guidance, timings)[0]
+
+    def sample_shapes(
+        self,
+        geometries: list[dict[int, np.ndarray]],
+        keys: list,
+        temperature: float = 1.0,
+        shared: list[Mapping[int, int] | None] | None = None,
+        images: list[np.ndarray | None] | None = None,
+        guidance: float = 0.0,
+        timings: dict[str, float] | None = None,
+    ) -> list[dict[int, dict]]:
+        """`sample_shape` for several shapes at once (per shape: its geometry, key, shared and images), drawn
+        and decoded together: every shape's seed part in one batch per level, then for every prior of the
+        other parts all the shapes' parts it draws in one batch per level. Each result equals that shape's
+        `sample_shape`: a map depends only on its shape's key (`_draw`)."""
+        plan, count = self.plan, len(geometries)
+        seed = plan.seed
+        shared = [dict(s or {}) for s in (shared or [None] * count)]
+        images = list(images or [None] * count)
+        if not len(keys) == len(shared) == len(images) == count:
+            raise TmnetError("sample_shapes needs one key, one shared mapping and one image input per shape")
+        guided = [x is not None for x in images]
+        if any(guided) and not all(guided):
+            raise TmnetError("sample_shapes: give every shape a guide image input, or none")
+        if not all(guided):
+            images, guidance = [self.image_inputs(None)] * count, 0.0
+        for k in range(count):
+            self._check_shape(geometries[k], shared[k])
+        order = self.config.prior_condition_order
+
+        def rows(parts_of):  # the image inputs of every shape's listed parts, stacked
+            if images[0] is None:
+                return None
+            return np.concatenate([images[k][parts_of[k]] for k in range(count) if parts_of[k]])
+
+        seed_cond = np.stack([prior_condition(g[seed]) for g in geometries])
+        groups = [(jax.random.fold_in(key, 0), 1) for key in keys]
+        seed_maps = self._draw(SEED, seed_cond, groups, temperature, rows([[seed]] * count), guidance, timings)
+        start = time.perf_counter()
+        seed_patches = self.decode(seed_maps, [seed] * count)
+        _add_time(timings, "decode_s", start)
+        out = [
+            {seed: {"patches": seed_patches[k]} | {lv: m[k] for lv, m in zip(self.levels, seed_maps)}}
+            for k in range(count)
+        ]
+        others = [sorted(p for p in g if p != seed and p not in shared[k]) for k, g in enumerate(geometries)]
+        features = None
+        if any(others) and plan.seed_texture:
+            start = time.perf_counter()
+            features = self.seed_features(seed_patches, seed)
+            _add_time(timings, "features_s", start)
+        # per shape, its n-th prior (in the order of its parts) draws with fold_in(key, 1 + n)
+        prior_index = [{key: n for n, key in enumerate(dict.fromkeys(map(plan.key_of, o)))} for o in others]
+        for prior_key in dict.fromkeys(plan.key_of(p) for o in others for p in o):
+            parts = [[p for p in o if plan.key_of(p) == prior_key] for o in others]
+            members = [k for k in range(count) if parts[k]]
+            geometry = np.stack([geometries[k][p] for k in members for p in parts[k]])
+            texture = None if features is None else np.repeat(features[members], [len(parts[k]) for k in members], 0)
+            groups = [(jax.random.fold_in(keys[k], 1 + prior_index[k][prior_key]), len(parts[k])) for k in members]
+            maps = self._draw(
+                prior_key,
+                prior_condition(geometry, texture, order),
+                groups,
+                temperature,
+                rows(parts),
+                guidance,
+                timings,
+            )
+            flat = [(k, p) for k in members for p in parts[k]]
+            start = time.perf_counter()
+            patches = self.decode(maps, [p for _, p in flat])
+            _add_time(timings, "decode_s", start)
+            for row, (k, p) in enumerate(flat):
+                out[k][p] = {"patches": patches[row]} | {lv: m[row] for lv, m in zip(self.levels, maps)}
+        for k in range(count):
+            for target, source in shared[k].items():
+                out[k][target] = out[k][source]
+        return out
+
+    def _check_shape(self, geometry: dict[int, np.ndarray], shared: dict[int, int]) -> None:
         plan = self.plan
         seed = plan.seed
         if seed not in geometry:
             raise TmnetError(
                 f"texturing needs the seed part ({plan.seed_name}): every other part's texture is conditioned on it"
             )
-        shared = dict(shared or {})
         for target, source in shared.items():
             if target == seed or target not in geometry or source not in geometry or source in shared:
                 raise TmnetError(
@@ -203,29 +296,11 @@ class TextureModel:
         untrained = [p for p in geometry if p not in shared and not self.has_prior(p)]
         if untrained:
             raise TmnetError(f"parts {untrained} have no trained prior: give them another part's texture (shared)")
-        order = self.config.prior_condition_order
-        if images is None:
-            images, guidance = self.image_inputs(None), 0.0
-        row = (lambda parts: None) if images is None else (lambda parts: images[parts])  # noqa: E731
-        seed_maps = self._draw(
-            SEED, prior_condition(geometry[seed])[None], jax.random.fold_in(key, 0), temperature, row([seed]), guidance
-        )
-        seed_patches = self.decode(seed_maps, [seed])
-        out = {seed: {"patches": seed_patches[0]} | {lv: m[0] for lv, m in zip(self.levels, seed_maps)}}
-        others = sorted(p for p in geometry if p != seed and p not in shared)
-        feature = self.seed_features(seed_patches, seed)[0] if others and plan.seed_texture else None
-        # one batch per prior: the shared prior draws every other part at once, with key fold_in(key, 1)
-        for n, prior_key in enumerate(dict.fromkeys(plan.key_of(p) for p in others)):
-            parts = [p for p in others if plan.key_of(p) == prior_key]
-            texture = None if feature is None else np.broadcast_to(feature, (len(parts),) + feature.shape)
-            cond = prior_condition(np.stack([geometry[p] for p in parts]), texture, order)
-            maps = self._draw(prior_key, cond, jax.random.fold_in(key, 1 + n), temperature, row(parts), guidance)
-            patches = self.decode(maps, parts)
-            for k, p in enumerate(parts):
-                out[p] = {"patches": patches[k]} | {lv: m[k] for lv, m in zip(self.levels, maps)}
-        for target, source in shared.items():
-            out[target] = out[source]
-        return out
+
+
+def _add_time(timings: dict[str, float] | None, name: str, start: float) -> None:
+    if timings is not None:
+        timings[name] = timings.get(name, 0.0) + time.perf_counter() - start
 
 
 def texture_feature_kind(workdir: str | Path) -> str:

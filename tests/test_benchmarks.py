@@ -1,0 +1,88 @@
+"""The benchmarks a user runs (benchmarks/sampling.py, benchmarks/generate.py), run as a user runs them on the
+tiny sizes: their records have every field the docs name, and what they measure is consistent with itself."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLING_FIELDS = {
+    "preset",
+    "batch",
+    "method",
+    "tokens_per_s",
+    "seconds",
+    "compile_s",
+    "params",
+    "forward_flops",
+    "floor_tokens_per_s",
+    "fraction_of_floor",
+    "device",
+    "dtype",
+    "extrapolated",
+}
+GENERATE_FIELDS = {
+    "size",
+    "total_s",
+    "seed_top_s",
+    "seed_bottom_s",
+    "others_top_s",
+    "others_bottom_s",
+    "decode_s",
+    "write_s",
+    "device",
+    "dtype",
+    "fraction_of_floor",
+}
+
+
+def run_benchmark(script: str, tmp_path: Path, *args: str) -> dict:
+    out = tmp_path / f"{script}.json"
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / f"{script}.py"), *args, "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    written = json.loads(out.read_text())
+    assert json.loads(done.stdout) == written
+    return written
+
+
+@pytest.mark.slow
+def test_sampling_benchmark_records(tmp_path):
+    result = run_benchmark(
+        "sampling", tmp_path, "--presets", "tiny", "--batches", "1", "2", "--methods", "cached", "reference", "naive"
+    )
+    records = result["records"]
+    assert [(r["batch"], r["method"]) for r in records] == [
+        (b, m) for b in (1, 2) for m in ("cached", "reference", "naive")
+    ]
+    for r in records:
+        assert SAMPLING_FIELDS <= set(r)
+        assert r["preset"] == "tiny" and r["dtype"] == "float32" and r["extrapolated"] is False  # 32 positions: whole
+        assert r["tokens_per_s"] == pytest.approx(r["batch"] * 8 * 4 / r["seconds"])
+        # the floor is a bound: no method may beat it
+        assert 0.0 < r["fraction_of_floor"] <= 1.0
+        assert r["floor_tokens_per_s"] == pytest.approx(r["tokens_per_s"] / r["fraction_of_floor"])
+    for r in records:
+        if r["method"] == "cached":
+            assert r["speedup"] > 1.0  # faster than the network run on the rows so far at every position
+
+
+@pytest.mark.slow
+def test_generate_benchmark_times_a_whole_chair(tmp_path):
+    record = run_benchmark("generate", tmp_path, "--sizes", "tiny")["records"][0]
+    assert GENERATE_FIELDS <= set(record) and record["size"] == "tiny"
+    phases = [record[k] for k in GENERATE_FIELDS if k.endswith("_s") and k != "total_s"]
+    assert all(t > 0.0 for t in phases)
+    assert sum(phases) <= record["total_s"] * 1.01
+    # the seed part's 48 x 8 top and 96 x 16 bottom maps, then 4 other parts' (the mirrored 3 share)
+    assert record["tokens"] == 5 * (48 * 8 + 96 * 16)
+    assert 0.0 < record["fraction_of_floor"] <= 1.0
