@@ -124,7 +124,10 @@ def weight_bytes(model: PixelSNAIL) -> tuple[int, int]:
     row = step = 0
     for path, leaf in jax.tree_util.tree_leaves_with_path(frozen):
         size = math.prod(leaf.shape) * jnp.dtype(leaf.dtype).itemsize
-        if any(getattr(k, "key", None) == "above" for k in path):
+        names = {getattr(k, "key", None) for k in path}
+        if "above_t" in names:  # the same matrix transposed, for small batches: one of the two is read
+            continue
+        if "above" in names:
             row += size
         else:
             step += size

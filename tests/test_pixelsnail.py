@@ -87,8 +87,10 @@ def _check_teacher_forcing(model, batch=2):
 
 
 @pytest.mark.parametrize("kind", list(TINY))
-def test_cached_logits_equal_full_forward_tiny(tiny, kind):
-    _check_teacher_forcing(tiny[kind])
+@pytest.mark.parametrize("batch", [2, 24])
+def test_cached_logits_equal_full_forward_tiny(tiny, kind, batch):
+    # batch 24: 24 x 6 padded columns take the rows-above matmul's large-batch layout (cached.SMALL_ROWS)
+    _check_teacher_forcing(tiny[kind], batch)
 
 
 def test_cached_logits_equal_full_forward_deeper_tiny_with_torch_quirk():

@@ -35,11 +35,17 @@ def _causal_conv_weights(conv: WNConv) -> dict:
     ((k - 1) in, k out) matrix (rows (kernel row, in channel), columns (kernel column, out
     channel)), applied once per raster row (`_above_conv`); "cur", the last kernel row's left
     half as a (k // 2 in, out) matrix, the only part applied per position (the rest of the
-    last row is masked to zero); "b", the bias."""
+    last row is masked to zero); "b", the bias; "above_t", "above" transposed, for small
+    batches (`SMALL_ROWS`; XLA keeps only the one a batch size uses)."""
     kernel = conv.kernel()
     k, c_in, c_out = kernel.shape[0], kernel.shape[2], kernel.shape[3]
     above = jnp.transpose(kernel[: k - 1], (0, 2, 1, 3)).reshape((k - 1) * c_in, k * c_out)
-    return {"above": above, "cur": kernel[k - 1, : k // 2].reshape((k // 2) * c_in, c_out), "b": conv.bias()}
+    return {
+        "above": above,
+        "above_t": above.T,
+        "cur": kernel[k - 1, : k // 2].reshape((k // 2) * c_in, c_out),
+        "b": conv.bias(),
+    }
 
 
 def _block_weights(block: GatedResBlock) -> dict:
@@ -145,6 +151,12 @@ def _input_step(w: dict, padded, i, j, k: int):
     return _gather_conv(wh, above) + bh * (i > 0) + _gather_conv(wv, left) + bv * (j > 0)
 
 
+# Up to this many matmul rows (batch x padded columns) the rows-above part is computed transposed,
+# (k out, rows C) x (rows C, B (W + k - 1)): XLA's CPU matmul with few rows is up to 1.5x slower
+# than the same product with them as columns (measured at 36 rows, 1024 x 2560 weights).
+SMALL_ROWS = 128
+
+
 def _above_conv(above, cw: dict, width: int, rows: int):
     """The k - 1 kernel rows above of a causal conv for a whole raster row, plus the bias:
     above (B, W + 2 (k//2), k - 1, C) -> (B, W, out). One (B (W + 2 (k//2)), rows C) x
@@ -158,8 +170,12 @@ def _above_conv(above, cw: dict, width: int, rows: int):
         out = jnp.zeros((batch, width, cw["above"].shape[1] // k), above.dtype)
     else:
         a = above[:, :, kr - rows :].reshape(batch * wp, rows * ch)
-        y = (a @ cw["above"][(kr - rows) * ch :]).reshape(batch, wp, k, -1)
-        out = sum(y[:, d : d + width, d] for d in range(k))
+        if batch * wp <= SMALL_ROWS:
+            y = (cw["above_t"][:, (kr - rows) * ch :] @ a.T).reshape(k, -1, batch, wp)
+            out = jnp.transpose(sum(y[d, :, :, d : d + width] for d in range(k)), (1, 2, 0))
+        else:
+            y = (a @ cw["above"][(kr - rows) * ch :]).reshape(batch, wp, k, -1)
+            out = sum(y[:, d : d + width, d] for d in range(k))
     return out if cw["b"] is None else out + cw["b"]
 
 
