@@ -11,12 +11,16 @@ default sharing), so the seed part (the back) is drawn at batch 1 and the 4 othe
 pair, one armrest) as one batch per level. Then the parts are made textured meshes and written as
 `tmnet generate` writes a result (GLB, OBJ + PNG atlases, 12 renders at 256 x 256).
 
-One record per size: size, total_s, seed_top_s, seed_bottom_s, others_top_s, others_bottom_s, decode_s,
-features_s (the seed texture's features for the others' condition), write_s, compile_s (the first shape's
-extra time over the timed one), tokens (index-map positions sampled), floor_s (the sampled tokens at the
-machine's floor, per prior and batch, as benchmarks/sampling.py defines it: decode and writing not
-included), fraction_of_floor (floor_s / the sampling phases' seconds), device, dtype. The first shape
-compiles; the timed ones are the median of --repeats more (other keys). Not a test: it reports.
+--shapes N draws N chairs together, as `tmnet generate --batch-shapes N` does (the seeds at batch N, the others at
+4 N); the phases and total_s are then for all N, per_shape_s = total_s / N.
+
+One record per size: size, shapes, per_shape_s, total_s, seed_top_s, seed_bottom_s, others_top_s,
+others_bottom_s, decode_s, features_s (the seed texture's features for the others' condition), write_s,
+compile_s (the first draw's extra time over the timed one), tokens (index-map positions sampled), floor_s
+(the sampled tokens at the machine's floor, per prior and batch, as benchmarks/sampling.py defines it;
+decode and writing not included), fraction_of_floor (floor_s / the sampling phases' seconds), device,
+dtype. The first draw compiles; the timed ones are the median of --repeats more (other keys). Not a
+test: it reports.
 """
 
 from __future__ import annotations
@@ -90,39 +94,44 @@ def chair_geometry(model: TextureModel, key) -> dict[int, np.ndarray]:
     return {p: np.concatenate([latents[p], np.eye(n, dtype=np.float32)[p]]) for p in range(n)}
 
 
-def one_shape(model: TextureModel, seed: int, out: Path) -> dict[str, float]:
-    """Draw and write one chair; per-phase wall seconds and total_s."""
+def some_shapes(model: TextureModel, seed: int, shapes: int, out: Path) -> dict[str, float]:
+    """Draw `shapes` chairs together (`TextureModel.sample_shapes`, as `tmnet generate --batch-shapes`) and write
+    them; per-phase wall seconds and total_s, for all of them."""
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    key = jax.random.key(seed)
-    drawn = model.sample_shape(chair_geometry(model, key), key, shared=MIRROR_SHARED, timings=timings)
+    keys = [jax.random.fold_in(jax.random.key(seed), k) for k in range(shapes)]
+    geometries = [chair_geometry(model, key) for key in keys]
+    drawn = model.sample_shapes(geometries, keys, shared=[MIRROR_SHARED] * shapes, timings=timings)
     write_start = time.perf_counter()
     config = model.config
     box = template_box(config.category, config.l)
-    offsets = np.arange(len(drawn))[:, None, None] * np.array([1.5, 0.0, 0.0])
-    vertices = np.broadcast_to(box.vertices, (len(drawn),) + box.vertices.shape) + offsets
-    parts = textured_parts(vertices, drawn, config.category, config.l)
-    write_textured(out / f"shape_{seed}", TexturedShape(f"shape_{seed}", parts, {"seed": seed}, drawn, None))
+    for k, textures in enumerate(drawn):
+        offsets = np.arange(len(textures))[:, None, None] * np.array([1.5, 0.0, 0.0])
+        vertices = np.broadcast_to(box.vertices, (len(textures),) + box.vertices.shape) + offsets
+        parts = textured_parts(vertices, textures, config.category, config.l)
+        name = f"shape_{seed}_{k}"
+        write_textured(out / name, TexturedShape(name, parts, {"seed": seed}, textures, None))
     timings["write_s"] = time.perf_counter() - write_start
     timings["total_s"] = time.perf_counter() - start
     return timings
 
 
-def sampled_tokens(model: TextureModel) -> list[tuple[object, int]]:
-    """(prior, batch) of every prior call one shape makes: the seed's levels at batch 1, the others' at 4."""
+def sampled_tokens(model: TextureModel, shapes: int) -> list[tuple[object, int]]:
+    """(prior, batch) of every prior call for `shapes` chairs: the seeds' levels at batch `shapes`, the others'
+    at 4 x `shapes`."""
     others = 8 - 1 - len(MIRROR_SHARED)
     plan = model.plan
     return [
-        (model.priors[level, key], 1 if key == SEED else others)
+        (model.priors[level, key], shapes * (1 if key == SEED else others))
         for level, key in plan.order()
         if key == SEED or key == plan.key_of(1)
     ]
 
 
-def floor_seconds(model: TextureModel, floor: dict) -> tuple[float, int]:
-    """(seconds at the floor, tokens) of one shape's sampling (benchmarks/sampling.py's floor per call)."""
+def floor_seconds(model: TextureModel, floor: dict, shapes: int) -> tuple[float, int]:
+    """(seconds at the floor, tokens) of the shapes' sampling (benchmarks/sampling.py's floor per call)."""
     seconds, tokens = 0.0, 0
-    for prior, batch in sampled_tokens(model):
+    for prior, batch in sampled_tokens(model, shapes):
         prior = getattr(prior, "prior", prior)  # an ImagePrior's PixelSNAIL
         c = prior.config
         n = c.height * c.width
@@ -136,16 +145,18 @@ def floor_seconds(model: TextureModel, floor: dict) -> tuple[float, int]:
     return seconds, tokens
 
 
-def measure(size: str, repeats: int, dtype: str, floor: dict, out: Path) -> dict:
+def measure(size: str, repeats: int, dtype: str, floor: dict, out: Path, shapes: int) -> dict:
     model = texture_model(size, dtype)
-    first = one_shape(model, 0, out)
-    runs = [one_shape(model, 1 + r, out) for r in range(repeats)]
+    first = some_shapes(model, 0, shapes, out)
+    runs = [some_shapes(model, 1 + r, shapes, out) for r in range(repeats)] or [first]  # 0: the first, compiling
     record = {name: statistics.median(r.get(name, 0.0) for r in runs) for name in PHASES + ("total_s",)}
-    floor_s, tokens = floor_seconds(model, floor)
+    floor_s, tokens = floor_seconds(model, floor, shapes)
     sampling_s = sum(record[name] for name in PHASES if name.startswith(("seed", "others")))
     record |= {
         "size": size,
-        "compile_s": max(first["total_s"] - record["total_s"], 0.0),
+        "shapes": shapes,
+        "per_shape_s": record["total_s"] / shapes,
+        "compile_s": max(first["total_s"] - record["total_s"], 0.0) if repeats else None,
         "first_total_s": first["total_s"],
         "tokens": tokens,
         "floor_s": floor_s,
@@ -153,20 +164,25 @@ def measure(size: str, repeats: int, dtype: str, floor: dict, out: Path) -> dict
         "device": f"{jax.default_backend()}: {jax.devices()[0].device_kind} ({os.cpu_count()} CPUs)",
         "dtype": dtype,
     }
-    print(f"{size}: {record['total_s']:.1f} s per shape ({record['fraction_of_floor']:.2f} of floor)", file=sys.stderr)
+    print(
+        f"{size}: {record['per_shape_s']:.1f} s per shape ({record['fraction_of_floor']:.2f} of floor)", file=sys.stderr
+    )
     return record
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", nargs="+", choices=list(CONFIGS), default=["paper", "tiny"])
-    parser.add_argument("--repeats", type=int, default=1, help="timed shapes after the first (compiling) one")
+    parser.add_argument(
+        "--repeats", type=int, default=1, help="timed draws after the first (compiling) one; 0: time the first"
+    )
+    parser.add_argument("--shapes", type=int, default=1, help="chairs drawn together (tmnet generate --batch-shapes)")
     parser.add_argument("--dtype", default="float32", help="the priors' compute dtype (bfloat16 for accelerators)")
     parser.add_argument("--json", type=Path, help="write the JSON here (it is printed either way)")
     args = parser.parse_args()
     floor = machine_floor(args.dtype)
     with tempfile.TemporaryDirectory() as tmp:
-        records = [measure(size, args.repeats, args.dtype, floor, Path(tmp)) for size in args.sizes]
+        records = [measure(size, args.repeats, args.dtype, floor, Path(tmp), args.shapes) for size in args.sizes]
     result = {"benchmark": "generate", "machine": platform.node(), "jax": jax.__version__, "floor": floor}
     result["records"] = records
     if args.json:

@@ -118,19 +118,21 @@ def machine_floor(dtype: str) -> dict:
 
 def weight_bytes(model: PixelSNAIL) -> tuple[int, int]:
     """(step_bytes, row_bytes): the cached sampler's weights read at every step, and those read once per row
-    (every causal conv's rows-above matrix), in the compute dtype. The input layer's kernels are gathered
-    (k rows of them), so they count as read in full each step, an overestimate of a few percent."""
+    (every causal conv's rows-above matrix and condition projection), in the compute dtype. Of the input
+    layer's kernels (kh, kw, n_codes, C) a step reads one code's row per tap, kh kw C values."""
     frozen = jax.eval_shape(lambda: cached.freeze(model))
     row = step = 0
     for path, leaf in jax.tree_util.tree_leaves_with_path(frozen):
-        size = math.prod(leaf.shape) * jnp.dtype(leaf.dtype).itemsize
         names = {getattr(k, "key", None) for k in path}
+        values = math.prod(leaf.shape)
         if "above_t" in names:  # the same matrix transposed, for small batches: one of the two is read
             continue
-        if "above" in names:
-            row += size
+        if names & {"horizontal", "vertical"} and leaf.ndim == 4:
+            values = leaf.shape[0] * leaf.shape[1] * leaf.shape[3]
+        if names & {"above", "cond"}:  # the condition's projection is added once per row too
+            row += values * jnp.dtype(leaf.dtype).itemsize
         else:
-            step += size
+            step += values * jnp.dtype(leaf.dtype).itemsize
     return step, row
 
 

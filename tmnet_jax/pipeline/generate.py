@@ -81,8 +81,8 @@ def generate_geometry(
     return summary
 
 
-# shapes drawn together by `tmnet generate`: more fills the CPU's matmuls better (batch 8 x 4 parts); the
-# sampler's memory grows with it (about 0.2 GB per shape at the paper's sizes)
+# shapes drawn together by `tmnet generate`: more fills the matmuls better (8 shapes: the others' priors run
+# on about 32 maps at once); the memory grows with it, mostly the TextureVAE decoder's activations
 DEFAULT_BATCH_SHAPES = 8
 
 
