@@ -24,8 +24,9 @@ drawn one by one equal the same maps drawn in one batch with their keys:
     rows above the current row are known when the row starts (for deeper layers too:
     their inputs on earlier rows were computed during earlier rows), so once per row
     each conv's rows-above part is computed for all W columns as one matmul from a
-    buffer of its input on the k - 1 rows above, (B, W + k - 1, k - 1, C): the
-    weights are read once per row instead of once per position. Per position only
+    buffer of its input on the k - 1 rows above, (B, W + k - 1, k - 1, C) (transposed,
+    weights times buffer, at small batches, where XLA's CPU matmul with few rows is
+    slow): the weights are read once per row instead of once per position. Per position only
     the masked last kernel row remains, its left k // 2 columns on a buffer of the
     conv's input on the current row, (B, W + k - 1, C); at the row's end that row is
     shifted into the rows-above buffer;
