@@ -1,5 +1,6 @@
 """A run written by an earlier version (tests/data/run_0_1, see its README) still loads and generates the same
-shapes: its config.json files, checkpoints (model items only), groups, normaliser and encoded index."""
+shapes: its config.json files, checkpoints (model items only), groups, normaliser and encoded index. (The legs'
+atlases are the current version's: maps drawn in a batch of several changed with the per-row keys.)"""
 
 from __future__ import annotations
 

@@ -9,10 +9,18 @@ import jax.numpy as jnp
 
 def row_keys(key, batch: int):
     """The per-row keys (batch,) of a sampling call: `key` itself when it holds one key per row, else
-    fold_in(key, b) for row b (one key shared by the batch)."""
+    fold_in(key, b) for row b (one key shared by the batch), or the key itself for a batch of one (which
+    draws what earlier versions drew)."""
     if key.shape == (batch,):
         return key
+    if batch == 1:
+        return key[None]
     return jax.vmap(lambda b: jax.random.fold_in(key, b))(jnp.arange(batch))
+
+
+def row_key(key, row: int, rows: int):
+    """Row `row`'s key of a group of `rows` rows drawn with one key, as `row_keys` makes them."""
+    return key if rows == 1 else jax.random.fold_in(key, row)
 
 
 def draw(keys, p, logits, temperature):

@@ -56,6 +56,7 @@ from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_prior, load_texture_vaes
 from tmnet_jax.runs.sources import blank_image
 from tmnet_jax.sampling import sample
+from tmnet_jax.sampling.draws import row_key
 
 # classifier-free guidance of the guide image (`tmnet texture --guidance`): off by default, the paper's plain
 # conditional sampling. It brought the fig-16 run's samples closer to the guide (Lab EMD 25.6 -> 23.5 at 2) and
@@ -159,15 +160,14 @@ class TextureModel:
         on `cond`, and on `images` (one image input per row) when it is image-guided, with classifier-free
         guidance of strength `guidance` against the same rows without an image). The rows come in groups
         (call key, rows), one per shape: at level n, row r of a group draws with fold_in(fold_in(key, n), r),
-        so a shape's maps do not depend on what it is batched with. timings: adds each level's wall seconds
+        so a shape's maps do not depend on what it is batched with (a group of one row: that key itself,
+        as `sample` treats a batch of one). timings: adds each level's wall seconds
         under "<seed|others>_<level>_s"."""
         maps, cond = [], jnp.asarray(cond)
         phase = "seed" if key_name == SEED else "others"
         for n, level in enumerate(self.levels):
             start = time.perf_counter()
-            keys = jnp.stack(
-                [jax.random.fold_in(jax.random.fold_in(k, n), r) for k, rows in groups for r in range(rows)]
-            )
+            keys = jnp.stack([row_key(jax.random.fold_in(k, n), r, rows) for k, rows in groups for r in range(rows)])
             prior, uncond = self.priors[level, key_name], None
             if isinstance(prior, ImagePrior):
                 if guidance > 0.0:
