@@ -2,8 +2,8 @@
 
 Two samplers that draw the same maps for the same key (position p's code of row b is
 drawn from softmax(logits / temperature) with the Gumbel noise of
-`jax.random.fold_in(row_key_b, p)`, the row keys given or fold_in(key, b) of one key,
-`draws.py`), each one jitted function around a `lax.fori_loop` over the N = H * W
+`jax.random.fold_in(row_key_b, p)`, the row keys given or fold_in(key, b) of one key
+(a batch of one: the key itself), `draws.py`), each one jitted function around a `lax.fori_loop` over the N = H * W
 raster positions, batched over samples. A map depends only on its row key, so maps
 drawn one by one equal the same maps drawn in one batch with their keys:
 
@@ -119,7 +119,8 @@ def sample(
 
     cond: None (unconditioned model), a vector (cond_dim,) or (batch, cond_dim), or a
     top index map (Ht, Wt) or (batch, Ht, Wt); a single condition is shared by the batch.
-    key: one key (row b draws with fold_in(key, b)) or one key per row (batch,).
+    key: one key (row b draws with fold_in(key, b); a batch of one with the key itself) or one key per row
+    (batch,).
     method: "cached" (fast) or "naive" (reference; same maps for the same key).
     uncond: a vector-conditioned model's condition without the guide (shaped as cond), for classifier-free
     guidance of strength `guidance` >= 0 (the module docstring; cached only).
