@@ -23,8 +23,9 @@ from pathlib import Path
 
 OFF = "off"
 COMPILE_CACHE_BYTES = 4 << 30
-# compilations faster than this are not worth a disk entry
-MIN_COMPILE_SECONDS = 0.5
+# every compilation is stored: loading even a small program (a few ms) beats compiling it again (tens of ms),
+# and a process compiles dozens of them
+MIN_COMPILE_SECONDS = 0.0
 
 
 def default_cache_dir() -> Path:

@@ -30,6 +30,7 @@ import numpy as np
 from flax import nnx
 
 from tmnet_jax.errors import ShapeError
+from tmnet_jax.models.abstract import abstract_model
 from tmnet_jax.models.vgg16 import WeightsError
 
 INPUT_SIZE = 299
@@ -199,7 +200,7 @@ def _conv_bns(model: FIDInception) -> dict[str, ConvBN]:
 
 def state_dict_shapes() -> dict[str, tuple[int, ...]]:
     """The floating-point state_dict entries the model reads (name -> PyTorch shape), without building it."""
-    model = nnx.eval_shape(lambda: FIDInception(nnx.Rngs(0)))
+    model = abstract_model(FIDInception)
     shapes = {}
     for prefix, layer in sorted(_conv_bns(model).items()):
         kh, kw, cin, cout = layer.conv.kernel.get_value().shape
@@ -233,7 +234,7 @@ def load_fid_inception(path: str | Path) -> FIDInception:
         raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise WeightsError(f"{path}: cannot read weights ({exc})") from None
-    model = nnx.eval_shape(lambda: FIDInception(nnx.Rngs(0)))
+    model = abstract_model(FIDInception)
     for prefix, layer in _conv_bns(model).items():
         layer.conv.kernel.set_value(jnp.asarray(arrays[f"{prefix}.conv.weight"].transpose(2, 3, 1, 0)))
         layer.bn.scale.set_value(jnp.asarray(arrays[f"{prefix}.bn.weight"]))

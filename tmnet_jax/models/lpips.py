@@ -31,6 +31,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from tmnet_jax.errors import ShapeError
+from tmnet_jax.models.abstract import abstract_model
 from tmnet_jax.models.vgg16 import VGG16, VGG16Config, WeightsError, read_weights, torchvision_keys
 
 SHIFT = (-0.030, -0.088, -0.188)
@@ -88,7 +89,7 @@ def load_lpips(path: str | Path) -> LPIPS:
             "see tmnet_jax/models/lpips.py)"
         )
     arrays = read_weights(path, weight_shapes())
-    model = nnx.eval_shape(lambda: LPIPS(nnx.Rngs(0)))
+    model = abstract_model(LPIPS)
     model.trunk.classifier = nnx.List([])  # never called
     conv_names = [k[: -len(".weight")] for k in weight_shapes() if k.startswith("features.") and k.endswith("weight")]
     for conv, name in zip(model.trunk.features, conv_names):

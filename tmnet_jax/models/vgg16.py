@@ -43,6 +43,7 @@ import numpy as np
 from flax import nnx
 
 from tmnet_jax.errors import ShapeError, TmnetError
+from tmnet_jax.models.abstract import abstract_model
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -216,7 +217,7 @@ def load_vgg16(path: str | Path, config: VGG16Config = VGG16Config()) -> VGG16:
     missing or unreadable, a key is missing or unexpected, or an array has the wrong shape."""
     path = Path(path)
     arrays = read_weights(path, torchvision_keys(config))
-    model = nnx.eval_shape(lambda: VGG16(config, nnx.Rngs(0)))  # no random init of 138 M parameters
+    model = abstract_model(lambda rngs: VGG16(config, rngs))  # no random init of 138 M parameters
     names = list(torchvision_keys(config))
     conv_names = [n[: -len(".weight")] for n in names if n.startswith("features.") and n.endswith(".weight")]
     for conv, name in zip(model.features, conv_names):

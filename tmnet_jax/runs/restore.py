@@ -1,7 +1,7 @@
 """Each stage's model: how it is built from the run config, and restored from RUN for inference.
 
 The builders are shared by training (a fresh model) and restoring (an abstract
-model, `nnx.eval_shape`, filled from the checkpoint's `model` item: parameters
+model, `abstract_model`, filled from the checkpoint's `model` item: parameters
 and extra variables only, no optimizer state). Restoring works in a fresh
 process, without the data set and without the training code (no optax).
 """
@@ -18,6 +18,7 @@ from flax import nnx
 
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.geometry.categories import get_category
+from tmnet_jax.models.abstract import abstract_model
 from tmnet_jax.models.atlas_vae import make_texture_vae
 from tmnet_jax.models.image_prior import ImageEncoder, ImagePrior
 from tmnet_jax.models.part_vae import PartVAE
@@ -100,16 +101,16 @@ def build_prior(config: RunConfig, level: str, rngs: nnx.Rngs) -> PixelSNAIL | I
 def load_stage_model(
     workdir: str | Path,
     stage: str,
-    build: Callable[[RunConfig], nnx.Module],
+    build: Callable[[RunConfig, nnx.Rngs], nnx.Module],
     step: int | None = None,
     hint: str = "train this stage first",
 ) -> tuple[nnx.Module, RunConfig, int]:
     """(model, run config, checkpoint step) of RUN/<stage>: the resolved config.json, a model built
-    abstractly by `build(config)` and the checkpoint's `model` item (newest, or `step`), on the first
+    abstractly by `build(config, rngs)` and the checkpoint's `model` item (newest, or `step`), on the first
     local device."""
     layout = RunLayout(workdir)
     config = layout.read_stage_config(stage, hint)
-    graphdef, params, extra = split_model(nnx.eval_shape(lambda: build(config)))
+    graphdef, params, extra = split_model(abstract_model(lambda rngs: build(config, rngs)))
     device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     checkpoints = Checkpoints(layout.checkpoints_dir(stage), read_only=True)
     try:
@@ -130,7 +131,7 @@ def load_part_vaes(workdir: str | Path) -> PartVAEs:
         models[group], config, _ = load_stage_model(
             workdir,
             group_stage(group),
-            lambda c: build_part_vae(c, nnx.Rngs(0)),
+            build_part_vae,
             hint="train the PartVAEs first (tmnet train part-vae)",
         )
     if not models:
@@ -145,7 +146,7 @@ def load_sp_vae(workdir: str | Path, step: int | None = None) -> tuple[SPVAE, Ru
     return load_stage_model(
         workdir,
         SP_VAE,
-        lambda c: build_sp_vae(c, nnx.Rngs(0)),
+        build_sp_vae,
         step,
         hint="train the SP-VAE first (tmnet train sp-vae)",
     )
@@ -156,7 +157,7 @@ def load_texture_vae(workdir: str | Path, step: int | None = None) -> tuple[Text
     return load_stage_model(
         workdir,
         TEXTURE_VAE,
-        lambda c: build_texture_vae(c, nnx.Rngs(0)),
+        build_texture_vae,
         step,
         hint="train the TextureVAE first (tmnet train texture-vae)",
     )
@@ -175,7 +176,7 @@ def load_texture_vaes(workdir: str | Path) -> tuple[TextureVAEs, RunConfig]:
     models, steps = {}, {}
     for part in info["trained"]:
         models[part], config, steps[part] = load_stage_model(
-            workdir, texture_vae_stage(part), lambda c: build_texture_vae(c, nnx.Rngs(0)), hint=hint
+            workdir, texture_vae_stage(part), build_texture_vae, hint=hint
         )
     if not models:
         raise TmnetError(f"{layout.texture_parts_path}: no part's TextureVAE was trained")
@@ -191,7 +192,7 @@ def load_prior(
     return load_stage_model(
         workdir,
         prior_stage(level, part),
-        lambda c: build_prior(c, level, nnx.Rngs(0)),
+        lambda c, rngs: build_prior(c, level, rngs),
         step,
         hint=f"train it first (tmnet train pixelsnail --level {level} --part {part})",
     )

@@ -12,8 +12,8 @@ set to zero, which the reference does not have.
 from __future__ import annotations
 
 import numpy as np
-from flax import nnx
 
+from tmnet_jax.models.abstract import abstract_model
 from tmnet_jax.models.convert.state_dict import ConversionError, Entry, apply_entries
 from tmnet_jax.models.part_vae import NUM_FEATURES, PartVAE, PartVAEConfig
 from tmnet_jax.models.sp_vae import SPVAE, SPVAEConfig
@@ -111,7 +111,7 @@ def convert_geovae(
     of each of the authors' template vertices (None: the weights already use our order)."""
     if vertex_order is not None:
         state = _permute_vertices(state, vertex_order)
-    model = nnx.eval_shape(lambda: PartVAE(config, category, nnx.Rngs(0)))
+    model = abstract_model(lambda rngs: PartVAE(config, category, rngs))
     return apply_entries(model, geovae_entries(config), state, name)
 
 
@@ -147,5 +147,5 @@ def convert_spvae(
     state: dict[str, np.ndarray], config: SPVAEConfig, num_parts: int, part_latent: int, name: str = "state dict"
 ) -> SPVAE:
     """An SPVAE of `config` (n parts, d-dimensional part latents) with the weights of the authors' SPVAE."""
-    model = nnx.eval_shape(lambda: SPVAE(config, num_parts, part_latent, nnx.Rngs(0)))
+    model = abstract_model(lambda rngs: SPVAE(config, num_parts, part_latent, rngs))
     return apply_entries(model, spvae_entries(config), state, name)

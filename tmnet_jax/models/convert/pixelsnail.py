@@ -9,8 +9,8 @@ the reference network exactly; the presets named after the references do (`refer
 from __future__ import annotations
 
 import numpy as np
-from flax import nnx
 
+from tmnet_jax.models.abstract import abstract_model
 from tmnet_jax.models.convert.state_dict import ConversionError, Entry, apply_entries
 from tmnet_jax.models.pixelsnail import PixelSNAIL, PixelSNAILConfig
 
@@ -115,5 +115,5 @@ def convert_pixelsnail(
     state: dict[str, np.ndarray], config: PixelSNAILConfig, source: str, name: str = "state dict"
 ) -> PixelSNAIL:
     """A PixelSNAIL of `config` carrying the weights of a reference state dict (`name` labels errors)."""
-    model = nnx.eval_shape(lambda: PixelSNAIL(config, nnx.Rngs(0)))
+    model = abstract_model(lambda rngs: PixelSNAIL(config, rngs))
     return apply_entries(model, pixelsnail_entries(config, source), state, name)

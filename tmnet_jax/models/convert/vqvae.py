@@ -10,8 +10,8 @@ bottom encoder's widths are c / 2^k up to c (our `hidden`), its top encoder's st
 from __future__ import annotations
 
 import numpy as np
-from flax import nnx
 
+from tmnet_jax.models.abstract import abstract_model
 from tmnet_jax.models.convert.state_dict import ConversionError, Entry, apply_entries
 from tmnet_jax.models.texture_vae import TextureVAE, TextureVAEConfig
 
@@ -97,5 +97,5 @@ def convert_vqvae(
     state: dict[str, np.ndarray], config: TextureVAEConfig, source: str, name: str = "state dict"
 ) -> TextureVAE:
     """A TextureVAE of `config` carrying the weights of a reference VQ-VAE state dict (`name` labels errors)."""
-    model = nnx.eval_shape(lambda: TextureVAE(config, nnx.Rngs(0)))
+    model = abstract_model(lambda rngs: TextureVAE(config, rngs))
     return apply_entries(model, vqvae_entries(config, source), state, name)

@@ -1,0 +1,35 @@
+"""Models built abstractly: the module tree with `jax.ShapeDtypeStruct` leaves and no parameter computed,
+to be filled from a checkpoint or a weights file.
+
+`abstract_model(build)` is `nnx.eval_shape(lambda: build(rngs))`, with one difference that makes it 3-5x
+faster: the random streams' counters are NumPy scalars rather than JAX arrays. Under `eval_shape` every
+`rngs()` call writes its counter back, and Flax's write asks the traced value for its `sharding`. On a
+tracer that raises an AttributeError whose message JAX builds by walking back through everything traced
+so far, so a model with n initialisers costs O(n^2): 0.5 s for a small PixelSNAIL, seconds for a whole run.
+A NumPy counter is a plain value: the same keys are drawn (fold_in of the key and the count), and the
+model's structure, shapes and dtypes are the same as with `nnx.Rngs(seed)`.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, TypeVar
+
+import numpy as np
+from flax import nnx
+
+M = TypeVar("M", bound=nnx.Module)
+
+
+def host_counted_rngs(seed: int = 0) -> nnx.Rngs:
+    """`nnx.Rngs(seed)` whose streams count on the host (NumPy uint32 scalars); for abstract builds only."""
+    rngs = nnx.Rngs(seed)
+    for stream in vars(rngs).values():
+        count = getattr(stream, "count", None)
+        if isinstance(stream, nnx.RngStream) and isinstance(count, nnx.RngCount):
+            stream.count = nnx.RngCount(np.zeros(np.shape(count.get_value()), np.uint32), tag=stream.tag)
+    return rngs
+
+
+def abstract_model(build: Callable[[nnx.Rngs], M], seed: int = 0) -> M:
+    """`build(rngs)` under `nnx.eval_shape`: the module with ShapeDtypeStruct leaves (see the module docstring)."""
+    return nnx.eval_shape(lambda: build(host_counted_rngs(seed)))
