@@ -70,6 +70,10 @@ class TextureVAEs:
         keys = [self.key_of(int(p)) for p in part_ids]
         return [(k, np.array([i for i, x in enumerate(keys) if x == k])) for k in dict.fromkeys(keys)]
 
+    def decoders(self, part_ids) -> list[tuple[TextureVAE, np.ndarray]]:
+        """(model, positions into part_ids) for every model serving some of `part_ids` (P,), in first-use order."""
+        return [(self.models[key], rows) for key, rows in self.groups(part_ids)]
+
     def _by_model(self, run, inputs, part_ids) -> tuple[np.ndarray, ...]:
         """run(model, per-part input of its parts) -> a tuple of per-part arrays, for every model serving some of
         `part_ids`, put back into part order. inputs: an array (P, ...) or a tuple of them."""

@@ -35,7 +35,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
@@ -55,8 +54,7 @@ from tmnet_jax.runs.layout import RunLayout, prior_stage
 from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_prior, load_texture_vaes
 from tmnet_jax.runs.sources import blank_image
-from tmnet_jax.sampling import sample
-from tmnet_jax.sampling.draws import row_key
+from tmnet_jax.sampling.phase import add_time, draw_phase
 
 # classifier-free guidance of the guide image (`tmnet texture --guidance`): off by default, the paper's plain
 # conditional sampling. It brought the fig-16 run's samples closer to the guide (Lab EMD 25.6 -> 23.5 at 2) and
@@ -151,33 +149,36 @@ class TextureModel:
         key_name: str,
         cond: np.ndarray,
         groups: list[tuple[jax.Array, int]],
+        parts: list[int],
         temperature: float,
         images: np.ndarray | None = None,
         guidance: float = 0.0,
         timings: dict[str, float] | None = None,
-    ) -> tuple[np.ndarray, ...]:
-        """Index maps per level of len(cond) rows: each level's prior conditioned on the level above (the top
-        on `cond`, and on `images` (one image input per row) when it is image-guided, with classifier-free
-        guidance of strength `guidance` against the same rows without an image). The rows come in groups
-        (call key, rows), one per shape: at level n, row r of a group draws with fold_in(fold_in(key, n), r),
-        so a shape's maps do not depend on what it is batched with (a group of one row: that key itself,
-        as `sample` treats a batch of one). timings: adds each level's wall seconds
-        under "<seed|others>_<level>_s"."""
-        maps, cond = [], jnp.asarray(cond)
+    ) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+        """(index maps per level, decoded patches) of len(cond) rows of part indices `parts`, one compiled
+        program (`phase.draw_phase`): each level's prior conditioned on the level above (the top on `cond`, and
+        on `images` (one image input per row) when it is image-guided, with classifier-free guidance of
+        strength `guidance` against the same rows without an image). The rows come in groups (call key, rows),
+        one per shape: at level n, row r of a group draws with fold_in(fold_in(key, n), r), so a shape's maps do
+        not depend on what it is batched with (a group of one row: that key itself, as `sample` treats a batch
+        of one). timings: each level's wall seconds under "<seed|others>_<level>_s", the decode's under
+        "decode_s" (the levels then run as programs of their own)."""
         phase = "seed" if key_name == SEED else "others"
-        for n, level in enumerate(self.levels):
-            start = time.perf_counter()
-            keys = jnp.stack([row_key(jax.random.fold_in(k, n), r, rows) for k, rows in groups for r in range(rows)])
-            prior, uncond = self.priors[level, key_name], None
-            if isinstance(prior, ImagePrior):
-                if guidance > 0.0:
-                    blank = np.stack([blank_image(self.config.image_condition)] * len(cond))
-                    uncond = prior.condition(cond, jnp.asarray(blank))
-                cond, prior = prior.condition(cond, jnp.asarray(images)), prior.prior
-            cond = sample(prior, cond, keys, temperature=temperature, batch=len(cond), uncond=uncond, guidance=guidance)
-            maps.append(np.asarray(cond))
-            _add_time(timings, f"{phase}_{level}_s", start)
-        return tuple(maps)
+        blank = None
+        if guidance > 0.0 and self.image_guided:
+            blank = np.stack([blank_image(self.config.image_condition)] * len(cond))
+        return draw_phase(
+            [self.priors[level, key_name] for level in self.levels],
+            self.texture_vaes.decoders(parts),
+            cond,
+            groups,
+            temperature,
+            images,
+            blank,
+            guidance,
+            timings,
+            tuple(f"{phase}_{level}_s" for level in self.levels),
+        )
 
     def sample_shape(
         self,
@@ -238,10 +239,9 @@ class TextureModel:
 
         seed_cond = np.stack([prior_condition(g[seed]) for g in geometries])
         groups = [(jax.random.fold_in(key, 0), 1) for key in keys]
-        seed_maps = self._draw(SEED, seed_cond, groups, temperature, rows([[seed]] * count), guidance, timings)
-        start = time.perf_counter()
-        seed_patches = self.decode(seed_maps, [seed] * count)
-        _add_time(timings, "decode_s", start)
+        seed_maps, seed_patches = self._draw(
+            SEED, seed_cond, groups, [seed] * count, temperature, rows([[seed]] * count), guidance, timings
+        )
         out = [
             {seed: {"patches": seed_patches[k]} | {lv: m[k] for lv, m in zip(self.levels, seed_maps)}}
             for k in range(count)
@@ -251,7 +251,7 @@ class TextureModel:
         if any(others) and plan.seed_texture:
             start = time.perf_counter()
             features = self.seed_features(seed_patches, seed)
-            _add_time(timings, "features_s", start)
+            add_time(timings, "features_s", start)
         # per shape, its n-th prior (in the order of its parts) draws with fold_in(key, 1 + n)
         prior_index = [{key: n for n, key in enumerate(dict.fromkeys(map(plan.key_of, o)))} for o in others]
         for prior_key in dict.fromkeys(plan.key_of(p) for o in others for p in o):
@@ -260,19 +260,17 @@ class TextureModel:
             geometry = np.stack([geometries[k][p] for k in members for p in parts[k]])
             texture = None if features is None else np.repeat(features[members], [len(parts[k]) for k in members], 0)
             groups = [(jax.random.fold_in(keys[k], 1 + prior_index[k][prior_key]), len(parts[k])) for k in members]
-            maps = self._draw(
+            flat = [(k, p) for k in members for p in parts[k]]
+            maps, patches = self._draw(
                 prior_key,
                 prior_condition(geometry, texture, order),
                 groups,
+                [p for _, p in flat],
                 temperature,
                 rows(parts),
                 guidance,
                 timings,
             )
-            flat = [(k, p) for k in members for p in parts[k]]
-            start = time.perf_counter()
-            patches = self.decode(maps, [p for _, p in flat])
-            _add_time(timings, "decode_s", start)
             for row, (k, p) in enumerate(flat):
                 out[k][p] = {"patches": patches[row]} | {lv: m[row] for lv, m in zip(self.levels, maps)}
         for k in range(count):
@@ -296,11 +294,6 @@ class TextureModel:
         untrained = [p for p in geometry if p not in shared and not self.has_prior(p)]
         if untrained:
             raise TmnetError(f"parts {untrained} have no trained prior: give them another part's texture (shared)")
-
-
-def _add_time(timings: dict[str, float] | None, name: str, start: float) -> None:
-    if timings is not None:
-        timings[name] = timings.get(name, 0.0) + time.perf_counter() - start
 
 
 def texture_feature_kind(workdir: str | Path) -> str:
