@@ -14,13 +14,15 @@ pair, one armrest) as one batch per level. Then the parts are made textured mesh
 --shapes N draws N chairs together, as `tmnet generate --batch-shapes N` does (the seeds at batch N, the others at
 4 N); the phases and total_s are then for all N, per_shape_s = total_s / N.
 
-One record per size: size, shapes, per_shape_s, total_s, seed_top_s, seed_bottom_s, others_top_s,
-others_bottom_s, decode_s, features_s (the seed texture's features for the others' condition), write_s,
-compile_s (the first draw's extra time over the timed one), tokens (index-map positions sampled), floor_s
-(the sampled tokens at the machine's floor, per prior and batch, as benchmarks/sampling.py defines it;
-decode and writing not included), fraction_of_floor (floor_s / the sampling phases' seconds), device,
-dtype. The first draw compiles; the timed ones are the median of --repeats more (other keys). Not a
-test: it reports.
+One record per size: size, shapes, per_shape_s, total_s (drawn as `tmnet generate` draws: one compiled
+program per phase, every level and the decode), write_s, compile_s (the first draw's extra time over the
+timed one), first_total_s, tokens (index-map positions sampled), floor_s (the sampled tokens at the
+machine's floor, per prior and batch, as benchmarks/sampling.py defines it; decode and writing not
+included), fraction_of_floor (floor_s / (total_s - write_s)), device, dtype; and, from draws of their own
+with each level a program of its own (not with --no-split), the split seed_top_s, seed_bottom_s,
+others_top_s, others_bottom_s, decode_s, features_s (the seed texture's features for the others'
+condition) and their split_total_s. The first draw of each kind compiles; the timed ones are the median
+of --repeats more (other keys). Not a test: it reports.
 """
 
 from __future__ import annotations
@@ -94,14 +96,15 @@ def chair_geometry(model: TextureModel, key) -> dict[int, np.ndarray]:
     return {p: np.concatenate([latents[p], np.eye(n, dtype=np.float32)[p]]) for p in range(n)}
 
 
-def some_shapes(model: TextureModel, seed: int, shapes: int, out: Path) -> dict[str, float]:
+def some_shapes(model: TextureModel, seed: int, shapes: int, out: Path, split: bool) -> dict[str, float]:
     """Draw `shapes` chairs together (`TextureModel.sample_shapes`, as `tmnet generate --batch-shapes`) and write
-    them; per-phase wall seconds and total_s, for all of them."""
+    them; total_s and write_s for all of them, and with `split` the phases' wall seconds (each level then runs
+    as a program of its own, the rest as one program per phase as `tmnet generate` runs it)."""
     timings: dict[str, float] = {}
     start = time.perf_counter()
     keys = [jax.random.fold_in(jax.random.key(seed), k) for k in range(shapes)]
     geometries = [chair_geometry(model, key) for key in keys]
-    drawn = model.sample_shapes(geometries, keys, shared=[MIRROR_SHARED] * shapes, timings=timings)
+    drawn = model.sample_shapes(geometries, keys, shared=[MIRROR_SHARED] * shapes, timings=timings if split else None)
     write_start = time.perf_counter()
     config = model.config
     box = template_box(config.category, config.l)
@@ -145,13 +148,21 @@ def floor_seconds(model: TextureModel, floor: dict, shapes: int) -> tuple[float,
     return seconds, tokens
 
 
-def measure(size: str, repeats: int, dtype: str, floor: dict, out: Path, shapes: int) -> dict:
+def timed_draws(model: TextureModel, repeats: int, shapes: int, out: Path, split: bool) -> tuple[dict, dict]:
+    """(the first draw's timings, the median timings of `repeats` more with other keys; 0: the first's)."""
+    first = some_shapes(model, 0, shapes, out, split)
+    runs = [some_shapes(model, 1 + r, shapes, out, split) for r in range(repeats)] or [first]
+    return first, {name: statistics.median(r.get(name, 0.0) for r in runs) for name in PHASES + ("total_s",)}
+
+
+def measure(size: str, repeats: int, dtype: str, floor: dict, out: Path, shapes: int, split: bool) -> dict:
     model = texture_model(size, dtype)
-    first = some_shapes(model, 0, shapes, out)
-    runs = [some_shapes(model, 1 + r, shapes, out) for r in range(repeats)] or [first]  # 0: the first, compiling
-    record = {name: statistics.median(r.get(name, 0.0) for r in runs) for name in PHASES + ("total_s",)}
+    first, fused = timed_draws(model, repeats, shapes, out, split=False)
+    record = {"total_s": fused["total_s"], "write_s": fused["write_s"]}
     floor_s, tokens = floor_seconds(model, floor, shapes)
-    sampling_s = sum(record[name] for name in PHASES if name.startswith(("seed", "others")))
+    if split:
+        parts = timed_draws(model, repeats, shapes, out, split=True)[1]
+        record |= {name: parts[name] for name in PHASES if name != "write_s"} | {"split_total_s": parts["total_s"]}
     record |= {
         "size": size,
         "shapes": shapes,
@@ -160,7 +171,7 @@ def measure(size: str, repeats: int, dtype: str, floor: dict, out: Path, shapes:
         "first_total_s": first["total_s"],
         "tokens": tokens,
         "floor_s": floor_s,
-        "fraction_of_floor": floor_s / sampling_s,
+        "fraction_of_floor": floor_s / (record["total_s"] - record["write_s"]),
         "device": f"{jax.default_backend()}: {jax.devices()[0].device_kind} ({os.cpu_count()} CPUs)",
         "dtype": dtype,
     }
@@ -178,11 +189,16 @@ def main() -> None:
     )
     parser.add_argument("--shapes", type=int, default=1, help="chairs drawn together (tmnet generate --batch-shapes)")
     parser.add_argument("--dtype", default="float32", help="the priors' compute dtype (bfloat16 for accelerators)")
+    parser.add_argument(
+        "--no-split", dest="split", action="store_false", help="time the whole draws only, not phase by phase"
+    )
     parser.add_argument("--json", type=Path, help="write the JSON here (it is printed either way)")
     args = parser.parse_args()
     floor = machine_floor(args.dtype)
     with tempfile.TemporaryDirectory() as tmp:
-        records = [measure(size, args.repeats, args.dtype, floor, Path(tmp), args.shapes) for size in args.sizes]
+        records = [
+            measure(size, args.repeats, args.dtype, floor, Path(tmp), args.shapes, args.split) for size in args.sizes
+        ]
     result = {"benchmark": "generate", "machine": platform.node(), "jax": jax.__version__, "floor": floor}
     result["records"] = records
     if args.json:

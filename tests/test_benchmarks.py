@@ -80,9 +80,9 @@ def test_sampling_benchmark_records(tmp_path):
 def test_generate_benchmark_times_a_whole_chair(tmp_path):
     record = run_benchmark("generate", tmp_path, "--sizes", "tiny")["records"][0]
     assert GENERATE_FIELDS <= set(record) and record["size"] == "tiny"
-    phases = [record[k] for k in GENERATE_FIELDS if k.endswith("_s") and k != "total_s"]
-    assert all(t > 0.0 for t in phases)
-    assert sum(phases) <= record["total_s"] * 1.01
+    phases = [record[k] for k in GENERATE_FIELDS if k.endswith("_s") and k not in ("total_s", "write_s")]
+    assert all(t > 0.0 for t in phases + [record["write_s"]])
+    assert sum(phases) <= record["split_total_s"] * 1.01 and record["write_s"] < record["total_s"]
     # the seed part's 48 x 8 top and 96 x 16 bottom maps, then 4 other parts' (the mirrored 3 share)
     assert record["tokens"] == 5 * (48 * 8 + 96 * 16)
     assert 0.0 < record["fraction_of_floor"] <= 1.0
