@@ -105,11 +105,12 @@ def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tm
     cache = tmp_path / "xla"
     _generate(run, tmp_path / "a", "--num", "2", "--seed", "3", cache=cache)
     compiled = sorted(p.name for p in cache.glob("*-cache"))
-    assert compiled  # the first process wrote its compiled programs
-    _generate(run, tmp_path / "b", "--num", "1", "--seed", "3", cache=cache)
-    # the second one finds them (it may add a program whose compile time crossed the 0.5 s threshold on a busy
-    # machine, so only "kept" is asserted; benchmarks/startup.py counts new entries on a quiet one)
-    assert set(compiled) <= {p.name for p in cache.glob("*-cache")}
+    traced = sorted((p.name, p.stat().st_mtime_ns) for p in (cache / "programs").glob("*.jaxexport"))
+    assert compiled and traced  # the first process wrote its compiled and its traced programs
+    _generate(run, tmp_path / "b", "--num", "2", "--seed", "3", cache=cache)
+    # the second one reads them back: it neither compiles nor traces a sampling phase again
+    assert compiled == sorted(p.name for p in cache.glob("*-cache"))
+    assert traced == sorted((p.name, p.stat().st_mtime_ns) for p in (cache / "programs").glob("*.jaxexport"))
     shape = tmp_path / "a" / "shape_3_0000"
     for name in (
         "shape.glb",

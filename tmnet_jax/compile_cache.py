@@ -11,6 +11,8 @@ The cache holds compiled XLA programs keyed by the program, the compiler options
 JAX version, so a stale entry is never used for a changed program; the folder can be deleted at any time.
 Its size is capped (COMPILE_CACHE_BYTES, least recently used entries go first), which also makes JAX
 lock the folder while it reads or writes, so that processes sharing it never read a half-written entry.
+Its subfolder `programs/` holds the traced programs of `program_cache.py`, so that a second process does not
+trace the samplers again either.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pathlib import Path
 
 OFF = "off"
 COMPILE_CACHE_BYTES = 4 << 30
+PROGRAMS = "programs"  # the traced programs (program_cache.py), a subfolder that JAX's cache does not look in
 # every compilation is stored: loading even a small program (a few ms) beats compiling it again (tens of ms),
 # and a process compiles dozens of them
 MIN_COMPILE_SECONDS = 0.0
@@ -67,6 +70,9 @@ def configure_compile_cache(flag: str | None = None) -> Path | None:
     """Turn JAX's persistent compilation cache on in the folder `resolve_cache_dir(flag)` picks (or off), before
     the first compilation; returns the folder (None: off, or JAX's own setting kept). A folder that cannot be
     created is one warning, and the command goes on without the cache."""
+    from tmnet_jax import program_cache
+
+    program_cache.configure(None)
     if _off(flag if flag is not None else os.environ.get("TMNET_COMPILE_CACHE")):
         _apply({"jax_compilation_cache_dir": None})
         return None
@@ -88,4 +94,5 @@ def configure_compile_cache(flag: str | None = None) -> Path | None:
     if importlib.util.find_spec("filelock") is not None:
         settings["jax_compilation_cache_max_size"] = COMPILE_CACHE_BYTES
     _apply(settings)
+    program_cache.configure(folder / PROGRAMS)
     return folder

@@ -2,7 +2,7 @@
 prior of the other parts draws) through every level of the priors, top to bottom, and their decode.
 
 `draw_phase(priors, decoders, cond, groups, ...)` runs, in one jitted call with nothing going through the
-host between the steps:
+host between the steps (traced once per machine and source version when `program_cache` is on):
 
 1. per level n, the row keys: row r of a group (call key k, rows) draws with fold_in(fold_in(k, n), r), or
    fold_in(k, n) itself for a group of one row (as `sampling.sample` treats a batch of one);
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +32,7 @@ from jax import lax
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.models.image_prior import ImagePrior
 from tmnet_jax.models.pixelsnail import PixelSNAIL
+from tmnet_jax.program_cache import run_program
 from tmnet_jax.sampling.cached import sample_cached, sample_guided_cached
 
 
@@ -93,7 +93,6 @@ def _draw_level(spec: PhaseSpec, prior, guided_level: bool, cond, images, blank,
     return sample_cached(prior, cond, keys, temperature, spec.batch)
 
 
-@partial(jax.jit, static_argnums=0)
 def _program(
     spec: PhaseSpec, prior_states, decoder_states, cond, maps_in, images, blank, row_keys, temperature, guidance
 ):
@@ -129,7 +128,7 @@ def _run(priors, decoders, batch: int, guided: bool, first_level: int, cond, map
         decoders=tuple((g, rows) for (g, _), rows in decoder_split),
     )
     states = [s for _, s in prior_split], [s for (_, s), _ in decoder_split]
-    return _program(spec, *states, cond, maps_in, *args)
+    return run_program(_program, spec, (*states, cond, maps_in, *args))
 
 
 def draw_phase(

@@ -81,10 +81,10 @@ class TextureModel:
         """Every texture stage of RUN (parameters only); vgg16: the weights file the run was encoded with (or its
         image-guided priors were trained with), if any."""
         texture_vaes = load_texture_vaes(workdir)[0]
-        config = load_prior(workdir, "top", SEED)[1]
+        seed_top, config, _ = load_prior(workdir, "top", SEED)
         layout = RunLayout(workdir)
         priors = {
-            (level, key): load_prior(workdir, level, key)[0]
+            (level, key): seed_top if (level, key) == ("top", SEED) else load_prior(workdir, level, key)[0]
             for level, key in PriorPlan.of(config).order()
             if key == SEED or layout.has_stage(prior_stage(level, key))  # a per-part prior may have no data
         }
