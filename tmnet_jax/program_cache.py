@@ -21,7 +21,7 @@ from __future__ import annotations
 import hashlib
 import re
 import warnings
-from functools import lru_cache
+from functools import lru_cache, wraps
 from pathlib import Path
 from typing import Any, Callable
 
@@ -52,8 +52,9 @@ def source_digest() -> str:
     return digest.hexdigest()
 
 
+@lru_cache(maxsize=64)  # a graphdef's repr takes milliseconds; its hash is cached by jax.jit's lookups anyway
 def describe(static: Any) -> str:
-    """repr(static) without the addresses of the functions it names."""
+    """repr(static) without the addresses of the functions it names (static: hashable)."""
     return _ADDRESS.sub("", repr(static))
 
 
@@ -112,6 +113,17 @@ def run_program(fn: Callable, static: Any, args: tuple) -> Any:
                 call = jax.jit(exported.call)
         _LOADED[key] = call
     return call(*leaves)
+
+
+def kept(fn: Callable) -> Callable:
+    """Decorator: `kept(fn)(static, *args)` is `run_program(fn, static, args)` (as
+    `jax.jit(fn, static_argnums=0)`, with the traced program kept on disk when the cache is on)."""
+
+    @wraps(fn)
+    def call(static, *args):
+        return run_program(fn, static, args)
+
+    return call
 
 
 @lru_cache(maxsize=None)

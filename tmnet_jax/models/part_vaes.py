@@ -15,6 +15,7 @@ from tmnet_jax.geometry.acap import FeatureNormalizer, reconstruct_vertices
 from tmnet_jax.geometry.box import template_box
 from tmnet_jax.models.part_vae import PartVAE
 from tmnet_jax.models.pure import model_of, split_model
+from tmnet_jax.program_cache import kept
 
 
 @dataclass
@@ -51,7 +52,9 @@ class PartVAEs:
         for part in np.flatnonzero(exists):
             group = self.part_group.get(int(part))
             if group is not None:
-                out[part] = np.asarray(_decode(*split_model(self.models[group]), jnp.asarray(latents[part][None])))[0]
+                out[part] = np.asarray(
+                    _decode(*split_model(self.models[group]), np.asarray(latents[part][None], np.float32))
+                )[0]
         return out
 
     def vertices(self, features: np.ndarray, centers: np.ndarray, exists: np.ndarray) -> np.ndarray:
@@ -68,6 +71,6 @@ def _encode(graphdef, params, extra, features):
     return model_of(graphdef, params, extra).encode(features)[0]
 
 
-@partial(jax.jit, static_argnums=0)
+@kept
 def _decode(graphdef, params, extra, z):
     return model_of(graphdef, params, extra).decode(z)

@@ -34,6 +34,7 @@ from flax import nnx
 from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.models.part_vae import gaussian_kl, kl_scale
 from tmnet_jax.models.pure import model_of, split_model
+from tmnet_jax.program_cache import kept
 
 
 @dataclass(frozen=True)
@@ -243,9 +244,10 @@ def _encode(graphdef, params, extra, latents, structure):
     return model_of(graphdef, params, extra).encode(latents, structure)[0]
 
 
-@partial(jax.jit, static_argnums=0)
+@kept
 def _decode(graphdef, params, extra, z):
-    return model_of(graphdef, params, extra).decode(z)
+    code = model_of(graphdef, params, extra).decode(z)
+    return code.exists, code.structure, code.latents  # plain tuples: a kept program's outputs
 
 
 def encode_shapes(model: SPVAE, latents: np.ndarray, structure: np.ndarray) -> np.ndarray:
@@ -257,5 +259,4 @@ def encode_shapes(model: SPVAE, latents: np.ndarray, structure: np.ndarray) -> n
 
 def decode_shapes(model: SPVAE, z: np.ndarray) -> ShapeCode:
     """Shape latents (B, L) -> ShapeCode of NumPy arrays (binary entries as probabilities)."""
-    code = _decode(*split_model(model), jnp.asarray(z, jnp.float32))
-    return jax.tree.map(np.asarray, code)
+    return ShapeCode(*map(np.asarray, _decode(*split_model(model), np.asarray(z, np.float32))))

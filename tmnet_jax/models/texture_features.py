@@ -38,6 +38,7 @@ from flax import nnx
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.models.pure import model_of, split_model
 from tmnet_jax.models.texture_vae import TextureVAE, part_texture_features
+from tmnet_jax.program_cache import kept
 
 
 class ImageFeatureExtractor(Protocol):
@@ -95,7 +96,7 @@ def vgg_features(extractor: nnx.Module, patches) -> jax.Array:
     return _vgg_features(graphdef, state, patches)
 
 
-@partial(jax.jit, static_argnums=0)
+@kept
 def _pooled_z_e(graphdef, params, extra, patches):
     model = model_of(graphdef, params, extra)
     return part_texture_features(model, model.encode_parts(patches))
@@ -104,7 +105,7 @@ def _pooled_z_e(graphdef, params, extra, patches):
 def seed_features(texture_vae: TextureVAE, patches, vgg16: nnx.Module | None = None) -> np.ndarray:
     """Seed-texture features (P, F) of parts' patches (P, 6, l, l, C) in [-1, 1]: with a VGG16, its logits
     (F = 6000); without, the TextureVAE's pooled z_e (`texture_features`, F = 12 D)."""
-    patches = jnp.asarray(patches, jnp.float32)
+    patches = np.asarray(patches, np.float32)
     if vgg16 is not None:
         return np.asarray(vgg_features(vgg16, patches))
     return np.asarray(_pooled_z_e(*split_model(texture_vae), patches))

@@ -57,26 +57,30 @@ def _level_keys(rows: "RowKeys", level: int):
         key = jax.random.fold_in(key, level)
         return lax.select(single, key, jax.random.fold_in(key, index))
 
-    return jax.vmap(one)(rows.keys, rows.index, rows.single)
+    return jax.vmap(one)(jax.random.wrap_key_data(rows.data), rows.index, rows.single)
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class RowKeys:
-    """Per row: its group's call key, its position in the group, whether the group is one row (arrays (B,))."""
+    """Per row: its group's call key (as key data, (B, 2) uint32), its position in the group and whether the
+    group is one row ((B,) each). NumPy arrays: they go into the program without an operation of their own."""
 
-    keys: jax.Array
-    index: jax.Array
-    single: jax.Array
+    data: np.ndarray
+    index: np.ndarray
+    single: np.ndarray
 
     @classmethod
     def of(cls, groups: list[tuple[jax.Array, int]]) -> "RowKeys":
+        impl = jax.random.key_impl(jax.random.key(0))
+        if any(jax.random.key_impl(k) != impl for k, _ in groups):
+            raise ShapeError(f"the sampling keys must be {impl} keys (jax.random.key)")
         rows = [(g, r, n == 1) for g, (_, n) in enumerate(groups) for r in range(n)]
-        which = np.array([g for g, _, _ in rows])
+        data = np.stack([np.asarray(jax.random.key_data(k)) for k, _ in groups])
         return cls(
-            jnp.stack([k for k, _ in groups])[which],
-            jnp.asarray(np.array([r for _, r, _ in rows], np.int32)),
-            jnp.asarray(np.array([s for _, _, s in rows])),
+            data[np.array([g for g, _, _ in rows], np.int64)],
+            np.array([r for _, r, _ in rows], np.int32),
+            np.array([s for _, _, s in rows]),
         )
 
 
@@ -156,13 +160,13 @@ def draw_phase(
     guided = guidance > 0.0 and any(isinstance(p, ImagePrior) for p in priors)
     if guided and blank is None:
         raise ShapeError("classifier-free guidance needs the blank image input")
-    cond = jnp.asarray(cond)
+    cond = np.asarray(cond)
     args = (
-        None if images is None else jnp.asarray(images),
-        jnp.asarray(blank) if guided else None,
+        None if images is None else np.asarray(images, np.float32),
+        np.asarray(blank, np.float32) if guided else None,
         RowKeys.of(groups),
-        jnp.float32(temperature),
-        jnp.float32(guidance),
+        np.float32(temperature),
+        np.float32(guidance),
     )
     if timings is None and len(decoders) == 1:
         maps, patches = _run(priors, decoders, batch, guided, 0, cond, (), *args)
