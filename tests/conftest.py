@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import tempfile
 
+from tmnet_jax import program_cache
 from tmnet_jax.compile_cache import configure_compile_cache  # imports no JAX
 
 # XLA's compilations dominate the micro-size tests, and many tests (and the processes they start, which
@@ -14,6 +15,9 @@ from tmnet_jax.compile_cache import configure_compile_cache  # imports no JAX
 configure_compile_cache(
     os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(tempfile.gettempdir(), f"tmnet-jax-xla-{os.getuid()}")
 )
+# but traced programs are not kept for the tests' own calls (each first one would be exported as well): the
+# tests that check keeping them configure a folder of their own, and `tmnet` processes keep theirs
+program_cache.configure(None)
 
 import jax  # noqa: E402
 

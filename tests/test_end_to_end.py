@@ -108,8 +108,9 @@ def test_textured_generation_in_a_fresh_process_reproduces_a_sample(full_run, tm
     traced = sorted((p.name, p.stat().st_mtime_ns) for p in (cache / "programs").glob("*.jaxexport"))
     assert compiled and traced  # the first process wrote its compiled and its traced programs
     _generate(run, tmp_path / "b", "--num", "2", "--seed", "3", cache=cache)
-    # the second one reads them back: it neither compiles nor traces a sampling phase again
-    assert compiled == sorted(p.name for p in cache.glob("*-cache"))
+    # the second one reads them back: it traces no kept program again (it may store a compilation that crossed
+    # the 0.2 s threshold on a busy machine, so only "kept" is asserted for those)
+    assert set(compiled) <= {p.name for p in cache.glob("*-cache")}
     assert traced == sorted((p.name, p.stat().st_mtime_ns) for p in (cache / "programs").glob("*.jaxexport"))
     shape = tmp_path / "a" / "shape_3_0000"
     for name in (

@@ -127,7 +127,6 @@ def test_an_existing_checkpoint_is_not_overwritten_and_training_refuses_an_impor
 
 def test_the_geometry_vaes_import(tmp_path):
     """The authors' GeoVAE and SP-VAE at their sizes (state dicts regenerated from the fixtures' seeds)."""
-    from flax import nnx
     from parity_weights import pixels_to_images, reference_weights
 
     from tmnet_jax.errors import TmnetError
@@ -165,7 +164,7 @@ def test_the_geometry_vaes_import(tmp_path):
     assert np.abs(mu - io["mu"]).max() <= 1e-4 * np.abs(io["mu"]).max()
 
     io = dict(np.load(FIXTURES / "tmnet_geovae.io.npz"))
-    part_vae, _, _ = load_stage_model(tmp_path / "run", group_stage("back"), lambda c: build_part_vae(c, nnx.Rngs(0)))
+    part_vae, _, _ = load_stage_model(tmp_path / "run", group_stage("back"), build_part_vae)
     mu = np.asarray(part_vae.encode(pixels_to_images(io["feature_levels"]) * np.float32(0.95))[0])
     assert np.abs(mu - io["mu"]).max() <= 1e-4 * np.abs(io["mu"]).max()
 

@@ -11,6 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "tmnet_jax"
 # geometry -> data -> models -> runs (and the packaged configs) -> train | sampling -> inference | pipeline -> cli
 LAYERS = {
     "compile_cache": 0,
+    "program_cache": 0,
     "errors": 0,
     "fileio": 0,
     "progress": 0,

@@ -26,9 +26,9 @@ from pathlib import Path
 OFF = "off"
 COMPILE_CACHE_BYTES = 4 << 30
 PROGRAMS = "programs"  # the traced programs (program_cache.py), a subfolder that JAX's cache does not look in
-# every compilation is stored: loading even a small program (a few ms) beats compiling it again (tens of ms),
-# and a process compiles dozens of them
-MIN_COMPILE_SECONDS = 0.0
+# a compilation faster than this is not stored: a small one costs about as much to look up as to compile, and
+# every stored entry makes JAX's size cap scan the folder once more on each write
+MIN_COMPILE_SECONDS = 0.2
 
 
 def default_cache_dir() -> Path:

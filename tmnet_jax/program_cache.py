@@ -13,7 +13,8 @@ looked up under a key of everything it depends on:
 A key that is not on disk is traced once, exported and written (atomically); a file that cannot be read back
 is traced again and replaced. Entries are small (StableHLO without weights, which are arguments); the newest
 MAX_ENTRIES are kept. Off
-(plain `jax.jit`) unless `configure(folder)` named a folder: `tmnet` does, with the compilation cache.
+(plain `jax.jit`) unless `configure(folder)` named a folder: `tmnet` does, with the compilation cache. The module
+imports JAX only when a program runs, so that configuring it keeps `tmnet --help` fast.
 """
 
 from __future__ import annotations
@@ -24,8 +25,6 @@ import warnings
 from functools import lru_cache, wraps
 from pathlib import Path
 from typing import Any, Callable
-
-import jax
 
 from tmnet_jax.fileio import atomic_write_bytes
 
@@ -60,6 +59,7 @@ def describe(static: Any) -> str:
 
 def program_key(fn: Callable, static: Any, leaves: list, treedef) -> str:
     """The file name of fn's program for `static` and arguments with these leaves and tree structure."""
+    import jax
     import jaxlib
 
     device = jax.devices()[0]
@@ -79,6 +79,8 @@ def program_key(fn: Callable, static: Any, leaves: list, treedef) -> str:
 
 
 def _load(path: Path) -> Callable | None:
+    import jax
+
     try:
         exported = jax.export.deserialize(bytearray(path.read_bytes()))
     except FileNotFoundError:
@@ -92,6 +94,8 @@ def _load(path: Path) -> Callable | None:
 def run_program(fn: Callable, static: Any, args: tuple) -> Any:
     """fn(static, *args) under jax.jit with `static` static, its traced program kept on disk (module docstring).
     fn must be a plain Python function (not jitted); its outputs a tree of tuples, lists, dicts and None."""
+    import jax
+
     folder = _FOLDER[0]
     if folder is None:
         return _jitted(fn)(static, *args)
@@ -128,6 +132,8 @@ def kept(fn: Callable) -> Callable:
 
 @lru_cache(maxsize=None)
 def _jitted(fn: Callable) -> Callable:
+    import jax
+
     return jax.jit(fn, static_argnums=0)
 
 
