@@ -66,10 +66,10 @@ def test_a_damaged_entry_is_traced_again_and_replaced(folder):
 
 def test_keys_ignore_function_addresses_but_not_names():
     def f():
-        pass
+        return 1
 
     def g():
-        pass
+        return 2
 
     assert "0x" not in program_cache.describe((f, 1)) and "function" in program_cache.describe(f)
     assert program_cache.describe(f) != program_cache.describe(g)
