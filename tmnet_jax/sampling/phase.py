@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import jax
 import jax.numpy as jnp
@@ -60,6 +61,12 @@ def _level_keys(rows: "RowKeys", level: int):
     return jax.vmap(one)(jax.random.wrap_key_data(rows.data), rows.index, rows.single)
 
 
+@lru_cache(maxsize=1)
+def _default_key_impl():
+    """The PRNG implementation of `jax.random.key` (what `wrap_key_data` in the program assumes); made once."""
+    return jax.random.key_impl(jax.random.key(0))
+
+
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class RowKeys:
@@ -72,7 +79,7 @@ class RowKeys:
 
     @classmethod
     def of(cls, groups: list[tuple[jax.Array, int]]) -> "RowKeys":
-        impl = jax.random.key_impl(jax.random.key(0))
+        impl = _default_key_impl()
         if any(jax.random.key_impl(k) != impl for k, _ in groups):
             raise ShapeError(f"the sampling keys must be {impl} keys (jax.random.key)")
         rows = [(g, r, n == 1) for g, (_, n) in enumerate(groups) for r in range(n)]
