@@ -33,3 +33,13 @@ def test_host_counted_rngs_draw_the_keys_of_nnx_rngs():
     reference = PixelSNAIL(preset_config("tiny"), nnx.Rngs(0))
     for a, b in zip(jax.tree.leaves(nnx.state(built, nnx.Param)), jax.tree.leaves(nnx.state(reference, nnx.Param))):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_host_counter_reads_are_copies():
+    """Flax increments a counter in place; a read handed to an asynchronously dispatched fold_in must not change."""
+    stream = host_counted_rngs(0).params
+    read = stream.count[...]
+    assert not np.shares_memory(read, stream.count.get_value())
+    stream()
+    stream()
+    assert int(read) == 0 and int(stream.count[...]) == 2
