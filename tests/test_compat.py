@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tmnet_jax.data.dataset import read_png_rgba
+from tmnet_jax.geometry.png import read_png_rgba
 from tmnet_jax.inference import load_run
 from tmnet_jax.pipeline.results import write_textured
 

@@ -80,7 +80,14 @@ def test_bad_config_files(tmp_path):
 
 
 def test_packaged_names_and_paths(tmp_path, monkeypatch):
-    assert packaged_configs() == ["car", "chair", "plane", "rosinality", "table", "tiny", "tmnet_pytorch"]
+    assert packaged_configs() == [
+        *("car", "chair", "plane", "rosinality", "table", "tiny", "tiny_car", "tiny_plane", "tiny_table"),
+        "tmnet_pytorch",
+    ]
+    for category in ("table", "car", "plane"):  # the tiny config of every category: its parts and channels
+        config = load_config(f"tiny_{category}")
+        assert config.category == category and config.l == load_config("tiny").l
+        assert config.texture_vae.channels == (3 if category == "car" else 4)
     packaged = config_source("tiny")
     assert (
         packaged.name == "tiny.py" and packaged.parent.name == "configs" and packaged.parent.parent.name == "tmnet_jax"

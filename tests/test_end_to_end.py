@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from tmnet_jax.cli import main
-from tmnet_jax.data.dataset import read_png_rgba
 from tmnet_jax.geometry.box import atlas_to_patches
+from tmnet_jax.geometry.png import read_png_rgba
 
 # every test here trains a run or loads one and generates from it
 pytestmark = pytest.mark.slow

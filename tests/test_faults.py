@@ -190,6 +190,25 @@ def test_a_rejected_set_writes_nothing(assignment, message, prepared_tables, mic
     assert not (run / "texture_vae" / "config.json").exists()
 
 
+@pytest.mark.parametrize(
+    "assignment, message",
+    [
+        ("texture_vae.channels=3", "RGBA textures (4 channels) but the config's texture_vae.channels is 3"),
+        ("category=car", "a table data set but the config's category is car"),
+    ],
+)
+def test_a_data_set_of_other_textures_or_category_trains_nothing(
+    assignment, message, prepared_tables, micro_config_file, tmp_path
+):
+    """An RGBA data set under an RGB config (or a table data set under a car config): `train all` stops at its
+    first stage with one line naming the data set and both values, and no stage has started."""
+    run = tmp_path / "run"
+    argv = ["train", "all", "--config", micro_config_file, "--data", prepared_tables.root, "--workdir", run]
+    rc, lines = run_cli(*argv, "--set", assignment, "--quiet")
+    assert rc == 2 and len(lines) == 1 and message in lines[0] and str(prepared_tables.root) in lines[0], lines
+    assert not run.exists() or not any(p.name == "config.json" for p in run.rglob("*"))
+
+
 def test_a_damaged_stage_config_is_one_error(tmp_path):
     layout = RunLayout(tmp_path)
     layout.config_path("sp_vae").parent.mkdir(parents=True)

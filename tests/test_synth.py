@@ -76,6 +76,6 @@ def test_synthesize_writes_raw_folders_and_resumes(tmp_path):
     assert (out / "table_00003" / "shape.json").exists()
 
 
-def test_only_chairs_and_tables():
-    with pytest.raises(TmnetError, match="car"):
-        make_shape("car", 0, 0)
+def test_unknown_category_is_refused():
+    with pytest.raises(TmnetError, match="bicycle"):
+        make_shape("bicycle", 0, 0)

@@ -213,3 +213,27 @@ def test_box_uv_split_matches_per_corner_uvs():
         nt, ns = grid.shape
         s, t = np.meshgrid(np.linspace(0, 1, ns), np.linspace(0, 1, nt))
         np.testing.assert_allclose(box.vertices[grid], patch_point(p, s, t))
+
+
+def test_rgb_atlas_exports_opaque_without_alpha(tmp_path):
+    """A car's RGB atlas: an RGB PNG with no map_d in the OBJ's materials, GLB alphaMode OPAQUE, same colours."""
+    box = template_box("car", l=16)
+    atlas = np.zeros((48, 64, 3), np.uint8)
+    atlas[..., 0] = np.arange(64)[None] * 4
+    atlas[..., 1] = np.arange(48)[:, None] * 5
+    atlas[..., 2] = 90
+    parts = {"body": box_part_mesh(box.vertices, atlas, box, "body")}
+    export_glb(parts, tmp_path / "s.glb")
+    obj = export_obj(parts, tmp_path, "s")
+    png = cv2.imread(str(tmp_path / "s_body.png"), cv2.IMREAD_UNCHANGED)
+    assert png.shape == (48, 64, 3)
+    assert "map_Kd s_body.png" in (tmp_path / "s.mtl").read_text() and "map_d" not in (tmp_path / "s.mtl").read_text()
+    scene = trimesh.load(tmp_path / "s.glb")
+    assert [g.visual.material.alphaMode for g in scene.geometry.values()] == ["OPAQUE"]
+    for path in (tmp_path / "s.glb", obj):
+        (mesh,) = dict(load_textured(path)).values()
+        probe = np.arange(0, len(mesh.faces), 53)
+        bary = np.full((len(probe), 3), 1 / 3)
+        colours = mesh.color_at(probe, bary)
+        np.testing.assert_allclose(colours, parts["body"].color_at(probe, bary), atol=2e-3)
+        assert np.all(colours[:, 3] == 1.0)

@@ -138,14 +138,14 @@ def register(sub) -> None:
     p = data_sub.add_parser(
         "synth",
         parents=[QUIET],
-        help="write a procedural textured furniture data set",
+        help="write a procedural textured data set (chairs, tables, cars or planes)",
         description=(
-            "Write NUM procedural textured chairs or tables as raw shape folders (one OBJ + MTL + PNG per part, and "
-            "shape.json) under OUT. Deterministic per seed; intact shapes already in OUT are kept (a damaged one is "
-            "rewritten), so an interrupted run resumes."
+            "Write NUM procedural textured chairs, tables, cars or planes as raw shape folders (one OBJ + MTL + PNG "
+            "per part, and shape.json) under OUT. Deterministic per seed; intact shapes already in OUT are kept (a "
+            "damaged one is rewritten), so an interrupted run resumes."
         ),
     )
-    p.add_argument("--category", choices=["chair", "table"], required=True)
+    p.add_argument("--category", choices=["chair", "table", "car", "plane"], required=True)
     p.add_argument("--num", type=COUNT, required=True, help="number of shapes")
     p.add_argument("--seed", type=SEED, default=0, help="base seed (default 0)")
     p.add_argument("--out", required=True, help="output folder (the raw data set)")
@@ -203,7 +203,7 @@ def register(sub) -> None:
         ),
     )
     p.add_argument("libraries", nargs="+", help=".sh3f library files")
-    p.add_argument("--category", choices=["chair", "table"], required=True)
+    p.add_argument("--category", choices=["chair", "table", "car", "plane"], required=True)
     p.add_argument("--out", required=True, help="raw data folder to write")
     megabytes = bounded(float, 0.001, 1 << 20)  # up to 1 TiB
     p.add_argument(

@@ -1,6 +1,7 @@
 """The prepared data set on disk (what `tmnet data prepare` writes and the loaders read).
 
-    DATASET/manifest.json            format_version, category, parts, template, l, splits, ranges, config
+    DATASET/manifest.json            format_version, category, parts, template, l, channels, splits, ranges,
+                                     config
     DATASET/report.json              shapes that failed, with their reasons
     DATASET/shapes/<name>/geometry.npz
         part_names (n,)             the category's part list
@@ -8,7 +9,8 @@
         vertices (n, N, 3) float32  registered boxes, world units (zeros for absent parts)
         features (n, N, 9) float32  raw ACAP features (normalise with the manifest's ranges)
         structure (n, 2n+9) float32 structure codes
-    DATASET/shapes/<name>/atlas_<part>.png   RGBA atlas (3l x 4l) of each present part
+    DATASET/shapes/<name>/atlas_<part>.png   atlas (3l x 4l) of each present part: RGBA, or RGB for a
+                                             category of 3 channels (cars)
     DATASET/shapes/<name>/summary.json       per-shape numbers (feature ranges, fit, timings)
 
 Every file is written atomically and a shape folder appears only when complete,
@@ -34,13 +36,13 @@ class DatasetError(TmnetError, ValueError):
     """A data set folder that is missing, of another format version, or damaged."""
 
 
-def read_png_rgba(path: Path) -> np.ndarray:
-    """(H, W, 4) uint8 RGBA from a PNG; DatasetError naming the file when unreadable."""
-    from tmnet_jax.geometry.png import ImageFileError
-    from tmnet_jax.geometry.png import read_png_rgba as read_png
+def read_atlas_png(path: Path, channels: int = 4) -> np.ndarray:
+    """(H, W, channels) uint8 (4 RGBA, 3 RGB) from a PNG of exactly that many channels; DatasetError naming the
+    file when it is unreadable or has other channels."""
+    from tmnet_jax.geometry.png import ImageFileError, read_png_exact
 
     try:
-        return read_png(path)
+        return read_png_exact(path, channels)
     except ImageFileError as exc:
         raise DatasetError(str(exc)) from None
 
@@ -68,6 +70,8 @@ def manifest_problem(m: dict) -> str | None:
         return "parts is not a list of part names"
     if not isinstance(m.get("l"), int) or isinstance(m["l"], bool) or not 1 <= m["l"] <= 65536:
         return f"l is {m.get('l')!r}, not a patch size"
+    if m.get("channels", 4) not in (3, 4) or isinstance(m.get("channels"), bool):
+        return f"channels is {m.get('channels')!r}, not 3 or 4"
     splits = m.get("splits")
     if not (isinstance(splits, dict) and {"train", "test"} <= set(splits)):
         return "splits lacks train and test"
@@ -131,6 +135,11 @@ class Dataset:
     def l(self) -> int:
         return int(self.manifest["l"])
 
+    @property
+    def channels(self) -> int:
+        """Texture channels of the atlases: 4 (RGBA) or 3 (RGB; data sets written before this was recorded: 4)."""
+        return int(self.manifest.get("channels", 4))
+
     def split(self, name: str) -> list[str]:
         """Shape names of a split ("train" or "test")."""
         try:
@@ -178,8 +187,8 @@ class Dataset:
             raise DatasetError(str(exc)) from None
 
     def atlas(self, shape: str, part: str) -> np.ndarray:
-        """(3l, 4l, 4) uint8 RGBA atlas of one part."""
-        return read_png_rgba(self.shape_dir(shape) / f"atlas_{part}.png")
+        """(3l, 4l, C) uint8 atlas of one part, C = `channels` (RGBA or RGB)."""
+        return read_atlas_png(self.shape_dir(shape) / f"atlas_{part}.png", self.channels)
 
     def info(self) -> dict:
         """A summary for `tmnet data info`."""
@@ -207,6 +216,7 @@ class Dataset:
             "test": len(self.split("test")),
             "failed": len(failed),
             "l": self.l,
+            "channels": self.channels,
             "template_vertices": self.manifest["template"]["vertices"],
             "part_counts": dict(zip(self.parts, counts.tolist())),
             "ranges": self.manifest["ranges"],

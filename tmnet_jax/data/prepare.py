@@ -1,7 +1,7 @@
 """`tmnet data prepare`: raw shape folders -> a prepared data set (see data/dataset.py).
 
 For every shape: register a box to each part, compute its ACAP features, bake
-its RGBA atlas, and the shape's structure codes. Shapes run in parallel worker
+its RGBA atlas (RGB for a category of 3 channels), and the shape's structure codes. Shapes run in parallel worker
 processes; a shape that fails (or whose worker is killed) is skipped and listed
 in report.json with its reason while the rest goes on. A second run resumes: a
 shape counts as done only when its summary.json records the same settings and
@@ -89,7 +89,8 @@ def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig) -> dict:
         t1 = time.perf_counter()
         f = acap_features(v, box=box)
         t2 = time.perf_counter()
-        atlases[part] = patches_to_atlas(bake_patches(v, box, textured, whole, config.bake))
+        # baked as RGBA (alpha marks holes); a category without holes (cars) keeps RGB
+        atlases[part] = patches_to_atlas(bake_patches(v, box, textured, whole, config.bake))[..., : cat.channels]
         t3 = time.perf_counter()
         seconds["registration"] += t1 - t0
         seconds["features"] += t2 - t1
@@ -244,6 +245,7 @@ def write_manifest(
         "seed_part": cat.seed,
         "template": {"grid": list(cat.grid), "vertices": box.num_vertices, "triangles": len(box.faces)},
         "l": config.bake.l,
+        "channels": cat.channels,
         "splits": splits,
         "ranges": ranges,
         "ranges_from": "train" if splits["train"] else "all",

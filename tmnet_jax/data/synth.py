@@ -1,4 +1,5 @@
-"""The procedural textured furniture data set (the embedded default).
+"""The procedural textured data sets (the embedded default): chairs and tables here, cars in `synth_car.py`,
+planes in `synth_plane.py`.
 
 `synthesize(category, num, seed, out)` writes one raw shape folder per shape:
 OUT/<category>_<k:05d>/<part>.obj + .mtl + texture PNG, and shape.json (seed,
@@ -23,19 +24,19 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from tmnet_jax.data import uv_primitives as U
 from tmnet_jax.data.materials import shape_textures
-from tmnet_jax.errors import TmnetError
+from tmnet_jax.data.procedural import ProceduralShape
 from tmnet_jax.fileio import FolderLock, atomic_folder, atomic_write_json, file_digest
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import export_obj
 from tmnet_jax.geometry.textured import Material, TexturedMesh
 from tmnet_jax.resume import check_same_settings
 
-SYNTH_CATEGORIES = ("chair", "table")
 CHAIR_ROLES = {"back": "back", "seat": "seat", "hand_1": "arm", "hand_2": "arm"} | {
     f"leg_ver_{i}": "leg" for i in range(1, 5)
 }
@@ -225,23 +226,47 @@ class SynthShape:
     params: dict
 
 
-def make_shape(category: str, seed: int, index: int, texture_size: int = 256) -> SynthShape:
-    """Build shape number `index` of the data set with base `seed` (deterministic)."""
+def furniture_shape(category: str, seed: int, index: int, texture_size: int = 256) -> ProceduralShape:
+    """A procedural chair or table: number `index` of the data set with base `seed` (deterministic)."""
     cat = get_category(category)
-    if cat.name not in SYNTH_CATEGORIES:
-        raise TmnetError(f"the procedural generator makes {' and '.join(SYNTH_CATEGORIES)}, not {cat.name!r}")
     # Textures first, for every part the shape could have: they fix the style, which shapes the geometry.
     all_parts = {name: None for name in cat.parts}
     textures = shape_textures(_roles(cat.name, all_parts), cat.name, (seed, index), size=texture_size)
     rng = np.random.default_rng([seed, index, 0])
     geometry, params = chair_parts(rng, textures.style) if cat.name == "chair" else table_parts(rng)
+    return ProceduralShape(
+        geometry=geometry,
+        images={name: textures.images[name] for name in geometry},
+        materials={name: textures.materials[name] for name in geometry},
+        style=textures.style,
+        params=asdict(params),
+    )
+
+
+def _builder(category: str) -> Callable[[int, int, int], ProceduralShape]:
+    """The procedural builder of a category: (seed, index, texture_size) -> ProceduralShape."""
+    if category == "car":
+        from tmnet_jax.data.synth_car import car_shape
+
+        return car_shape
+    if category == "plane":
+        from tmnet_jax.data.synth_plane import plane_shape
+
+        return plane_shape
+    return lambda seed, index, size: furniture_shape(category, seed, index, size)
+
+
+def make_shape(category: str, seed: int, index: int, texture_size: int = 256) -> SynthShape:
+    """Build shape number `index` of the data set with base `seed` (deterministic)."""
+    cat = get_category(category)
+    made = _builder(cat.name)(seed, index, texture_size)
     parts = {}
-    for name in sorted(geometry, key=cat.part_index):
-        v, f, uv = geometry[name]
-        material = Material(textures.materials[name], np.ones(4), textures.images[name])
+    for name in sorted(made.geometry, key=cat.part_index):
+        v, f, uv = made.geometry[name]
+        material = Material(made.materials[name], np.ones(4), made.images[name])
         parts[name] = TexturedMesh(v, f, (material,), np.zeros(len(f), np.int64), uv=uv, source=name)
-    materials = {name: textures.materials[name] for name in parts}
-    return SynthShape(f"{cat.name}_{index:05d}", cat.name, parts, textures.style, materials, asdict(params))
+    materials = {name: made.materials[name] for name in parts}
+    return SynthShape(f"{cat.name}_{index:05d}", cat.name, parts, made.style, materials, made.params)
 
 
 def write_shape(shape: SynthShape, out: Path, seed: int, index: int) -> Path:

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
-from tmnet_jax.data.dataset import DatasetError, read_png_rgba
+from tmnet_jax.data.dataset import DatasetError, read_atlas_png
 from tmnet_jax.data.prepare import PrepareConfig, check_resume, settings, write_manifest, write_shape_folder
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import FolderLock, atomic_write_bytes, atomic_write_json
@@ -237,7 +237,7 @@ def _read_atlas(folder: Path, stem: str, l: int) -> np.ndarray:
         width, height = png_size(atlas_path)
         if (width, height) != (4 * l, 3 * l):
             raise LayoutError(f"{atlas_path}: atlas is {width} x {height}, expected {4 * l} x {3 * l}")
-        return read_png_rgba(atlas_path)
+        return read_atlas_png(atlas_path)
     patches = []
     for k in range(1, 7):
         path = folder / f"{stem}_patch{k}.png"
@@ -246,7 +246,7 @@ def _read_atlas(folder: Path, stem: str, l: int) -> np.ndarray:
         width, height = png_size(path)
         if (width, height) != (l, l):
             raise LayoutError(f"{path}: patch is {width} x {height}, expected {l} x {l}")
-        patches.append(read_png_rgba(path))
+        patches.append(read_atlas_png(path))
     return patches_to_atlas(np.stack(patches))
 
 

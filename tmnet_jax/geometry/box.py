@@ -379,8 +379,10 @@ def seam_borders(patches: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def transparent_fraction(patches: np.ndarray) -> float:
-    """Share of texels with alpha 0 in uint8 RGBA patches (..., l, l, 4): how much of a part is holes."""
-    return float((np.asarray(patches)[..., 3] == 0).mean())
+    """Share of texels with alpha 0 in uint8 RGBA patches (..., l, l, 4): how much of a part is holes (0 for RGB
+    patches (..., l, l, 3), which have none)."""
+    patches = np.asarray(patches)
+    return float((patches[..., 3] == 0).mean()) if patches.shape[-1] == 4 else 0.0
 
 
 def seam_consistency(patches: np.ndarray) -> float:

@@ -18,8 +18,8 @@ from tmnet_jax.geometry.textured import Material, TexturedMesh
 
 
 def box_part_mesh(box_vertices: np.ndarray, atlas: np.ndarray, box: TemplateBox, name: str) -> TexturedMesh:
-    """A registered box (N, 3) with its RGBA atlas (3l, 4l, 4) uint8 as a TexturedMesh (vertices split along the
-    atlas cuts)."""
+    """A registered box (N, 3) with its atlas (3l, 4l, C) uint8 (RGBA, or RGB) as a TexturedMesh (vertices split
+    along the atlas cuts)."""
     vertex_index, uv, faces = box.uv_split()
     material = Material(name, np.ones(4), np.ascontiguousarray(atlas, dtype=np.uint8))
     return TexturedMesh(
@@ -43,8 +43,8 @@ def _single_material(part: TexturedMesh) -> Material:
 
 
 def export_glb(parts: Mapping[str, TexturedMesh], path: str | os.PathLike) -> None:
-    """Write parts as one GLB scene (a node and a PBR material per part; textured
-    parts use alphaMode MASK with cutoff 0.5, double-sided)."""
+    """Write parts as one GLB scene (a node and a PBR material per part, double-sided; a part textured with
+    an RGBA image uses alphaMode MASK with cutoff 0.5, one with an RGB image (cars) alphaMode OPAQUE)."""
     import trimesh
     from PIL import Image
 
@@ -56,9 +56,12 @@ def export_glb(parts: Mapping[str, TexturedMesh], path: str | os.PathLike) -> No
             name=_safe_name(name), baseColorFactor=factor, metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True
         )
         if material.image is not None and part.uv is not None:
-            pbr = trimesh.visual.material.PBRMaterial(
-                baseColorTexture=Image.fromarray(material.image, "RGBA"), alphaMode="MASK", alphaCutoff=0.5, **kwargs
-            )
+            if material.image.shape[-1] == 4:
+                texture = dict(baseColorTexture=Image.fromarray(material.image, "RGBA"), alphaMode="MASK")
+                texture["alphaCutoff"] = 0.5
+            else:
+                texture = dict(baseColorTexture=Image.fromarray(material.image, "RGB"), alphaMode="OPAQUE")
+            pbr = trimesh.visual.material.PBRMaterial(**texture, **kwargs)
             visual = trimesh.visual.TextureVisuals(uv=part.uv, material=pbr)
         else:
             visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(**kwargs))
@@ -68,7 +71,8 @@ def export_glb(parts: Mapping[str, TexturedMesh], path: str | os.PathLike) -> No
 
 
 def export_obj(parts: Mapping[str, TexturedMesh], folder: str | os.PathLike, stem: str = "shape") -> Path:
-    """Write parts as FOLDER/STEM.obj + STEM.mtl + one RGBA PNG per textured part; returns the OBJ path."""
+    """Write parts as FOLDER/STEM.obj + STEM.mtl + one PNG per textured part (RGBA, or RGB for an RGB texture);
+    returns the OBJ path."""
     folder = Path(folder)
     obj_lines = [f"# tmnet-jax textured shape: {len(parts)} parts", f"mtllib {stem}.mtl"]
     mtl_lines = [f"# tmnet-jax materials of {stem}.obj"]
@@ -97,7 +101,7 @@ def export_obj(parts: Mapping[str, TexturedMesh], folder: str | os.PathLike, ste
         if textured:
             png = f"{stem}_{safe}.png"
             atomic_write_bytes(folder / png, encode_png(material.image))
-            mtl_lines += [f"map_Kd {png}", f"map_d {png}"]
+            mtl_lines += [f"map_Kd {png}"] + ([f"map_d {png}"] if material.image.shape[-1] == 4 else [])
         mtl_lines.append("")
     atomic_write_text(folder / f"{stem}.mtl", "\n".join(mtl_lines) + "\n")
     obj_path = folder / f"{stem}.obj"

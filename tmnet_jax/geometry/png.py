@@ -65,17 +65,27 @@ def save_png(path: str | os.PathLike, image: np.ndarray) -> None:
 def read_png_rgba(path: str | os.PathLike, max_pixels: int = MAX_DECODE_PIXELS) -> np.ndarray:
     """(H, W, 4) uint8 RGBA from a PNG file; ImageFileError naming the file when it is not a readable 8-bit
     RGBA PNG or its header's size is over `max_pixels` (checked before decoding)."""
+    return read_png_exact(path, 4, max_pixels)
+
+
+def read_png_exact(path: str | os.PathLike, channels: int, max_pixels: int = MAX_DECODE_PIXELS) -> np.ndarray:
+    """(H, W, channels) uint8 from a PNG file of exactly that many channels (3 RGB, 4 RGBA); ImageFileError
+    naming the file when it is not a readable 8-bit PNG of them or its header's size is over `max_pixels`."""
+    kind = {3: "RGB", 4: "RGBA"}[channels]
     width, height = png_size(path)
     if width * height > max_pixels:
         raise ImageFileError(f"{path}: PNG is {width} x {height}, over the {max_pixels} pixel decode limit")
     image = cv2.imread(str(Path(path)), cv2.IMREAD_UNCHANGED)
-    if image is None or image.ndim != 3 or image.shape[2] != 4:
-        raise ImageFileError(f"{path}: not a readable RGBA PNG")
+    if image is None:
+        raise ImageFileError(f"{path}: not a readable {kind} PNG")
+    found = image.shape[2] if image.ndim == 3 else 1
+    if found != channels:
+        raise ImageFileError(f"{path}: a PNG of {found} channels, expected {channels} ({kind})")
     if image.dtype != np.uint8:
-        raise ImageFileError(f"{path}: PNG has {image.dtype.itemsize * 8}-bit channels, expected 8-bit RGBA")
+        raise ImageFileError(f"{path}: PNG has {image.dtype.itemsize * 8}-bit channels, expected 8-bit {kind}")
     if image.shape[:2] != (height, width):  # cannot happen for a valid PNG; the decoder must agree with the header
         raise ImageFileError(f"{path}: decoded size {image.shape[1]} x {image.shape[0]} differs from its header")
-    return cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA)
+    return cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA if channels == 4 else cv2.COLOR_BGR2RGB)
 
 
 def read_png_rgb(path: str | os.PathLike, max_pixels: int = MAX_DECODE_PIXELS) -> np.ndarray:

@@ -20,7 +20,7 @@ from tmnet_jax.geometry.mesh_io import Mesh, validate_mesh
 @dataclass(frozen=True, eq=False)
 class Material:
     """A material: `color` (4,) RGBA factor in [0, 1] and an optional `image`
-    (H, W, 4) uint8 RGBA texture (its alpha is respected)."""
+    (H, W, 4) uint8 RGBA texture (its alpha is respected) or (H, W, 3) RGB texture (opaque)."""
 
     name: str = "material"
     color: np.ndarray = field(default_factory=lambda: np.ones(4))
@@ -125,7 +125,8 @@ def concatenate(meshes: list[TexturedMesh], source: str = "<scene>") -> Textured
 
 
 def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear lookup (M, 4) in [0, 1] of an RGBA uint8/float image (H, W, 4) at UVs (M, 2), wrapping (repeat)."""
+    """Bilinear lookup (M, 4) RGBA in [0, 1] of a uint8/float image (H, W, 4) RGBA or (H, W, 3) RGB (alpha 1) at
+    UVs (M, 2), wrapping (repeat)."""
     import cv2
 
     img = np.asarray(image)

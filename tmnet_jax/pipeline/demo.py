@@ -1,11 +1,12 @@
 """`tmnet demo`: the whole system on embedded data, in one command.
 
-1. synthesize procedural textured chairs (OUT/raw) and prepare them (OUT/dataset);
-2. train every stage (`train all`) with the tiny config shortened by DEMO_OVERRIDES (OUT/run);
-3. generate textured chairs from scratch (OUT/generated), texture a held-out
-   shape (OUT/textured: the test chair with the most holes in its back atlas, so
+1. synthesize procedural textured shapes of one category (chairs by default; tables, cars, planes) (OUT/raw)
+   and prepare them (OUT/dataset);
+2. train every stage (`train all`) with the category's tiny config shortened by DEMO_OVERRIDES (OUT/run);
+3. generate textured shapes from scratch (OUT/generated), texture a held-out
+   shape (OUT/textured: the test shape with the most holes in its seed part's atlas, so
    that the gallery shows alpha), texture it again guided by a render of a different
-   held-out chair (OUT/guided: its colours should carry over; the run's top priors are
+   held-out shape (OUT/guided: its colours should carry over; the run's top priors are
    image-guided), interpolate two shapes (OUT/interpolated);
 4. evaluate the run (OUT/eval.json) and write OUT/index.html, a gallery of every result.
 
@@ -39,6 +40,14 @@ DEMO_OVERRIDES = (
 
 
 DEFAULT_CONFIG = "tiny"  # the packaged config (tmnet_jax/configs/tiny.py)
+DEMO_CATEGORIES = ("chair", "table", "car", "plane")
+
+
+def demo_config_name(category: str) -> str:
+    """The packaged tiny config of a category: tiny (chairs), tiny_table, tiny_car, tiny_plane."""
+    if category not in DEMO_CATEGORIES:
+        raise TmnetError(f"the demo runs on {', '.join(DEMO_CATEGORIES)}, not {category!r}")
+    return DEFAULT_CONFIG if category == "chair" else f"{DEFAULT_CONFIG}_{category}"
 
 
 def most_holes(dataset, names: list[str], part: str) -> str:
@@ -99,6 +108,7 @@ def guided_items(guided: dict | None, shape: str, guide: str | None) -> list[dic
 def run_demo(
     out_dir: str | Path,
     *,
+    category: str = "chair",
     config_path: str | Path | None = None,
     overrides: tuple[str, ...] = DEMO_OVERRIDES,
     num_shapes: int = 40,
@@ -110,7 +120,9 @@ def run_demo(
     size: int = 256,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Run the demo (see the module docstring) under out_dir; returns the summary (also OUT/summary.json)."""
+    """Run the demo (see the module docstring) under out_dir; returns the summary (also OUT/summary.json).
+    category: the procedural shapes (config_path default: its tiny config; a config of another category is a
+    TmnetError)."""
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.data.prepare import PrepareConfig, prepare
     from tmnet_jax.data.synth import synthesize
@@ -126,7 +138,11 @@ def run_demo(
     from tmnet_jax.runs.priors import PriorPlan
 
     out = Path(out_dir)
-    config = override(load_config(config_path or DEFAULT_CONFIG), list(overrides))
+    config_name = config_path or demo_config_name(category)
+    config = override(load_config(config_name), list(overrides))
+    if config.category != category:
+        raise TmnetError(f"{config_name}: a {config.category} config, but the demo's category is {category}")
+    plural = f"{category}s"
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
 
@@ -160,7 +176,7 @@ def run_demo(
     lap("texture")
     guided, guide_shape = None, None
     if config.image_condition.enabled:
-        # another held-out chair (a training one only when the test split has a single chair)
+        # another held-out shape (a training one only when the test split has a single shape)
         guide_shape = next((n for n in test if n != held_out), train[0])
         guide = guide_render(dataset, guide_shape, out / "guide.png")
         guided = texture_shape(out / "run", out / "raw" / held_out, texture_num, out / "guided", views=views,
@@ -188,25 +204,27 @@ def run_demo(
         + [gallery_item(n, f"{a} -> {b}", "interpolated") for n in interpolated["results"]]
     )
     notes = [
-        f"{len(train)} training / {len(test)} test procedural chairs, tiny config with {', '.join(overrides)}.",
-        f"Autoencoding against the ground-truth chairs: SSIM {report['autoencoding']['ssim_alpha']:.3f} without "
+        f"{len(train)} training / {len(test)} test procedural {plural}, {config_name} config with "
+        f"{', '.join(overrides)}.",
+        f"Autoencoding against the ground-truth {plural}: SSIM {report['autoencoding']['ssim_alpha']:.3f} without "
         f"colour, {report['autoencoding']['ssim_color']:.3f} in colour; texture PSNR {report['texture']['psnr']:.2f} "
         f"dB, texturing diversity (1 - SSIM) {report['diversity']['one_minus_ssim']:.3f}; all numbers in eval.json.",
         f"Generated shapes whose {seed} has holes (transparent texels): {seed_holes['with_holes']} of "
         f"{seed_holes['of']}; "
-        f"the textured held-out chair is the test chair with the most holes in its {seed} atlas.",
+        f"the textured held-out {category} is the test {category} with the most holes in its {seed} atlas.",
     ]
     if "image_guided" in report:
         ig = report["image_guided"]
         notes.append(
-            f"Guided by a render of a held-out chair, in its view over {ig['shapes']} shapes x {ig['samples']}: masked "
-            f"SSIM {ig['guided']['masked_ssim']:.3f} guided vs {ig['unguided']['masked_ssim']:.3f} unguided, Lab "
-            f"histogram EMD {ig['guided']['histogram_emd']:.2f} vs {ig['unguided']['histogram_emd']:.2f}."
+            f"Guided by a render of a held-out {category}, in its view over {ig['shapes']} shapes x {ig['samples']}: "
+            f"masked SSIM {ig['guided']['masked_ssim']:.3f} guided vs {ig['unguided']['masked_ssim']:.3f} unguided, "
+            f"Lab histogram EMD {ig['guided']['histogram_emd']:.2f} vs {ig['unguided']['histogram_emd']:.2f}."
         )
     write_gallery(out, "tmnet demo", items, notes)
     summary = {
         "out": str(out),
-        "config": str(config_path or DEFAULT_CONFIG),
+        "category": category,
+        "config": str(config_name),
         "overrides": list(overrides),
         "shapes": {"train": len(train), "test": len(test)},
         "seconds": seconds,

@@ -142,8 +142,9 @@ def evaluate_texture_vae(
         items = [source[i] for i in range(start, min(start + batch_size, len(source)))]
         patches, part_ids = np.stack([x["patches"] for x in items]), [int(x["part"]) for x in items]
         recon, maps = vaes.reconstruct(patches, part_ids)
-        target_alpha = patches[..., 3] > 0
-        decoded_alpha = recon[..., 3] > 0
+        opaque_everywhere = np.ones(patches.shape[:-1], bool)  # RGB patches have no holes
+        target_alpha = patches[..., 3] > 0 if patches.shape[-1] == 4 else opaque_everywhere
+        decoded_alpha = recon[..., 3] > 0 if recon.shape[-1] == 4 else opaque_everywhere
         rgb_err = ((recon[..., :3] - patches[..., :3]) / 2.0) ** 2
         sq_err += float(rgb_err[target_alpha].sum())
         opaque += int(target_alpha.sum()) * 3

@@ -184,7 +184,8 @@ def config_source(name_or_path: str | Path) -> Path:
 
 
 def check_dataset(config: RunConfig, dataset: Dataset, patches: bool = True) -> None:
-    """ConfigError when a data set's category (or, with `patches`, its patch size l) differs from the config's."""
+    """ConfigError when a data set's category or texture channels (or, with `patches`, its patch size l) differ
+    from the config's. Every stage checks the channels, so a mismatch stops a run before anything trains."""
     if patches and dataset.l != config.l:
         raise ConfigError(
             f"{dataset.root}: patches are {dataset.l} px but the config says l = {config.l} (set l={dataset.l})"
@@ -192,6 +193,12 @@ def check_dataset(config: RunConfig, dataset: Dataset, patches: bool = True) -> 
     if dataset.category != config.category:
         raise ConfigError(
             f"{dataset.root}: a {dataset.category} data set but the config's category is {config.category}"
+        )
+    if dataset.channels != config.texture_vae.channels:
+        kinds = {3: "RGB", 4: "RGBA"}
+        raise ConfigError(
+            f"{dataset.root}: {kinds[dataset.channels]} textures ({dataset.channels} channels) but the config's "
+            f"texture_vae.channels is {config.texture_vae.channels} (set texture_vae.channels={dataset.channels})"
         )
 
 

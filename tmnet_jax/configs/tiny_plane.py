@@ -1,0 +1,14 @@
+"""Tiny run for procedural planes: the tiny chair config (tmnet_jax/configs/tiny.py) with the plane category."""
+
+from dataclasses import replace
+
+from tmnet_jax.configs import tiny
+from tmnet_jax.geometry.categories import get_category
+from tmnet_jax.runs.config import RunConfig
+
+
+def get_config() -> RunConfig:
+    """The tiny config for planes: the same sizes and steps as tiny, the plane parts and texture channels."""
+    base = tiny.get_config()
+    channels = get_category("plane").channels
+    return replace(base, name="tiny_plane", category="plane", texture_vae=replace(base.texture_vae, channels=channels))
