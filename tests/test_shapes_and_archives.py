@@ -173,7 +173,10 @@ def test_render_and_eval_representation_cli(tmp_path):
     assert shape["name"] == "table" and shape["num_parts"] == 5
     assert set(shape) >= {"name", "ssim", "seam", "chamfer"}
     assert shape["ssim"] > 0.9 and shape["chamfer"] < 0.01 and 0.0 <= shape["seam"] < 0.05
+    # the shape's own pixels are harder to match than the whole frame with its shared background
+    assert 0.5 < shape["foreground_ssim"] < shape["ssim"]
     assert report["mean_ssim"] == pytest.approx(shape["ssim"])
+    assert report["mean_foreground_ssim"] == pytest.approx(shape["foreground_ssim"])
     assert report["failed"][0]["name"] == "broken"
     assert (tmp_path / "boxes" / "table" / "boxes.glb").exists() and (
         tmp_path / "boxes" / "table" / "boxes.png"

@@ -106,13 +106,15 @@ def _eval_representation(args: argparse.Namespace) -> int:
     report = evaluate_representation(args.path, config, json_out=args.json, out_dir=args.out, progress=not args.quiet)
     for shape in report["shapes"]:
         print(
-            f"{shape['name']}: SSIM {shape['ssim']:.4f}, seam {shape['seam']:.4f}, Chamfer {shape['chamfer']:.4%}, "
+            f"{shape['name']}: SSIM {shape['ssim']:.4f} (foreground {shape['foreground_ssim']:.4f}), "
+            f"seam {shape['seam']:.4f}, Chamfer {shape['chamfer']:.4%}, "
             f"{shape['num_parts']} parts"
         )
     for item in report["failed"]:
         print(f"tmnet: skipped {item['path']}: {item['reason']}", file=sys.stderr)
     print(
-        f"mean SSIM {report['mean_ssim']:.4f} over {report['num_shapes']} shapes; {len(report['failed'])} skipped; "
+        f"mean SSIM {report['mean_ssim']:.4f} (foreground {report['mean_foreground_ssim']:.4f}) over "
+        f"{report['num_shapes']} shapes; {len(report['failed'])} skipped; "
         f"JSON in {args.json}"
     )
     return 0 if report["shapes"] or not report["failed"] else 1

@@ -2,8 +2,11 @@
 
 For each shape: register a box to every part, bake its RGBA atlas, render input
 and boxes from the same 12 viewpoints under the same lighting (the input's
-unit-cube normalisation for both) and compare by SSIM; also report seam
-consistency of the atlases and the registration Chamfer distance.
+unit-cube normalisation for both) and compare by SSIM, over the whole image (the
+paper's protocol) and over the shape's pixels only (the foreground of either render:
+a long, thin shape such as a plane covers a small part of the frame, and the white
+background shared by both renders lifts the whole-image number towards 1); also report
+seam consistency of the atlases and the registration Chamfer distance.
 """
 
 from __future__ import annotations
@@ -20,7 +23,9 @@ from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json
 from tmnet_jax.geometry.baking import BakeConfig, bake_patches
 from tmnet_jax.geometry.box import TemplateBox, patches_to_atlas, seam_consistency, template_box
+from tmnet_jax.geometry.cameras import foreground_mask
 from tmnet_jax.geometry.export import box_part_mesh, export_glb, export_obj
+from tmnet_jax.geometry.image_metrics import masked_ssim
 from tmnet_jax.geometry.metrics import chamfer_distance, render_ssim
 from tmnet_jax.geometry.parts import SplitConfig
 from tmnet_jax.geometry.png import save_png
@@ -127,6 +132,12 @@ def compare_renders(original: list[TexturedMesh], boxes: list[TexturedMesh], vie
     return [render_ssim(a, b) for a, b in zip(renders_a, renders_b)], renders_a, renders_b
 
 
+def foreground_ssim(a: np.ndarray, b: np.ndarray) -> float:
+    """SSIM of two (H, W, 3) uint8 renders on the same plain background over the pixels either shows the shape
+    on (its 7 x 7 windows still see the background at the silhouette)."""
+    return masked_ssim(a, b, foreground_mask(a) | foreground_mask(b))
+
+
 def evaluate_shape(
     path: Path, config: RepresentationConfig, out_dir: Path | None = None, progress: bool = False
 ) -> dict:
@@ -141,10 +152,12 @@ def evaluate_shape(
     ssims, renders_in, renders_box = compare_renders(
         list(parts.values()), list(meshes.values()), config.views, config.size
     )
+    foreground = [foreground_ssim(a, b) for a, b in zip(renders_in, renders_box)]
     result = {
         "name": path.name if path.is_dir() else path.stem,
         "path": str(path),
         "ssim": float(np.mean(ssims)),
+        "foreground_ssim": float(np.mean(foreground)),
         "seam": float(np.mean([p.seam for p in boxed.values()])),
         "chamfer": float(np.mean([p.chamfer for p in boxed.values()])),
         "num_parts": len(parts),
@@ -189,6 +202,7 @@ def _report(done: list[dict], failed: list[dict], config: RepresentationConfig) 
     mean = lambda key: float(np.mean([d[key] for d in done])) if done else float("nan")  # noqa: E731
     return {
         "mean_ssim": mean("ssim"),
+        "mean_foreground_ssim": mean("foreground_ssim"),
         "mean_seam": mean("seam"),
         "mean_chamfer": mean("chamfer"),
         "num_shapes": len(done),
@@ -197,5 +211,8 @@ def _report(done: list[dict], failed: list[dict], config: RepresentationConfig) 
         "l": config.bake.l,
         "shapes": done,
         "failed": failed,
-        "units": "ssim in [-1, 1]; seam: mean |RGBA difference| in [0, 1]; chamfer relative to each part's diagonal",
+        "units": (
+            "ssim, foreground_ssim in [-1, 1]; seam: mean |RGBA difference| in [0, 1]; chamfer relative to each "
+            "part's diagonal"
+        ),
     }
