@@ -93,7 +93,8 @@ class StructureSource:
 
 
 class TexturePatchSource:
-    """The six RGBA patches of one part's atlas: {"patches": (6, l, l, 4) float32 in [-1, 1], "part": () int32}."""
+    """The six patches of one part's atlas: {"patches": (6, l, l, C) float32 in [-1, 1] (C = the data set's
+    channels: 4 RGBA, 3 RGB), "part": () int32}."""
 
     def __init__(self, dataset: Dataset, split: str = "train", parts: list[str] | None = None):
         self.dataset, self.items = dataset, _part_items(dataset, split, parts)

@@ -37,7 +37,7 @@ def _decode_z_e(graphdef, params, extra, z_e):
 
 def read_prepared_shape(folder: str | Path, parts: tuple[str, ...]) -> dict[str, Any]:
     """A prepared shape folder DATASET/shapes/<name> -> {"name", "exists" (n,) bool, "features" (n, N, 9) raw,
-    "structure", "patches": {part index: (6, l, l, 4) float32 in [-1, 1]}}, read through its Dataset."""
+    "structure", "patches": {part index: (6, l, l, C) float32 in [-1, 1]}}, read through its Dataset."""
     dataset, name = Dataset.open_shape(folder)
     g = dataset.geometry(name)
     exists = g["exists"].astype(bool)

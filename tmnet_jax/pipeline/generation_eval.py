@@ -45,7 +45,7 @@ def training_boxes(dataset: Dataset, name: str) -> list[TexturedMesh]:
 
 
 def training_patches(dataset: Dataset, name: str) -> np.ndarray:
-    """A prepared shape's part patches (P, 6, l, l, 4) in [-1, 1], one row per existing part."""
+    """A prepared shape's part patches (P, 6, l, l, C) in [-1, 1], one row per existing part."""
     g = dataset.geometry(name)
     parts = dataset.parts
     return texels_to_unit(
@@ -109,7 +109,7 @@ def texture_vae_distances(
     vaes: TextureVAEs, generated: list[tuple[np.ndarray, np.ndarray]], reference: list[tuple[np.ndarray, np.ndarray]]
 ) -> dict[str, Any]:
     """FD and KID between the TextureVAE features (pooled z_e, each part's by its model) of generated and reference
-    part patches, each a list per shape of (patches (P, 6, l, l, 4) in [-1, 1], part indices (P,));
+    part patches, each a list per shape of (patches (P, 6, l, l, C) in [-1, 1], part indices (P,));
     {"fd", "kid", "parts": {"generated", "reference"}, "note"}."""
     feats = [
         vaes.features(np.concatenate([x for x, _ in p]), np.concatenate([ids for _, ids in p]))
