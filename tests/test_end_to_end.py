@@ -11,10 +11,11 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from browser import dump_dom, screenshot
 
 from tmnet_jax.cli import main
 from tmnet_jax.geometry.box import atlas_to_patches
-from tmnet_jax.geometry.png import read_png_rgba
+from tmnet_jax.geometry.png import read_png_rgb, read_png_rgba
 
 # every test here trains a run or loads one and generates from it
 pytestmark = pytest.mark.slow
@@ -349,3 +350,49 @@ def test_inference_api_matches_the_cli_results(full_run, tmp_path):
         )
     geometry = loaded.generate_geometry(2, seed=4)
     np.testing.assert_array_equal(geometry[1].shape.vertices, shapes[1].geometry.shape.vertices)
+
+
+def _drawn(image: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels of a viewer screenshot that are not its white background."""
+    return np.abs(image[..., :3].astype(np.int16) - 255).max(-1) > 12
+
+
+def test_the_gallery_opens_each_shape_in_a_3d_viewer_in_chromium(full_run, tmp_path):
+    """A generated gallery in a real headless Chromium: the card opens viewer.html, which loads the shape's GLB
+    (every part a material), draws it (at least 5 % of the canvas), colours the parts by name on request, and
+    reports no console error."""
+    run, _ = full_run
+    out = tmp_path / "gallery"
+    _generate(run, out, "--num", "1", "--seed", "1")
+    shape = out / "shape_1_0000"
+    assert 'href="shape_1_0000/viewer.html"' in (out / "index.html").read_text()
+    parts = json.loads((shape / "structure.json").read_text())["transparent"]
+    page = f"file://{shape / 'viewer.html'}"
+    for attempt in range(3):  # the first page load of a fresh profile can miss its budget on a busy machine
+        dom = dump_dom(page + "#still", tmp_path / f"dom{attempt}")
+        if 'data-state="loaded"' in dom:
+            break
+    assert 'data-state="loaded"' in dom and f'data-materials="{len(parts)}"' in dom, dom[-1500:]
+    assert '<pre id="log"></pre>' in dom, dom[dom.find('<pre id="log">') :][:1500]  # no console error
+    textured = read_png_rgb(screenshot(page + "#still,alone", tmp_path / "textured.png", tmp_path / "p1"))
+    coloured = read_png_rgb(screenshot(page + "#parts,still,alone", tmp_path / "parts.png", tmp_path / "p2"))
+    for image in (textured, coloured):
+        assert _drawn(image).mean() >= 0.05, _drawn(image).mean()
+    # in part colours, the drawn pixels take the chromaticities of the parts' label colours (shading changes
+    # their brightness; the silhouette's anti-aliased pixels, blended with the background, are left out)
+    from scipy import ndimage
+
+    from tmnet_jax.pipeline.labels import label_color
+
+    chroma = lambda c: c / np.maximum(c.sum(-1, keepdims=True), 1e-6)  # noqa: E731
+    labels = chroma(np.array([label_color(p)[:3] for p in parts]))
+    inside = ndimage.binary_erosion(_drawn(coloured), iterations=2)
+
+    def in_label_colours(image):
+        nearest = np.linalg.norm(chroma(image[inside].astype(np.float64))[:, None] - labels[None], axis=-1).min(1)
+        return float((nearest < 0.1).mean())
+
+    assert in_label_colours(coloured) > 0.75 > 2 * in_label_colours(textured), (
+        in_label_colours(coloured),
+        in_label_colours(textured),
+    )

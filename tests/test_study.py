@@ -2,21 +2,15 @@
 
 import html
 import json
-import os
 import re
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
+from browser import dump_dom, need_chromium
 
 from tmnet_jax.cli import main
 from tmnet_jax.geometry.png import save_png
 from tmnet_jax.pipeline.study import CSV_COLUMNS, StudyError, make_pairs, score
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-# CI installs Chromium (scripts/install_browser.sh) and sets this, so that there the browser test cannot skip
-REQUIRE_BROWSER = os.environ.get("TMNET_REQUIRE_BROWSER") == "1"
 
 
 def _images(folder, names, value):
@@ -76,36 +70,14 @@ def test_score_is_the_share_of_generated_images_taken_for_real(tmp_path):
 
 
 def _run_page(page, auto, profile):
-    out = subprocess.run(
-        [
-            CHROMIUM,
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            f"--user-data-dir={profile}",
-            "--virtual-time-budget=60000",
-            "--dump-dom",
-            f"file://{page}#auto={auto}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    match = re.search(r'<pre id="csv"[^>]*>(.*?)</pre>', out.stdout, re.S)
-    assert match, out.stderr[-2000:]
+    dom = dump_dom(f"file://{page}#auto={auto}", profile)
+    match = re.search(r'<pre id="csv"[^>]*>(.*?)</pre>', dom, re.S)
+    assert match, dom[-2000:]
     return html.unescape(match.group(1))
 
 
 def test_the_study_page_runs_in_chromium_and_its_csv_scores(tmp_path, capsys):
-    if CHROMIUM is None:
-        if REQUIRE_BROWSER:
-            pytest.fail("TMNET_REQUIRE_BROWSER=1 but no chromium on PATH")
-        pytest.skip("no chromium on PATH (scripts/install_browser.sh installs it)")
+    need_chromium()
     real, fake, kit = tmp_path / "real", tmp_path / "fake", tmp_path / "kit"
     _images(real, ["r0", "r1", "r2"], 40)
     _images(fake, ["g0", "g1", "g2", "g3", 'g,"4'], 200)  # a name that needs CSV quoting

@@ -35,7 +35,7 @@ from tmnet_jax.geometry.cameras import (
 from tmnet_jax.geometry.png import read_image_rgba, save_png
 from tmnet_jax.geometry.render import Camera, Scene
 from tmnet_jax.geometry.textured import TexturedMesh
-from tmnet_jax.pipeline.labels import LABEL_COLORS
+from tmnet_jax.pipeline.labels import label_color
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,7 +117,7 @@ def mask_overlay(guide: Guide, part_names: tuple[str, ...]) -> np.ndarray:
     for p in np.unique(guide.part_ids):
         if p < 0:
             continue
-        colour = np.asarray(LABEL_COLORS.get(part_names[p], (0.6, 0.6, 0.6, 1.0))[:3], np.float32) * 255.0
+        colour = np.asarray(label_color(part_names[p])[:3], np.float32) * 255.0
         mask = guide.part_ids == p
         out[mask] = 0.5 * out[mask] + 0.5 * colour
     return np.rint(out).astype(np.uint8)

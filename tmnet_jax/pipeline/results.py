@@ -12,7 +12,8 @@ A textured result OUT/<name>/ holds
 
 and a geometry-only result OUT/<name>/ holds shape.obj (the assembled boxes), parts/<part>.obj,
 structure.json and preview.png (a part-coloured render). Result folders are written atomically
-(an existing one is replaced). The gallery is a static page with relative links, no scripts.
+(an existing one is replaced). The gallery is a static page with relative links; each textured result's
+card opens its 3-D viewer page, viewer.html (see `viewer.py`; the viewer's script is in OUT/_viewer/).
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import contact_sheet, render, render_views, unit_cube_normalization, view_cameras
 from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.geometry.textured import TexturedMesh
-from tmnet_jax.pipeline.labels import LABEL_COLORS, caption
+from tmnet_jax.pipeline.labels import caption, label_color
+from tmnet_jax.pipeline.viewer import install_assets, write_viewer
 
 PREVIEW_VIEW = 1
 SUMMARY = "summary.json"
@@ -89,7 +91,7 @@ def part_meshes(sample, part_names: tuple[str, ...]) -> dict[str, TexturedMesh]:
     faces = sample.shape.box.faces
     return {
         part_names[i]: TexturedMesh.plain(
-            Mesh(sample.shape.vertices[i], faces, part_names[i]), LABEL_COLORS.get(part_names[i], (0.6, 0.6, 0.6, 1))
+            Mesh(sample.shape.vertices[i], faces, part_names[i]), label_color(part_names[i])
         )
         for i in np.flatnonzero(sample.exists)
     }
@@ -167,16 +169,28 @@ figcaption a { margin-right: 0.6em; }
 
 def write_gallery(out: str | Path, title: str, items: Sequence[dict], notes: Sequence[str] = ()) -> Path:
     """Write OUT/index.html. items: {"name", "image" (relative path), "links": {label: relative path},
-    "caption" (optional text)} per result, in order. Returns the page's path."""
+    "caption" (optional text)} per result, in order. An item whose "GLB" link names an existing shape.glb gets
+    its 3-D viewer page (`viewer.write_viewer`, the viewer installed in OUT/_viewer/), and its card opens it.
+    Returns the page's path."""
     out = Path(out)
+    with_glb = [item for item in items if "GLB" in item.get("links", {}) and (out / item["links"]["GLB"]).is_file()]
+    if with_glb:
+        install_assets(out)
     cards = []
     for item in items:
+        if item in with_glb:
+            page = write_viewer((out / item["links"]["GLB"]).parent, out, item["name"])
+            item = item | {
+                "target": page.relative_to(out).as_posix(),
+                "links": {"3-D": page.relative_to(out).as_posix()} | item["links"],
+            }
         links = " ".join(
             f'<a href="{html.escape(path)}">{html.escape(label)}</a>' for label, path in item.get("links", {}).items()
         )
         text = html.escape(item.get("caption", ""))
+        target, image = html.escape(item.get("target", item["image"])), html.escape(item["image"])
         cards.append(
-            f'<figure><a href="{html.escape(item["image"])}"><img src="{html.escape(item["image"])}" '
+            f'<figure><a href="{target}"><img src="{image}" '
             f'alt="{html.escape(item["name"])}"></a><figcaption><b>{html.escape(item["name"])}</b> {text}<br>'
             f"{links}</figcaption></figure>"
         )
