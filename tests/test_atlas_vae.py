@@ -74,10 +74,10 @@ def test_atlas_layout_trains_three_level_maps_and_a_prior_chain(prepared_tables,
     maps per part in the atlas's shape, each key gets a top, middle and bottom prior (the middle conditioned on
     the top map, the bottom on the middle map), and a shape is sampled through the chain."""
     from tmnet_jax.pipeline.stages import StageContext, prior_specs, run_stages
+    from tmnet_jax.runs.metrics import read_metrics
     from tmnet_jax.runs.restore import load_prior, load_texture_vae, load_texture_vaes
     from tmnet_jax.sampling.textures import TextureModel, geometry_vectors
     from tmnet_jax.train.encode import encode_dataset
-    from tmnet_jax.train.metrics import read_metrics
     from tmnet_jax.train.texture_vae import train_texture_vae
 
     config = micro(

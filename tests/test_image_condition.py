@@ -187,9 +187,9 @@ def test_guide_stage_renders_every_shape_and_resumes(prepared_tables, guided_run
 
 @pytest.mark.slow
 def test_image_guided_priors_train_evaluate_and_sample(prepared_tables, guided_run):
+    from tmnet_jax.runs.metrics import read_metrics
     from tmnet_jax.runs.restore import load_prior
     from tmnet_jax.sampling.textures import TextureModel
-    from tmnet_jax.train.metrics import read_metrics
 
     run, config = guided_run
     assert read_metrics(run / "pixelsnail_top_seed" / "metrics.jsonl")[-1]["step"] == 4

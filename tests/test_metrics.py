@@ -4,7 +4,7 @@ import struct
 
 import pytest
 
-from tmnet_jax.train.metrics import MetricsWriter, read_metrics
+from tmnet_jax.runs.metrics import MetricsWriter, read_metrics
 
 
 def _scalars(folder):

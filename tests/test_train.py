@@ -24,12 +24,12 @@ from tmnet_jax.models.texture_vae import reconstruct
 from tmnet_jax.pipeline.stage_eval import evaluate_texture_vae
 from tmnet_jax.runs.checkpoints import Checkpoints
 from tmnet_jax.runs.config import ConfigError, OptimizerConfig, RunConfig, override, to_dict
+from tmnet_jax.runs.metrics import read_metrics
 from tmnet_jax.runs.restore import load_texture_vae
 from tmnet_jax.runs.sources import IndexMapSource
 from tmnet_jax.train.encode import encode_dataset
 from tmnet_jax.train.loop import TrainingDiverged, run_stage
 from tmnet_jax.train.mesh import data_mesh
-from tmnet_jax.train.metrics import read_metrics
 from tmnet_jax.train.optim import learning_rate_schedule, make_optimizer
 from tmnet_jax.train.texture_vae import texture_stage, train_texture_vae
 

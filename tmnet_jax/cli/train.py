@@ -120,7 +120,11 @@ def _train(args: argparse.Namespace, choose) -> int:
         specs, ctx, evaluate=args.eval, report=_report(args, dataset, mesh.devices.size) if lead else None
     )
     if lead and len(specs) > 1:
+        from tmnet_jax.pipeline.plots import plot_run
+
+        plots = plot_run(args.workdir)
         print(f"all stages done in {results['seconds'] / 60:.1f} min; run folder {args.workdir}/")
+        print(f"training plots: {plots[0].parent / 'index.html'} ({len(plots)} stages; `tmnet plot` redraws them)")
     return 0
 
 

@@ -1,4 +1,5 @@
-"""`tmnet view`: the 3-D viewer pages of a result folder, opened from disk or served on this machine."""
+"""`tmnet view` (the 3-D viewer pages of a result folder, opened from disk or served on this machine) and
+`tmnet plot` (a run's training curves)."""
 
 from __future__ import annotations
 
@@ -28,6 +29,14 @@ def _view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot(args: argparse.Namespace) -> int:
+    from tmnet_jax.pipeline.plots import plot_run
+
+    pngs = plot_run(args.workdir, args.out)
+    print(f"{len(pngs)} stage figures (PNG and SVG) in {pngs[0].parent}/; index.html shows them")
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser(
         "view",
@@ -45,3 +54,17 @@ def register(sub) -> None:
         "--port", type=bounded(int, 0, 65535), default=8000, help="port for --serve (default 8000; 0: any free)"
     )
     p.set_defaults(func=_view)
+
+    p = sub.add_parser(
+        "plot",
+        help="draw a run's training curves: every stage's logged metrics and its evaluation (PNG and SVG)",
+        description=(
+            "One figure per stage of RUN (from RUN/<stage>/metrics.jsonl; PartVAE groups as part_vae/<group>): a "
+            "panel per logged metric against the step, raw and smoothed, log scale where the values span more than "
+            "a factor of 30, and the stage's eval.json numbers. Writes OUT/<stage>.png, .svg and OUT/index.html. "
+            "`train all` draws them into RUN/plots/ when it finishes; TensorBoard reads RUN/<stage>/tensorboard/."
+        ),
+    )
+    p.add_argument("workdir", metavar="RUN", help="a run folder (the --workdir of train)")
+    p.add_argument("--out", help="output folder (default RUN/plots)")
+    p.set_defaults(func=_plot)

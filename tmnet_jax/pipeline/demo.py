@@ -105,6 +105,16 @@ def guided_items(guided: dict | None, shape: str, guide: str | None) -> list[dic
     return cards
 
 
+def plot_item(png: Path) -> dict:
+    """The demo gallery's card of one stage's training plot (a path relative to the demo's folder)."""
+    return {
+        "name": f"training: {png.stem}",
+        "image": png.as_posix(),
+        "caption": "logged metrics (raw and smoothed) and the stage's evaluation",
+        "links": {"SVG": png.with_suffix(".svg").as_posix()},
+    }
+
+
 def run_demo(
     out_dir: str | Path,
     *,
@@ -130,6 +140,7 @@ def run_demo(
     from tmnet_jax.pipeline.evaluate import evaluate_run
     from tmnet_jax.pipeline.generate import generate
     from tmnet_jax.pipeline.interpolate import interpolate_shapes
+    from tmnet_jax.pipeline.plots import plot_run
     from tmnet_jax.pipeline.results import gallery_item, write_gallery, write_summary
     from tmnet_jax.pipeline.stages import StageContext, all_stages, run_stages
     from tmnet_jax.pipeline.texture import texture_shape
@@ -165,6 +176,7 @@ def run_demo(
         raise TmnetError(f"{out / 'dataset'}: {len(train)} train / {len(test)} test shapes; the demo needs more shapes")
     lap("data")
     run_stages(all_stages(config), StageContext(config, dataset, out / "run", progress=progress))
+    plots = plot_run(out / "run")
     lap("training")
     generated = generate(out / "run", generate_num, out / "generated", views=views, size=size, progress=progress)
     lap("generate")
@@ -202,6 +214,7 @@ def run_demo(
         + [gallery_item(n, f"texture of held-out {held_out}", "textured") for n in textured["results"]]
         + guided_items(guided, held_out, guide_shape)
         + [gallery_item(n, f"{a} -> {b}", "interpolated") for n in interpolated["results"]]
+        + [plot_item(p.relative_to(out)) for p in plots]
     )
     notes = [
         f"{len(train)} training / {len(test)} test procedural {plural}, {config_name} config with "

@@ -30,8 +30,8 @@ from tmnet_jax.progress import Progress
 from tmnet_jax.runs.checkpoints import Checkpoints
 from tmnet_jax.runs.config import ConfigError, OptimizerConfig, RunConfig, StageConfig
 from tmnet_jax.runs.layout import RunLayout
+from tmnet_jax.runs.metrics import MetricsWriter, read_metrics
 from tmnet_jax.train.mesh import batch_sharding, check_batch_size, data_mesh, replicated
-from tmnet_jax.train.metrics import MetricsWriter, read_metrics
 from tmnet_jax.train.optim import learning_rate_schedule, make_optimizer
 from tmnet_jax.train.state import TrainState, create_train_state
 
