@@ -1,13 +1,18 @@
-"""A small progress reporter with rate and ETA, writing to stderr.
+"""A small progress reporter with rate and ETA, writing to stderr; a context manager.
 
-On a terminal it redraws one line; elsewhere (CI, log files) it prints a line
-per update, at most every `min_interval` seconds, plus the final one.
+On a terminal it redraws one line per bar (one bar per stage or long loop). Elsewhere (a pipe, a
+log file, CI) it stays quiet until the bar ends and then prints its final line (count, time, rate),
+unless TMNET_PROGRESS=lines asks for a line per update there too (at most every `min_interval`
+seconds: for following a long job's log with `tail -f`).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
+
+LINES = "lines"  # TMNET_PROGRESS=lines: periodic lines when the output is not a terminal
 
 
 def _format_seconds(seconds: float) -> str:
@@ -18,7 +23,8 @@ def _format_seconds(seconds: float) -> str:
 
 
 class Progress:
-    """Progress over `total` items: call `update(n=1, **info)`, then `close()`."""
+    """Progress over `total` items: `with Progress(total, label) as bar: ... bar.update(n=1, **info)`
+    (or call `close()` when done)."""
 
     def __init__(
         self,
@@ -39,6 +45,15 @@ class Progress:
         self.start = time.perf_counter()
         self._last = 0.0
         self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._lines = self._tty or os.environ.get("TMNET_PROGRESS", "").strip().lower() == LINES
+        self._info: dict = {}
+        self._closed = False
+
+    def __enter__(self) -> "Progress":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     @property
     def elapsed(self) -> float:
@@ -65,8 +80,10 @@ class Progress:
         )
 
     def update(self, n: int = 1, **info) -> None:
+        """Count `n` more items done; `info` (key=value) is shown after the rate."""
         self.done += n
-        if not self.enabled:
+        self._info = info
+        if not self.enabled or not self._lines:
             return
         now = time.perf_counter()
         if self.done < self.total and now - self._last < self.min_interval:
@@ -82,6 +99,14 @@ class Progress:
         self.stream.flush()
 
     def close(self) -> None:
-        if self.enabled and self._tty and self.done < self.total:
-            self.stream.write("\n")
-            self.stream.flush()
+        """End the bar: on a terminal a new line after an unfinished bar; elsewhere (quiet) its final line."""
+        if self._closed or not self.enabled:
+            self._closed = True
+            return
+        self._closed = True
+        if self._tty:
+            if self.done < self.total:
+                self.stream.write("\n")
+        elif not self._lines or self.done < self.total or self._last == 0.0:
+            self.stream.write(self.line(self._info) + "\n")
+        self.stream.flush()

@@ -183,15 +183,15 @@ def evaluate_representation(
     shapes = shapes_in(path)
     out_dir = Path(out_dir) if out_dir is not None else None
     done, failed = [], []
-    bar = Progress(len(shapes), "shapes", enabled=progress and len(shapes) > 1, min_interval=0.0)
-    for shape in shapes:
-        try:
-            done.append(evaluate_shape(shape, config, out_dir, progress=progress))
-        except TmnetError as exc:
-            failed.append({"name": shape.name, "path": str(shape), "reason": str(exc)})
-        bar.update(shape=shape.name)
-        if json_out is not None:  # written after every shape: a killed run keeps what it measured
-            atomic_write_json(json_out, _report(done, failed, config))
+    with Progress(len(shapes), "shapes", enabled=progress and len(shapes) > 1, min_interval=0.0) as bar:
+        for shape in shapes:
+            try:
+                done.append(evaluate_shape(shape, config, out_dir, progress=progress))
+            except TmnetError as exc:
+                failed.append({"name": shape.name, "path": str(shape), "reason": str(exc)})
+            bar.update(shape=shape.name)
+            if json_out is not None:  # written after every shape: a killed run keeps what it measured
+                atomic_write_json(json_out, _report(done, failed, config))
     report = _report(done, failed, config)
     if json_out is not None:
         atomic_write_json(json_out, report)
