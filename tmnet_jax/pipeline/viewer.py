@@ -136,6 +136,7 @@ button { margin-right: 0.5em; }
 body.alone { margin: 0; overflow: hidden; }
 body.alone h1, body.alone p, body.alone #views, body.alone #log { display: none; }
 body.alone model-viewer { width: 100vw; height: 100vh; border: 0; }
+body.alone model-viewer::part(default-progress-bar) { display: none; }
 </style></head>
 <body data-state="loading">
 <h1>$TITLE</h1>
@@ -143,7 +144,7 @@ body.alone model-viewer { width: 100vw; height: 100vh; border: 0; }
 <a href="shape.glb">GLB</a> <a href="shape.obj">OBJ</a></p>
 <div class="row">
 <div><model-viewer id="viewer" src="$SRC" camera-controls auto-rotate interaction-prompt="none"
-  shadow-intensity="0" exposure="1" alt="$TITLE"></model-viewer>
+  shadow-intensity="0" exposure="1" tone-mapping="neutral" alt="$TITLE"></model-viewer>
 <p id="legend">$LEGEND</p></div>
 $VIEWS
 </div>
@@ -175,6 +176,8 @@ function showParts(on) {
       material.setAlphaMode(mode);
     }
   }
+  // the label colours as they are: no tone mapping (which pales bright colours towards white) while shown
+  viewer.toneMapping = on ? 'none' : 'neutral';
   coloured = on;
   document.getElementById('parts').textContent = on ? 'show textures' : 'colour parts';
   document.body.dataset.parts = on ? 'on' : 'off';
