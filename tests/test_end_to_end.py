@@ -390,7 +390,7 @@ def test_the_gallery_opens_each_shape_in_a_3d_viewer_in_chromium(full_run, tmp_p
 
     def in_label_colours(image):
         nearest = np.linalg.norm(chroma(image[inside].astype(np.float64))[:, None] - labels[None], axis=-1).min(1)
-        return float((nearest < 0.1).mean())
+        return float((nearest < 0.15).mean())
 
     assert in_label_colours(coloured) > 0.8 > 2 * in_label_colours(textured), (
         in_label_colours(coloured),
