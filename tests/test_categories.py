@@ -43,7 +43,7 @@ def test_a_category_trains_and_generates(category, micro_config_file, tmp_path):
     out = tmp_path / "generated"
     assert main(["generate", "--workdir", str(run), "--num", "1", "--out", str(out), "--views", "2", "--size", "48",
                  "--quiet"]) == 0  # fmt: skip
-    (folder,) = [p for p in out.iterdir() if p.is_dir()]
+    (folder,) = [p.parent for p in out.glob("*/shape.glb")]
     structure = json.loads((folder / "structure.json").read_text())
     parts = set(structure["transparent"])
     assert cat.seed in parts and parts <= set(cat.parts)
