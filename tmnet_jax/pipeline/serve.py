@@ -32,7 +32,7 @@ def serve_folder(folder: str | Path, port: int, page: str = "index.html") -> Non
     print(f"serving {folder} on http://{host}:{bound}/{page} (Ctrl-C stops)", flush=True)
     try:
         server.serve_forever()
-    except KeyboardInterrupt:
-        pass
+    except KeyboardInterrupt:  # Ctrl-C: the way to stop it, not an error
+        print("stopped", flush=True)
     finally:
         server.server_close()
