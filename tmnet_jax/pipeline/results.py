@@ -173,13 +173,14 @@ def write_gallery(out: str | Path, title: str, items: Sequence[dict], notes: Seq
     its 3-D viewer page (`viewer.write_viewer`, the viewer installed in OUT/_viewer/), and its card opens it.
     Returns the page's path."""
     out = Path(out)
-    with_glb = [item for item in items if "GLB" in item.get("links", {}) and (out / item["links"]["GLB"]).is_file()]
-    if with_glb:
+    glbs = [out / item["links"]["GLB"] if "GLB" in item.get("links", {}) else None for item in items]
+    glbs = [glb if glb is not None and glb.is_file() else None for glb in glbs]
+    if any(glbs):
         install_assets(out)
     cards = []
-    for item in items:
-        if item in with_glb:
-            page = write_viewer((out / item["links"]["GLB"]).parent, out, item["name"])
+    for item, glb in zip(items, glbs):
+        if glb is not None:
+            page = write_viewer(glb.parent, out, item["name"])
             item = item | {
                 "target": page.relative_to(out).as_posix(),
                 "links": {"3-D": page.relative_to(out).as_posix()} | item["links"],
