@@ -7,24 +7,40 @@ refused, so nothing is ever written outside the target folder; two entries that
 would land on one file (names differing only in case or slash style) are refused;
 and what a library may write is capped (ArchiveLimits), on the zip headers before
 anything is written and again on the bytes actually decompressed.
+
+A model's MTL may name textures in other folders of the archive
+(`../common/wood.jpg`): those are extracted too, into the model's folder under
+their file name, through the same checks and caps, and the extracted MTL's
+reference is cut to that file name, so that loading the model never reads
+outside its folder; a reference that climbs above the archive root is not
+followed but warned about.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import lzma
 import math
+import posixpath
 import re
 import struct
 import zipfile
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import BinaryIO, Callable
+from warnings import warn
 
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_folder, atomic_write_json
 from tmnet_jax.geometry.mesh_io import exception_line
+from tmnet_jax.geometry.textured_io import (
+    TextureWarning,
+    mtl_texture_references,
+    rewrite_mtl_textures,
+    texture_file_name,
+)
 
 CATALOG = "PluginFurnitureCatalog.properties"
 
@@ -32,6 +48,12 @@ MiB = 1 << 20
 
 # A catalog is a few hundred KB of text; anything past this is not one.
 MAX_CATALOG_BYTES = 32 * MiB
+
+# An MTL is a few KB of text; one past this is refused (its texture references must be read to be made safe).
+MAX_MTL_SCAN_BYTES = 32 * MiB
+
+# A Windows drive at the start of a path (C:\\tex\\x.jpg).
+_DRIVE = re.compile(r"^[A-Za-z]:")
 
 # Entries smaller than this are exempt from the ratio cap: a small file of repeated lines (an MTL) can compress
 # far past 200:1 and can do no harm.
@@ -254,14 +276,14 @@ def read_catalog(library: str | Path) -> list[CatalogEntry]:
             ) from None
         if info.file_size > MAX_CATALOG_BYTES:
             raise ArchiveError(f"{library}: {CATALOG} is {_size(info.file_size)}, over {_size(MAX_CATALOG_BYTES)}")
-        try:
-            with archive.open(info) as fh:
-                data = fh.read(MAX_CATALOG_BYTES + 1)
-        except _ZIP_ERRORS as exc:
-            raise ArchiveError(f"{library}: cannot read {CATALOG} ({exception_line(exc)})") from None
-    if len(data) > MAX_CATALOG_BYTES:
+        data = _read_capped(archive, info, MAX_CATALOG_BYTES, f"{library}: cannot read {CATALOG}")
+    if data is None:
         raise ArchiveError(f"{library}: {CATALOG} holds more than {_size(MAX_CATALOG_BYTES)}")
-    props, bad = _parse(data.decode("utf-8", errors="replace"))
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:  # Java writes .properties files in ISO-8859-1 (Sweet Home 3D's own catalog)
+        text = data.decode("latin-1")
+    props, bad = _parse(text)
     license_text = props.get("license", "")
     indices = sorted({int(m.group(1)) for k in props if (m := re.fullmatch(r"model#([0-9]{1,9})", k))})
     bad_by_index: dict[int, list[str]] = {}
@@ -407,6 +429,143 @@ def _copy_capped(
     return count
 
 
+@dataclass
+class _ArchiveFiles:
+    """The file entries of an archive by normalised name ('/' separators, no leading slash), by case-folded name and
+    by case-folded file name."""
+
+    exact: dict[str, zipfile.ZipInfo] = field(default_factory=dict)
+    folded: dict[str, zipfile.ZipInfo] = field(default_factory=dict)
+    named: dict[str, list[zipfile.ZipInfo]] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, archive: zipfile.ZipFile) -> _ArchiveFiles:
+        """The index of an open archive's file entries (folders left out)."""
+        files = cls()
+        for info in archive.infolist():
+            name = info.filename.replace("\\", "/").lstrip("/")
+            if info.is_dir() or name.endswith("/"):
+                continue
+            files.exact.setdefault(name, info)
+            files.folded.setdefault(name.casefold(), info)
+            files.named.setdefault(posixpath.basename(name).casefold(), []).append(info)
+        return files
+
+
+def _texture_member(files: _ArchiveFiles, mtl_folder: str, reference: str) -> tuple[zipfile.ZipInfo | None, bool, str]:
+    """(entry, found by its file name, "") for a texture reference of an MTL in archive folder `mtl_folder`: the entry
+    at the path it names (relative to the MTL's folder, an absolute one from the archive root; exactly, else ignoring
+    case), else the one entry of its file name; (None, False, why) when there is none: the reference climbs above the
+    archive root, no entry fits, or several entries have its file name."""
+    name = _DRIVE.sub("", reference.strip().replace("\\", "/"))
+    path = posixpath.normpath(name.lstrip("/") if name.startswith("/") else posixpath.join(mtl_folder, name))
+    if path == ".." or path.startswith("../"):
+        return None, False, "points outside the archive; not followed"
+    if (info := files.exact.get(path) or files.folded.get(path.casefold())) is not None:
+        return info, False, ""
+    base = texture_file_name(name)
+    same_name = files.named.get(base.casefold(), []) if base else []
+    if len(same_name) == 1:
+        return same_name[0], True, ""
+    if same_name:
+        return None, False, f"is not at {path!r} and {len(same_name)} entries are named {base!r}; not extracted"
+    return None, False, f"is not in the archive (looked for {path!r} and any entry named {base!r}); not extracted"
+
+
+def _leaves_folder(folder: str, reference: str) -> bool:
+    """Whether a texture reference of an MTL in `folder` (relative to the model's folder) points outside the model's
+    folder: an absolute path, a drive, or one climbing above it."""
+    name = reference.strip().replace("\\", "/")
+    if name.startswith("/") or _DRIVE.match(name):
+        return True
+    path = posixpath.normpath(posixpath.join(folder, name))
+    return path == ".." or path.startswith("../")
+
+
+def _mtl_text(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> str:
+    """The text of an MTL entry (undecodable bytes kept as surrogates, so it encodes back to the same bytes);
+    ArchiveError when it cannot be read or holds over MAX_MTL_SCAN_BYTES (its references could not be checked)."""
+    library = _library_name(archive)
+    data = _read_capped(archive, info, MAX_MTL_SCAN_BYTES, f"{library}: cannot extract entry {info.filename!r}")
+    if data is None:
+        raise ArchiveError(
+            f"{library}: MTL entry {info.filename!r} holds over {_size(MAX_MTL_SCAN_BYTES)}, which is no material "
+            "file; refused"
+        )
+    return data.decode("utf-8", errors="surrogateescape")
+
+
+def _read_capped(archive: zipfile.ZipFile, info: zipfile.ZipInfo, limit: int, failure: str) -> bytes | None:
+    """The bytes of an entry, or None when it holds more than `limit` bytes (read no further than that, whatever
+    its header says); ArchiveError "<failure> (why)" when it cannot be read."""
+    try:
+        with archive.open(info) as fh:
+            data = fh.read(limit + 1)
+    except _ZIP_ERRORS as exc:
+        raise ArchiveError(f"{failure} ({exception_line(exc)})") from None
+    return None if len(data) > limit else data
+
+
+def _referenced_textures(
+    archive: zipfile.ZipFile,
+    plan: list[tuple[zipfile.ZipInfo, Path]],
+    prefix: str,
+    target: Path,
+    files: dict[str, str],
+) -> tuple[list[tuple[zipfile.ZipInfo, Path]], dict[Path, bytes]]:
+    """The textures (`map_Kd`) the MTL entries of `plan` name outside the model's folder, or inside it but found
+    elsewhere by their file name: ([(entry, TARGET/<its file name>)], added to `files` (case-folded destination ->
+    entry name); {MTL destination: its bytes with the references outside cut to their file name}). Cutting them
+    keeps the loader inside TARGET: an archive's references are not the user's, and on disk `../..` or an absolute
+    path would reach the user's own files. Warns (TextureWarning) about a reference that climbs above the archive
+    root, names no entry or several, or whose file name the model already uses for another file; such a texture is
+    not extracted. ArchiveError for an MTL entry that cannot be read or is over MAX_MTL_SCAN_BYTES."""
+    library = _library_name(archive)
+    mtls = [(info, dest) for info, dest in plan if info.filename.lower().endswith(".mtl")]
+    entries = _ArchiveFiles.of(archive) if mtls else _ArchiveFiles()
+    extra, rewritten = [], {}
+    for info, mtl_dest in mtls:
+        text = _mtl_text(archive, info)
+        mtl_folder = posixpath.dirname(info.filename.replace("\\", "/").lstrip("/"))
+        inner = posixpath.relpath(mtl_folder or ".", prefix.rstrip("/") or ".")  # the MTL's folder in TARGET
+        references = sorted({r for r in mtl_texture_references(text) if r.strip()})
+        outside = {r for r in references if _leaves_folder(inner, r)}
+        for reference in references:
+            member, by_name, why = _texture_member(entries, mtl_folder, reference)
+            said = f"{library}: {info.filename!r}: texture {reference!r}"
+            if member is None:
+                warn(f"{said} {why}", TextureWarning, 3)
+            elif reference not in outside and not by_name:
+                continue  # in the model's folder where it points: extracted with it
+            elif (problem := _placed_texture(member, reference, target, files, extra)) is not None:
+                warn(f"{said}: {problem}", TextureWarning, 3)
+        if outside:
+            cut = rewrite_mtl_textures(text, {r: texture_file_name(r) or r for r in outside})
+            rewritten[mtl_dest] = cut.encode("utf-8", errors="surrogateescape")
+    return extra, rewritten
+
+
+def _placed_texture(
+    member: zipfile.ZipInfo, reference: str, target: Path, files: dict[str, str], extra: list
+) -> str | None:
+    """Plan `member` at TARGET/<the reference's file name> (appended to `extra`, noted in `files`); None, or why it
+    is not extracted."""
+    if texture_file_name(reference) in ("", ".", ".."):
+        return "names no file"
+    try:
+        safe_member_path(member.filename, target)
+        dest = safe_member_path(texture_file_name(reference), target)
+    except ArchiveError as exc:
+        return str(exc)
+    key = str(dest).casefold()
+    if key not in files:
+        files[key] = member.filename
+        extra.append((member, dest))
+    elif files[key] != member.filename:
+        return f"{member.filename!r} not extracted, the model has its own {dest.name!r}"
+    return None
+
+
 def extract_folder(
     archive: zipfile.ZipFile,
     folder: str,
@@ -414,7 +573,10 @@ def extract_folder(
     limits: ArchiveLimits | None = None,
     budget: ExtractionBudget | None = None,
 ) -> list[Path]:
-    """Extract every entry under `folder` of an open archive into `target` (paths relative to the folder).
+    """Extract every entry under `folder` of an open archive into `target` (paths relative to the folder), and the
+    textures its MTL files name in other folders of the archive, each as TARGET/<its file name>, the MTL's
+    reference cut to that name (see _referenced_textures; one that climbs above the archive root is warned about
+    and not followed).
 
     Refuses (ArchiveError naming the library and the entry), before writing anything: unsafe names, two entries
     that land on one file (names differing only in case or slash style) and sizes over `limits` by the headers;
@@ -441,6 +603,11 @@ def extract_folder(
                 f"{library}: entries {files[key]!r} and {info.filename!r} both extract to {dest.name!r}; refused"
             )
         files[key] = info.filename
+        _check_header(library, info, limits)
+        total += info.file_size
+        plan.append((info, dest))
+    extra, rewritten = _referenced_textures(archive, plan, prefix, target, files)
+    for info, dest in extra:
         _check_header(library, info, limits)
         total += info.file_size
         plan.append((info, dest))
@@ -473,7 +640,8 @@ def extract_folder(
             written.append(dest)
             try:
                 dest.parent.mkdir(parents=True, exist_ok=True)
-                with archive.open(info) as src, open(dest, "wb") as dst:
+                source = io.BytesIO(rewritten[dest]) if dest in rewritten else archive.open(info)
+                with source as src, open(dest, "wb") as dst:
                     n = _copy_capped(
                         src,
                         dst,
