@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from tmnet_jax.data.builtin import round_table, slatted_armchair
-from tmnet_jax.data.sh3f_import import LabelError, Piece, import_sh3f, label_chair
+from tmnet_jax.data.labelling import LabelError, Piece, label_chair
+from tmnet_jax.data.sh3f_import import import_sh3f
 from tmnet_jax.data.shapes import load_textured_shape
 from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.export import export_obj
@@ -89,11 +90,11 @@ def test_import_names_table_parts(tmp_path):
 
 
 def test_chair_without_back_is_refused():
-    seat = Piece(0, np.array([-0.2, 0.4, -0.2]), np.array([0.2, 0.45, 0.2]), 0.2)
-    leg = Piece(1, np.array([-0.02, 0.0, -0.02]), np.array([0.02, 0.4, 0.02]), 0.03)
+    seat = Piece((0,), np.array([-0.2, 0.4, -0.2]), np.array([0.2, 0.45, 0.2]), 0.2)
+    leg = Piece((1,), np.array([-0.02, 0.0, -0.02]), np.array([0.02, 0.4, 0.02]), 0.03)
     with pytest.raises(LabelError, match="no seat"):  # a stool: the seat is its top, not at mid-height
         label_chair([seat, leg])
-    pole = Piece(2, np.array([-0.01, 0.0, 0.25]), np.array([0.01, 0.9, 0.27]), 0.05)  # tall, but in front
+    pole = Piece((2,), np.array([-0.01, 0.0, 0.25]), np.array([0.01, 0.9, 0.27]), 0.05)  # tall, but in front
     with pytest.raises(LabelError, match="no back"):
         label_chair([seat, leg, pole])
 

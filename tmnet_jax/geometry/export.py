@@ -71,38 +71,44 @@ def export_glb(parts: Mapping[str, TexturedMesh], path: str | os.PathLike) -> No
 
 
 def export_obj(parts: Mapping[str, TexturedMesh], folder: str | os.PathLike, stem: str = "shape") -> Path:
-    """Write parts as FOLDER/STEM.obj + STEM.mtl + one PNG per textured part (RGBA, or RGB for an RGB texture);
-    returns the OBJ path."""
+    """Write parts as FOLDER/STEM.obj + STEM.mtl + one PNG per textured material (RGBA, or RGB for an RGB
+    texture); returns the OBJ path. Each part is an object and group of its name; a part with faces of several
+    materials keeps them all (a `usemtl` per material, named PART_K)."""
     folder = Path(folder)
     obj_lines = [f"# tmnet-jax textured shape: {len(parts)} parts", f"mtllib {stem}.mtl"]
     mtl_lines = [f"# tmnet-jax materials of {stem}.obj"]
     v_offset = vt_offset = 1
     for name, part in parts.items():
         safe = _safe_name(name)
-        material = _single_material(part)
+        used = np.unique(part.face_material)
+        has_uv = part.uv is not None and any(part.materials[k].image is not None for k in used)
         obj_lines += [f"o {safe}", f"g {safe}"]
         obj_lines.extend(f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in part.vertices)
-        textured = material.image is not None and part.uv is not None
-        if textured:
+        if has_uv:
             obj_lines.extend(f"vt {u:.6f} {v:.6f}" for u, v in part.uv)
-        obj_lines.append(f"usemtl {safe}")
-        f = part.faces
-        if textured:
-            obj_lines.extend(
-                f"f {a + v_offset}/{a + vt_offset} {b + v_offset}/{b + vt_offset} {c + v_offset}/{c + vt_offset}"
-                for a, b, c in f
-            )
-            vt_offset += len(part.uv)
-        else:
-            obj_lines.extend(f"f {a + v_offset} {b + v_offset} {c + v_offset}" for a, b, c in f)
+        for k in used:
+            material = part.materials[k]
+            material_name = safe if len(used) == 1 else f"{safe}_{k}"
+            textured = has_uv and material.image is not None
+            obj_lines.append(f"usemtl {material_name}")
+            f = part.faces[part.face_material == k]
+            if textured:
+                obj_lines.extend(
+                    f"f {a + v_offset}/{a + vt_offset} {b + v_offset}/{b + vt_offset} {c + v_offset}/{c + vt_offset}"
+                    for a, b, c in f
+                )
+            else:
+                obj_lines.extend(f"f {a + v_offset} {b + v_offset} {c + v_offset}" for a, b, c in f)
+            r, g, b, a = np.asarray(material.color, dtype=np.float64)
+            mtl_lines += [f"newmtl {material_name}", f"Kd {r:.6f} {g:.6f} {b:.6f}", f"d {a:.6f}", "illum 1"]
+            if textured:
+                png = f"{stem}_{material_name}.png"
+                atomic_write_bytes(folder / png, encode_png(material.image))
+                mtl_lines += [f"map_Kd {png}"] + ([f"map_d {png}"] if material.image.shape[-1] == 4 else [])
+            mtl_lines.append("")
         v_offset += len(part.vertices)
-        r, g, b, a = np.asarray(material.color, dtype=np.float64)
-        mtl_lines += [f"newmtl {safe}", f"Kd {r:.6f} {g:.6f} {b:.6f}", f"d {a:.6f}", "illum 1"]
-        if textured:
-            png = f"{stem}_{safe}.png"
-            atomic_write_bytes(folder / png, encode_png(material.image))
-            mtl_lines += [f"map_Kd {png}"] + ([f"map_d {png}"] if material.image.shape[-1] == 4 else [])
-        mtl_lines.append("")
+        if has_uv:
+            vt_offset += len(part.uv)
     atomic_write_text(folder / f"{stem}.mtl", "\n".join(mtl_lines) + "\n")
     obj_path = folder / f"{stem}.obj"
     atomic_write_text(obj_path, "\n".join(obj_lines) + "\n")
