@@ -4,8 +4,6 @@ checkpoints: test_faults_checkpoints.py; reader fuzzing: test_fuzz_readers.py.""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import signal
@@ -17,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_run import run_cli
 
-from tmnet_jax.cli import main
 from tmnet_jax.data.dataset import Dataset, DatasetError
 from tmnet_jax.data.prepare import PrepareConfig, prepare
 from tmnet_jax.data.synth import synthesize
@@ -33,17 +31,6 @@ from tmnet_jax.workers import process_map
 
 FAST = PrepareConfig("table", registration=RegistrationConfig(iterations=4), bake=BakeConfig(l=16))
 CLI = [sys.executable, "-m", "tmnet_jax.cli"]
-
-
-def run_cli(*argv) -> tuple[int, list[str]]:
-    """(exit status, stderr lines) of the tmnet command in this process; a traceback fails the test."""
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        try:
-            rc = main([str(a) for a in argv])
-        except SystemExit as exc:  # argparse usage errors
-            rc = exc.code
-    return rc, [line for line in err.getvalue().splitlines() if line.strip()]
 
 
 def flip_bit(path: Path, where: float = 0.5) -> None:

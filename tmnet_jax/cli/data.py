@@ -1,4 +1,4 @@
-"""`tmnet data ...`: synthesize, prepare, import and summarise data sets."""
+"""`tmnet data ...`: synthesize, prepare (in shards), merge, import and summarise data sets."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from tmnet_jax.cli import data_import
 from tmnet_jax.cli.common import COUNT, FRACTION, PATCH, QUIET, REGISTRATION, SEED, bounded, registration_config
 
 
@@ -22,12 +23,25 @@ def _synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _factors(text: str) -> tuple[float, float, float]:
+    """argparse type of --scale: three factors from 0.5 to 2, "SX,SY,SZ"."""
+    try:
+        factors = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        factors = ()
+    if len(factors) != 3 or not all(0.5 <= f <= 2.0 for f in factors):
+        raise argparse.ArgumentTypeError(f"expected three factors from 0.5 to 2, as SX,SY,SZ; got {text!r}")
+    return factors
+
+
 def _prepare(args: argparse.Namespace) -> int:
-    from tmnet_jax.data.prepare import PrepareConfig, prepare, raw_shapes
+    from tmnet_jax.data.augment import AugmentConfig
+    from tmnet_jax.data.prepare import PrepareConfig, parse_shard, prepare, raw_shapes, shape_jobs
     from tmnet_jax.geometry.baking import BakeConfig
     from tmnet_jax.geometry.categories import get_category
     from tmnet_jax.progress import Progress
 
+    shard = parse_shard(args.shard) if args.shard is not None else None
     get_category(args.category)
     config = PrepareConfig(
         category=args.category,
@@ -35,8 +49,9 @@ def _prepare(args: argparse.Namespace) -> int:
         split_seed=args.split_seed,
         registration=registration_config(args),
         bake=BakeConfig(l=args.l, alpha_threshold=args.alpha_threshold),
+        augment=AugmentConfig(mirror=args.mirror, scales=tuple(args.scale or ())),
     )
-    total = len(raw_shapes(Path(args.raw)))
+    total = len(shape_jobs(raw_shapes(Path(args.raw), shard), config))
     bar = Progress(total, "prepare", enabled=not args.quiet)
 
     def progress(name, reason):
@@ -44,55 +59,34 @@ def _prepare(args: argparse.Namespace) -> int:
         if reason is not None:
             print(f"tmnet: skipped {name}: {reason}", file=sys.stderr)
 
-    result = prepare(args.raw, args.out, config, workers=args.workers, progress=progress, redo=args.redo)
+    result = prepare(args.raw, args.out, config, workers=args.workers, progress=progress, redo=args.redo, shard=shard)
     bar.close()
     for name, why in result["redone"].items():
         print(f"tmnet: redid {name}: {why}", file=sys.stderr)
+    of_shard = f" of shard {shard[0]}/{shard[1]}" if shard else ""
     print(
-        f"{result['done']} shapes in {args.out}/ ({result['new']} new of which {len(result['redone'])} redone, "
-        f"{result['skipped']} already done, {len(result['failed'])} failed, {result['seconds']:.1f} s); failures in "
-        f"{Path(args.out) / 'report.json'}"
+        f"{result['done']} shapes{of_shard} in {args.out}/ ({result['new']} new of which {len(result['redone'])} "
+        f"redone, {result['skipped']} already done, {len(result['failed'])} failed, {result['seconds']:.1f} s); "
+        f"failures in {Path(args.out) / 'report.json'}"
     )
-    return 0 if result["done"] else 1
+    return 1 if result["failed"] and not result["done"] else 0  # a shard may hold no shape at all
 
 
-def _import_sh3f(args: argparse.Namespace) -> int:
-    from tmnet_jax.data.sh3f import ArchiveLimits, MiB
-    from tmnet_jax.data.sh3f_import import import_sh3f
-    from tmnet_jax.errors import TmnetError
+def _merge(args: argparse.Namespace) -> int:
+    from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.data.merge import merge
+    from tmnet_jax.progress import Progress
 
-    limits = ArchiveLimits(
-        max_entry_bytes=int(args.max_entry_mb * MiB),
-        max_model_bytes=int(args.max_model_mb * MiB),
-        max_library_bytes=int(args.max_total_mb * MiB),
-        max_ratio=args.max_ratio,
-    )
-    total, bad_libraries = 0, 0
-    for library in args.libraries:
-        try:
-            report = import_sh3f(library, args.category, args.out, limits=limits)
-        except TmnetError as exc:  # an unreadable library is skipped; its report still says why
-            bad_libraries += 1
-            reason = str(exc).removeprefix(f"{library}: ")
-            print(f"tmnet: skipped {library}: {reason}", file=sys.stderr)
-            continue
-        total += len(report["imported"])
-        for item in report["skipped"]:
-            print(
-                f"tmnet: skipped {Path(library).name} #{item['index']} {item['name']!r}: {item['reason']}",
-                file=sys.stderr,
-            )
-        print(
-            f"{Path(library).name}: {len(report['imported'])} {args.category}s imported, {len(report['skipped'])} "
-            "skipped"
-        )
-    skipped_libraries = f"; {bad_libraries} unreadable libraries skipped" if bad_libraries else ""
+    total = sum(len(Dataset.open(folder).shapes) for folder in args.datasets)
+    bar = Progress(total, "merge", enabled=not args.quiet)
+    r = merge(args.datasets, args.out, force=args.force, progress=lambda name: bar.update(shape=name))
+    bar.close()
     print(
-        f"{total} {args.category}s in {args.out}/ (names, creators and licenses in each folder's source.json)"
-        f"{skipped_libraries}"
+        f"{r['shapes']} shapes ({r['train']} train, {r['test']} test) of {len(args.datasets)} data sets in "
+        f"{args.out}/ ({r['linked']} files hard-linked, {r['copied']} copied); {r['failed']} failed shapes listed "
+        f"in {Path(args.out) / 'report.json'}"
     )
-    # bad input only when nothing came of it: some library was unreadable and no model was imported
-    return 2 if bad_libraries and not total else 0
+    return 0
 
 
 def _import_tmnet(args: argparse.Namespace) -> int:
@@ -184,47 +178,45 @@ def register(sub) -> None:
     )
     p.add_argument("--split-seed", type=SEED, default=0, help="seed of the train/test assignment (default 0)")
     p.add_argument(
+        "--mirror", action="store_true", help="add a left-right mirrored copy of every training shape (NAME~mirror)"
+    )
+    p.add_argument(
+        "--scale",
+        type=_factors,
+        action="append",
+        metavar="SX,SY,SZ",
+        help="add a copy of every training shape scaled by these factors (0.5 to 2; repeatable)",
+    )
+    p.add_argument(
         "--redo",
         action="store_true",
         help="rebuild every shape when DATASET was prepared with other settings (default: refuse with the differences)",
     )
+    p.add_argument(
+        "--shard",
+        metavar="K/N",
+        help="prepare only shard K of N (0 <= K < N; by a hash of the shape name) into DATASET; join with data merge",
+    )
     p.set_defaults(func=_prepare)
 
     p = data_sub.add_parser(
-        "import-sh3f",
-        help="import chairs or tables from Sweet Home 3D libraries",
+        "merge",
+        parents=[QUIET],
+        help="join the shards of `data prepare --shard` into one data set",
         description=(
-            "Select a category's models from .sh3f furniture libraries, split each into pieces and name them by "
-            "geometric rules (seat, back, legs, arms; surface, legs), and write raw shape folders with each model's "
-            "name, creator and license. Archive entries with absolute paths or '..' are refused, and so are "
-            "archives that expand past the caps below (zip bombs). A bad model is skipped with its reason, an "
-            "unreadable library is skipped and the next one read; the exit status is 2 only when some library was "
-            "unreadable and nothing was imported."
+            "Join prepared data sets into DATASET: every shard K/N of one `data prepare --shard` set, or data sets "
+            "without shards; they must share their settings and hold disjoint shapes. The manifest (splits, "
+            "feature ranges) is the one a single `data prepare` of all the shapes writes. Shape files are checked "
+            "against their checksums and hard-linked (copied across file systems); DATASET appears only when "
+            "complete. See docs/data.md#preparing-on-many-machines."
         ),
     )
-    p.add_argument("libraries", nargs="+", help=".sh3f library files")
-    p.add_argument("--category", choices=["chair", "table", "car", "plane"], required=True)
-    p.add_argument("--out", required=True, help="raw data folder to write")
-    megabytes = bounded(float, 0.001, 1 << 20)  # up to 1 TiB
-    p.add_argument(
-        "--max-entry-mb", type=megabytes, default=512, help="cap on one archive entry, uncompressed (default 512 MiB)"
-    )
-    p.add_argument(
-        "--max-model-mb", type=megabytes, default=1024, help="cap on what one model extracts (default 1024 MiB)"
-    )
-    p.add_argument(
-        "--max-total-mb",
-        type=megabytes,
-        default=2048,
-        help="cap on what one library extracts in all (default 2048 MiB)",
-    )
-    p.add_argument(
-        "--max-ratio",
-        type=bounded(float, 1.0, 1e6),
-        default=200,
-        help="cap on an entry's compression ratio, for entries of 1 MiB or more (default 200)",
-    )
-    p.set_defaults(func=_import_sh3f)
+    p.add_argument("datasets", nargs="+", metavar="SHARD", help="prepared data set folders (e.g. OUT/shard_*)")
+    p.add_argument("--out", required=True, help="data set folder to write (new or empty, see --force)")
+    p.add_argument("--force", action="store_true", help="replace a data set already at --out")
+    p.set_defaults(func=_merge)
+
+    data_import.register(data_sub)
 
     p = data_sub.add_parser(
         "import-tmnet",

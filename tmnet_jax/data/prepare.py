@@ -10,12 +10,17 @@ redone); a resume with other settings than the manifest's is refused unless
 `redo` rebuilds every shape. The manifest (splits, normalisation ranges of the
 training split) is rewritten atomically after every finished shape, so a kill at
 any moment leaves a valid data set, and a lock file keeps a second process out.
+
+`shard=(K, N)` prepares only the shapes whose name hashes to shard K of N (`shard_of`), into a data set of
+its own whose manifest records the shard; `tmnet data merge` (data/merge.py) joins the N shards into the
+data set one unsharded run would have written.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import re
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
@@ -23,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tmnet_jax.data.augment import SEPARATOR, AugmentConfig, augmented_parts, base_name
 from tmnet_jax.data.dataset import FORMAT_VERSION, MANIFEST
 from tmnet_jax.data.raw import load_raw_textured, part_files
 from tmnet_jax.errors import TmnetError
@@ -47,7 +53,8 @@ class PrepareConfig:
     category: the shapes' category. test_fraction: share of shapes in the test
     split (assigned by a hash of the shape name and `split_seed`, so a shape
     keeps its split when the data set grows). registration, bake, structure:
-    the geometry settings.
+    the geometry settings. augment: mirrored and rescaled copies of the
+    training shapes (data/augment.py).
     """
 
     category: str
@@ -56,16 +63,50 @@ class PrepareConfig:
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     bake: BakeConfig = field(default_factory=BakeConfig)
     structure: StructureConfig = field(default_factory=StructureConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
 
 
 def split_of(name: str, test_fraction: float, seed: int) -> str:
-    """'test' or 'train' for a shape name, stable across runs and data-set sizes."""
-    digest = hashlib.sha256(f"{seed}:{name}".encode()).digest()
+    """'test' or 'train' for a shape name, stable across runs and data-set sizes; an augmented copy's is the
+    split of the shape it comes from."""
+    digest = hashlib.sha256(f"{seed}:{base_name(name)}".encode()).digest()
     return "test" if int.from_bytes(digest[:8], "big") / 2**64 < test_fraction else "train"
 
 
-def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig) -> dict:
-    """Process one raw shape folder into out_shapes/<name>/ (atomically); returns its summary."""
+def shard_of(name: str, count: int) -> int:
+    """The shard (0 ... count-1) of a shape name: a hash of the name alone (independent of the split), so a
+    shape keeps its shard when shapes are added to RAW."""
+    digest = hashlib.sha256(f"shard:{base_name(name)}".encode()).digest()
+    return int.from_bytes(digest[:8], "big") % count
+
+
+def check_shard(shard) -> tuple[int, int] | None:
+    """`shard` as (K, N) with 0 <= K < N, or None for no sharding; TmnetError otherwise."""
+    if shard is None:
+        return None
+    ints = isinstance(shard, (tuple, list)) and len(shard) == 2
+    if not (ints and all(isinstance(v, int) and not isinstance(v, bool) for v in shard) and 0 <= shard[0] < shard[1]):
+        raise TmnetError(f"shard {shard!r}: expected (K, N) with 0 <= K < N, e.g. (0, 4)")
+    return int(shard[0]), int(shard[1])
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """(K, N) from the text "K/N" of `--shard`; TmnetError naming the value when it is not two integers with
+    0 <= K < N."""
+    match = re.fullmatch(r"([0-9]{1,9})/([0-9]{1,9})", text.strip())
+    if match is None or not int(match[1]) < int(match[2]):
+        raise TmnetError(f"--shard {text!r}: expected K/N with 0 <= K < N, e.g. 0/4 (shard 0 of 4)")
+    return int(match[1]), int(match[2])
+
+
+def in_shard(name: str, shard: tuple[int, int] | None) -> bool:
+    """Whether a shape belongs to shard (K, N) (every shape does when `shard` is None)."""
+    return shard is None or shard_of(name, shard[1]) == shard[0]
+
+
+def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig, variant: str | None = None) -> dict:
+    """Process one raw shape folder, or its augmented copy `variant` (data/augment.py), into out_shapes/<name>/
+    (atomically); returns its summary."""
     start = time.perf_counter()
     cat = get_category(config.category)
     box = template_box(cat.name, l=config.bake.l)
@@ -74,7 +115,8 @@ def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig) -> dict:
             f"{raw}: missing part file for the seed part {cat.seed!r} (e.g. {cat.seed}.obj); its texture conditions "
             "all others"
         )
-    parts = load_raw_textured(raw, cat.name)
+    parts = augmented_parts(load_raw_textured(raw, cat.name), variant, cat.name)
+    name = raw.name + (f"{SEPARATOR}{variant}" if variant else "")
     whole = concatenate(list(parts.values()))
     n, nv = cat.num_parts, box.num_vertices
     vertices = np.zeros((n, nv, 3), np.float32)
@@ -101,20 +143,24 @@ def prepare_shape(raw: Path, out_shapes: Path, config: PrepareConfig) -> dict:
     structure = structure_codes(boxes, cat, config.structure).astype(np.float32)
     all_f = np.concatenate(ranges)
     summary = {
-        "name": raw.name,
+        "name": name,
         "parts": list(parts),
         "rot_range": [float(all_f[:, ROTATION_CHANNELS].min()), float(all_f[:, ROTATION_CHANNELS].max())],
         "scale_range": [float(all_f[:, SCALE_CHANNELS].min()), float(all_f[:, SCALE_CHANNELS].max())],
         "seconds": {k: round(v, 3) for k, v in seconds.items()} | {"total": round(time.perf_counter() - start, 3)},
     }
     geometry = {"part_names": np.array(cat.parts), "exists": exists, "vertices": vertices, "features": features}
-    write_shape_folder(out_shapes / raw.name, geometry | {"structure": structure}, atlases, summary, settings(config))
+    write_shape_folder(out_shapes / name, geometry | {"structure": structure}, atlases, summary, settings(config))
     return summary
 
 
 def settings(config: PrepareConfig) -> dict:
-    """The JSON form of a PrepareConfig: what the manifest records and a resume must match."""
-    return json.loads(json.dumps(asdict(config)))
+    """The JSON form of a PrepareConfig: what the manifest records and a resume must match (without
+    augmentation, as data sets prepared before it existed record it: they stay valid)."""
+    recorded = json.loads(json.dumps(asdict(config)))
+    if config.augment == AugmentConfig():
+        del recorded["augment"]
+    return recorded
 
 
 def write_shape_folder(folder: Path, geometry: dict, atlases: dict, summary: dict, shape_settings: dict) -> None:
@@ -136,25 +182,42 @@ def write_shape_folder(folder: Path, geometry: dict, atlases: dict, summary: dic
         atomic_write_json(tmp / "summary.json", summary)
 
 
-def _prepare_one(raw: str, out_shapes: str, config: PrepareConfig) -> tuple[str, dict | None, str | None]:
+def _prepare_one(
+    raw: str, out_shapes: str, config: PrepareConfig, variant: str | None = None
+) -> tuple[str, dict | None, str | None]:
     """Worker entry: (name, summary or None, failure reason or None); never raises for a bad shape."""
-    name = Path(raw).name
+    name = Path(raw).name + (f"{SEPARATOR}{variant}" if variant else "")
     try:
-        return name, prepare_shape(Path(raw), Path(out_shapes), config), None
+        return name, prepare_shape(Path(raw), Path(out_shapes), config, variant), None
     except TmnetError as exc:
         return name, None, str(exc)
     except Exception as exc:  # an unexpected failure of one shape must not stop the batch
         return name, None, f"{type(exc).__name__}: {exc} | {traceback.format_exc(limit=3).splitlines()[-2].strip()}"
 
 
-def raw_shapes(raw: Path) -> list[Path]:
-    """The shape folders of a raw data set (sub-folders, sorted; hidden ones skipped)."""
+def job_name(raw: Path, variant: str | None) -> str:
+    """The data set name of a raw shape folder or of its augmented copy `variant`."""
+    return raw.name + (f"{SEPARATOR}{variant}" if variant else "")
+
+
+def shape_jobs(shapes: list[Path], config: PrepareConfig) -> list[tuple[Path, str | None]]:
+    """[(raw folder, variant or None)]: every raw shape, then the augmented copies of the training shapes."""
+    variants = config.augment.variants()
+    copies = [
+        (p, v) for p in shapes if split_of(p.name, config.test_fraction, config.split_seed) == "train" for v in variants
+    ]
+    return [(p, None) for p in shapes] + copies
+
+
+def raw_shapes(raw: Path, shard: tuple[int, int] | None = None) -> list[Path]:
+    """The shape folders of a raw data set (sub-folders, sorted; hidden ones skipped), those of one shard
+    (K, N) when given (possibly none)."""
     if not raw.is_dir():
         raise TmnetError(f"{raw}: raw data folder does not exist")
     found = sorted(p for p in raw.iterdir() if p.is_dir() and not p.name.startswith("."))
     if not found:
         raise TmnetError(f"{raw}: holds no shape folder")
-    return found
+    return [p for p in found if in_shard(p.name, shard)]
 
 
 def damage(folder: Path, shape_settings: dict, legacy: bool = True) -> tuple[dict | None, str | None]:
@@ -199,34 +262,56 @@ def finished_shapes(out: Path, shape_settings: dict, legacy: bool = True) -> tup
     return done, damaged
 
 
-def check_resume(out: Path, new_settings: dict, redo: bool, flag: str = "--redo") -> None:
-    """ResumeMismatchError when OUT's manifest was written with other settings (unless `redo`)."""
+def check_resume(
+    out: Path, new_settings: dict, redo: bool, flag: str = "--redo", shard: tuple[int, int] | None = None
+) -> None:
+    """ResumeMismatchError when OUT's manifest was written with other settings or as another shard (unless
+    `redo`)."""
     path = out / MANIFEST
     if redo or not path.exists():
         return
     try:
-        old = json.loads(path.read_text()).get("config")
+        manifest = json.loads(path.read_text())
+        old = manifest.get("config")
     except (ValueError, UnicodeDecodeError, AttributeError):
         return  # a damaged manifest is rewritten from the shapes
     if isinstance(old, dict):
         check_same_settings(
             str(path),
-            old,
-            new_settings,
+            old | {"shard": manifest.get("shard")},
+            new_settings | {"shard": list(shard) if shard else None},
             f"use the same settings to resume, {flag} to rebuild every shape with the new ones, or another --out",
         )
 
 
 def write_manifest(
-    out: Path, config: PrepareConfig, done: dict[str, dict], recorded: dict | None = None, raw: Path | None = None
+    out: Path,
+    config: PrepareConfig,
+    done: dict[str, dict],
+    recorded: dict | None = None,
+    raw: Path | None = None,
+    shard: tuple[int, int] | None = None,
 ) -> dict:
-    """Manifest of the finished shapes: splits and the training split's feature ranges. recorded: the settings
-    recorded as its "config" (default: `settings(config)`); raw: the raw folder the shapes came from (kept as
-    "raw": where `tmnet eval` finds the ground-truth meshes)."""
-    cat = get_category(config.category)
+    """Write OUT's manifest (see `build_manifest`) atomically and return it. recorded: the settings recorded as
+    its "config" (default: `settings(config)`); raw: the raw folder the shapes came from."""
+    recorded = recorded if recorded is not None else settings(config)
+    manifest = build_manifest(recorded, done, str(Path(raw).resolve()) if raw is not None else None, shard)
+    atomic_write_json(out / MANIFEST, manifest)
+    return manifest
+
+
+def build_manifest(
+    recorded: dict, done: dict[str, dict], raw: str | None = None, shard: tuple[int, int] | None = None
+) -> dict:
+    """The manifest of a data set of the finished shapes `done` ({name: summary}; their `rot_range` and
+    `scale_range` count) prepared with the settings `recorded` (`settings` of a PrepareConfig, kept as its
+    "config"): splits by name hash and the feature ranges of the training split. raw: the raw folder (kept as
+    "raw": where `tmnet eval` finds the ground-truth meshes); shard: (K, N) of a shard. What `prepare` and
+    `merge` both write, so that merged shards get exactly the manifest of one unsharded run."""
+    cat = get_category(recorded["category"])
     splits = {"train": [], "test": []}
     for name in sorted(done):
-        splits[split_of(name, config.test_fraction, config.split_seed)].append(name)
+        splits[split_of(name, recorded["test_fraction"], recorded["split_seed"])].append(name)
     train = [done[n] for n in splits["train"]] or list(done.values())
     if train:
         ranges = FeatureNormalizer(
@@ -237,67 +322,80 @@ def write_manifest(
         ).to_dict()
     else:
         ranges = FeatureNormalizer.authors_chair().to_dict()
-    box = template_box(cat.name, l=config.bake.l)
+    l = recorded["bake"]["l"]
+    box = template_box(cat.name, l=l)
     manifest = {
         "format_version": FORMAT_VERSION,
         "category": cat.name,
         "parts": list(cat.parts),
         "seed_part": cat.seed,
         "template": {"grid": list(cat.grid), "vertices": box.num_vertices, "triangles": len(box.faces)},
-        "l": config.bake.l,
+        "l": l,
         "channels": cat.channels,
         "splits": splits,
         "ranges": ranges,
         "ranges_from": "train" if splits["train"] else "all",
-        "config": recorded if recorded is not None else settings(config),
+        "config": recorded,
     }
+    if shard is not None:
+        manifest["shard"] = list(shard)
     if raw is not None:
-        manifest["raw"] = str(Path(raw).resolve())
-    atomic_write_json(out / MANIFEST, manifest)
+        manifest["raw"] = raw
     return manifest
 
 
 def prepare(
-    raw: str | Path, out: str | Path, config: PrepareConfig, workers: int = 1, progress=None, redo: bool = False
+    raw: str | Path,
+    out: str | Path,
+    config: PrepareConfig,
+    workers: int = 1,
+    progress=None,
+    redo: bool = False,
+    shard: tuple[int, int] | None = None,
 ) -> dict:
     """Prepare every raw shape not yet intact in `out`; returns {"done", "new", "skipped", "redone", "failed",
-    "seconds"}. redo: rebuild shapes written with other settings instead of refusing (ResumeMismatchError)."""
+    "seconds"}. redo: rebuild shapes written with other settings instead of refusing (ResumeMismatchError).
+    shard: (K, N) to prepare only shard K of N (`shard_of`); a resume must name the same shard."""
     raw, out = Path(raw), Path(out)
-    shapes = raw_shapes(raw)
+    shard = check_shard(shard)
+    shapes = raw_shapes(raw, shard)
     new_settings = settings(config)
     with FolderLock(out, "data set"):
-        check_resume(out, new_settings, redo)
+        check_resume(out, new_settings, redo, shard=shard)
         (out / "shapes").mkdir(parents=True, exist_ok=True)
         done, damaged = finished_shapes(out, new_settings, legacy=not redo)
-        todo = [p for p in shapes if p.name not in done]
-        redone = {p.name: damaged[p.name] for p in todo if p.name in damaged}
+        # a --redo from another shard leaves that shard's folders on disk, out of this manifest
+        done = {name: summary for name, summary in done.items() if in_shard(name, shard)}
+        jobs = shape_jobs(shapes, config)
+        todo = [(p, v) for p, v in jobs if job_name(p, v) not in done]
+        redone = {job_name(p, v): damaged[job_name(p, v)] for p, v in todo if job_name(p, v) in damaged}
         # shapes of an earlier raw folder that cannot be redone from this one are left out of the manifest
         failed: list[dict] = []
-        write_manifest(out, config, done, raw=raw)
+        write_manifest(out, config, done, raw=raw, shard=shard)
         start = time.perf_counter()
 
         def finish(name, summary, reason):
             if summary is not None:
                 done[name] = summary
-                write_manifest(out, config, done, raw=raw)
+                write_manifest(out, config, done, raw=raw, shard=shard)
             else:
-                failed.append({"name": name, "path": str(raw / name), "reason": reason})
+                failed.append({"name": name, "path": str(raw / base_name(name)), "reason": reason})
             atomic_write_json(out / "report.json", {"failed": failed, "redone": redone, "done": len(done)})
             if progress is not None:
                 progress(name, reason)
 
         if workers <= 1:
-            for path in todo:
-                finish(*_prepare_one(str(path), str(out / "shapes"), config))
+            for path, variant in todo:
+                finish(*_prepare_one(str(path), str(out / "shapes"), config, variant))
         else:
-            tasks = [(str(p), str(out / "shapes"), config) for p in todo]
+            tasks = [(str(p), str(out / "shapes"), config, v) for p, v in todo]
             for index, result, reason in process_map(_prepare_one, tasks, workers):
-                finish(*(result if result is not None else (todo[index].name, None, reason)))
+                finish(*(result if result is not None else (job_name(*todo[index]), None, reason)))
         atomic_write_json(out / "report.json", {"failed": failed, "redone": redone, "done": len(done)})
     return {
         "done": len(done),
         "new": len(todo) - len(failed),
-        "skipped": len(shapes) - len(todo),
+        "skipped": len(jobs) - len(todo),
         "redone": redone,
         "failed": failed,
         "seconds": round(time.perf_counter() - start, 2),

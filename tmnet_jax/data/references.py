@@ -1,5 +1,6 @@
 """A prepared shape's reference (ground-truth) textured parts, keyed by part index: the raw folder's
-textured meshes the data set was prepared from when there is one, else the data set's textured boxes.
+textured meshes the data set was prepared from when there is one (rebuilt for an augmented copy, see
+data/augment.py), else the data set's textured boxes.
 
 The evaluation renders against them, and the image-condition stage renders its guide images from them.
 """
@@ -11,6 +12,7 @@ from typing import Callable
 
 import numpy as np
 
+from tmnet_jax.data.augment import augmented_parts, base_name, variant_of
 from tmnet_jax.data.dataset import Dataset, DatasetError
 from tmnet_jax.data.raw import load_raw_textured
 from tmnet_jax.geometry.box import template_box
@@ -43,6 +45,7 @@ def reference_parts(
     parts = dataset.parts
 
     def of(name: str) -> dict[int, TexturedMesh]:
-        return {parts.index(p): m for p, m in load_raw_textured(raw / name, dataset.category).items()}
+        loaded = load_raw_textured(raw / base_name(name), dataset.category)
+        return {parts.index(p): m for p, m in augmented_parts(loaded, variant_of(name), dataset.category).items()}
 
     return of, f"ground truth: {raw}"

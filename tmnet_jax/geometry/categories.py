@@ -123,3 +123,21 @@ def part_groups(category: str | Category, share: bool = True) -> dict[str, tuple
     for part in cat.parts:
         groups[_family(part)] = groups.get(_family(part), ()) + (part,)
     return groups
+
+
+# Chair parts are numbered, not named by side: leg_ver_1 / 2 front-left / front-right, 3 / 4 back-left / back-right.
+_CHAIR_MIRROR = {"hand_1": "hand_2", "leg_ver_1": "leg_ver_2", "leg_ver_3": "leg_ver_4"}
+
+
+def mirror_part(category: str, part: str) -> str:
+    """The name a part takes when its shape is mirrored left to right (x -> -x): left_* and right_* swap, and
+    so do a chair's arms and left / right legs; the others keep their names."""
+    get_category(category).part_index(part)  # UnknownPartError for a name the category lacks
+    pairs = _CHAIR_MIRROR | {v: k for k, v in _CHAIR_MIRROR.items()}
+    if part in pairs:
+        return pairs[part]
+    if part.startswith("left_"):
+        return "right_" + part[len("left_") :]
+    if part.startswith("right_"):
+        return "left_" + part[len("right_") :]
+    return part

@@ -158,6 +158,7 @@ class Reproduction:
         if l is None or l == self.dataset.l:
             return self.dataset
         if l not in self._datasets:
+            from tmnet_jax.data.augment import AugmentConfig
             from tmnet_jax.data.dataset import Dataset
             from tmnet_jax.data.prepare import PrepareConfig, prepare
             from tmnet_jax.geometry.baking import BakeConfig
@@ -172,6 +173,7 @@ class Reproduction:
                 RegistrationConfig(**recorded["registration"]),
                 BakeConfig(**(recorded["bake"] | {"l": l})),
                 StructureConfig(**recorded["structure"]),
+                AugmentConfig.from_dict(recorded.get("augment")),
             )
             out = self.workdir / "data" / f"l{l}"
             self.say(f"re-baking the data set at l = {l} into {out}")
