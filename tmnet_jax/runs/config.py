@@ -65,6 +65,10 @@ class StageConfig:
     batch_size: global batch (parts for the TextureVAE), divisible by the device count.
     steps: optimizer steps. seed: parameter / data-order seed.
     log_every, checkpoint_every: in steps. keep_checkpoints: the last K are kept.
+    eval_every: every this many steps (a multiple of log_every; 0: never) the stage's held-out loss on the
+        test split is logged as held_out_loss.
+    patience: with eval_every, stop after this many evaluations without a better held-out loss (0: train all
+        steps); either way the stage ends with the parameters of its best evaluation.
     """
 
     batch_size: int = 8
@@ -73,6 +77,14 @@ class StageConfig:
     log_every: int = 10
     checkpoint_every: int = 200
     keep_checkpoints: int = 3
+    eval_every: int = 0
+    patience: int = 0
+
+    def __post_init__(self):
+        if self.eval_every and self.eval_every % self.log_every:
+            raise ConfigError(f"eval_every ({self.eval_every}) must be a multiple of log_every ({self.log_every})")
+        if self.patience and not self.eval_every:
+            raise ConfigError("patience needs eval_every: early stopping watches the held-out loss")
 
 
 @dataclass(frozen=True)
@@ -241,6 +253,8 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "log_every": _POSITIVE,
         "checkpoint_every": _POSITIVE,
         "keep_checkpoints": _POSITIVE,
+        "eval_every": _NON_NEGATIVE,
+        "patience": _NON_NEGATIVE,
     },
     "OptimizerConfig": {
         "name": _one_of("adam", "adamw"),

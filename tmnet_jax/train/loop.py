@@ -8,6 +8,12 @@ TensorBoard), shows a progress bar with loss, throughput and ETA, checkpoints
 every `checkpoint_every` steps and at the end, and stops with `TrainingDiverged`
 at the first non-finite loss or gradient, leaving the last good checkpoint.
 A stage whose last checkpoint is at its final step is not trained again.
+
+With `eval_every` the stage's held-out loss (`Stage.held_out_loss` on the test
+split's examples, in fixed batches) is logged as held_out_loss; the stage then
+ends with the parameters of its best evaluation, saved as the checkpoint of its
+final step, and with `patience` it stops after that many evaluations without a
+better one (early stopping). A resumed stage starts tracking the best anew.
 """
 
 from __future__ import annotations
@@ -19,12 +25,14 @@ from pathlib import Path
 from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import nnx
 
 from tmnet_jax.data.loaders import Loader, LoaderConfig, Source, to_global
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.fileio import atomic_write_json
 from tmnet_jax.models.pure import abstract_like
 from tmnet_jax.progress import Progress
 from tmnet_jax.runs.checkpoints import Checkpoints
@@ -36,6 +44,8 @@ from tmnet_jax.train.optim import learning_rate_schedule, make_optimizer
 from tmnet_jax.train.state import TrainState, create_train_state
 
 StepFn = Callable[[TrainState, dict[str, jax.Array]], tuple[TrainState, dict[str, jax.Array]]]
+# graphdef -> (params, extra, batch) -> the mean held-out loss of the batch (a scalar; no randomness)
+HeldOutLoss = Callable[[nnx.GraphDef], Callable[[Any, Any, dict[str, jax.Array]], jax.Array]]
 
 
 class TrainingDiverged(TmnetError):
@@ -52,6 +62,7 @@ class Stage:
         (TrainState, global batch) -> (TrainState, metrics with "loss" and "grad_norm").
     examples_per_item: throughput unit per source example (6 patches per part).
     unit: the throughput unit's name.
+    held_out_loss: the loss early stopping watches (`HeldOutLoss`), None when the stage has none.
     """
 
     name: str
@@ -61,15 +72,56 @@ class Stage:
     make_step: Callable[[nnx.GraphDef, optax.GradientTransformation, Any], StepFn]
     examples_per_item: int = 1
     unit: str = "examples"
+    held_out_loss: HeldOutLoss | None = None
+
+
+def held_out_batches(source: Source, batch_size: int) -> list[tuple[dict[str, np.ndarray], int]]:
+    """[(batch, examples in it)] of every example of `source` in order, batch_size at a time (the last batch
+    smaller)."""
+    out = []
+    for start in range(0, len(source), batch_size):
+        items = [source[i] for i in range(start, min(start + batch_size, len(source)))]
+        out.append(({k: np.stack([x[k] for x in items]) for k in items[0]}, len(items)))
+    return out
+
+
+class _HeldOut:
+    """The held-out evaluation of a stage: the mean loss over the test examples, and the best state so far."""
+
+    def __init__(self, stage: Stage, graphdef, source: Source, batch_size: int, mesh):
+        self.batches = [(jax.device_put(b, replicated(mesh)), n) for b, n in held_out_batches(source, batch_size)]
+        self.loss_fn = jax.jit(stage.held_out_loss(graphdef))
+        self.best_loss, self.best_step, self.best_state, self.waited = math.inf, None, None, 0
+
+    def evaluate(self, state: TrainState, step: int) -> tuple[float, bool]:
+        """(held-out loss, whether it is the best so far) at `step`; a copy of the best state is kept (the
+        training step donates its input)."""
+        total = sum(float(self.loss_fn(state.params, state.extra, batch)) * n for batch, n in self.batches)
+        loss = total / sum(n for _, n in self.batches)
+        better = loss < self.best_loss
+        if better:
+            self.best_loss, self.best_step, self.best_state, self.waited = loss, step, jax.tree.map(jnp.copy, state), 0
+        else:
+            self.waited += 1
+        return loss, better
 
 
 def run_stage(
-    stage: Stage, config: RunConfig, source: Source, workdir: str | Path, *, mesh=None, progress: bool = True
+    stage: Stage,
+    config: RunConfig,
+    source: Source,
+    workdir: str | Path,
+    *,
+    mesh=None,
+    progress: bool = True,
+    held_out: Source | None = None,
 ) -> dict[str, Any]:
-    """Train `stage` on `source` (a map-style source of examples) under workdir/<stage.name>/.
+    """Train `stage` on `source` (a map-style source of examples) under workdir/<stage.name>/; `held_out` (the
+    test split's examples) is evaluated when the stage's `eval_every` asks for it.
 
     Returns {"stage", "steps", "resumed_from", "trained_steps", "seconds", "final": last logged metrics,
-    "checkpoint": newest checkpoint step}. Raises TrainingDiverged on a non-finite loss.
+    "checkpoint": newest checkpoint step, "best": {"step", "held_out_loss"} or None, "stopped_early"}. Raises
+    TrainingDiverged on a non-finite loss.
     """
     layout = RunLayout(workdir)
     stage_dir = layout.stage_dir(stage.name)
@@ -109,6 +161,8 @@ def run_stage(
         "seconds": 0.0,
         "final": {},
         "checkpoint": checkpoints.latest_step(),
+        "best": None,
+        "stopped_early": False,
     }
     if start >= cfg.steps:
         checkpoints.close()
@@ -122,6 +176,9 @@ def run_stage(
     window: list[dict[str, float]] = []
     step, t0, window_t0 = start, time.perf_counter(), time.perf_counter()
     per_step = cfg.batch_size * stage.examples_per_item
+    evaluation = None
+    if cfg.eval_every and held_out is not None and len(held_out) and stage.held_out_loss is not None:
+        evaluation = _HeldOut(stage, graphdef, held_out, cfg.batch_size, mesh)
     try:
         while step < cfg.steps:
             batch = to_global(next(loader), sharding)
@@ -147,12 +204,22 @@ def run_stage(
                 logged["learning_rate"] = float(schedule(step - 1))
                 logged[f"{stage.unit}_per_second"] = len(window) * per_step / max(now - window_t0, 1e-9)
                 window, window_t0 = [], now
+                if evaluation is not None and (step % cfg.eval_every == 0 or step == cfg.steps):
+                    logged["held_out_loss"], _ = evaluation.evaluate(state, step)
                 if writer is not None:
                     writer.write(step, logged)
                 summary["final"] = logged
+            stop = evaluation is not None and cfg.patience and evaluation.waited >= cfg.patience
+            if evaluation is not None and (step == cfg.steps or stop):
+                break  # the best state is saved as the final checkpoint below
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
                 checkpoints.save(state.model_item(), state.train_item(), loader.state(), step)
             bar.update(1, loss=f"{metrics['loss']:.4f}", **{f"{stage.unit}/s": f"{per_step * bar.rate:.1f}"})
+        if evaluation is not None:
+            best = evaluation.best_state if evaluation.best_state is not None else state
+            checkpoints.save(best.model_item(), best.train_item(), loader.state(), cfg.steps)
+            summary["best"] = {"step": evaluation.best_step, "held_out_loss": evaluation.best_loss}
+            summary["stopped_early"] = step < cfg.steps
     except KeyboardInterrupt:
         if step > start and step != checkpoints.latest_step():
             checkpoints.save(state.model_item(), state.train_item(), loader.state(), step)
@@ -166,7 +233,13 @@ def run_stage(
         bar.close()
         if writer is not None:
             writer.close()
-    summary.update(trained_steps=step - start, seconds=time.perf_counter() - t0, checkpoint=step)
+    summary.update(
+        trained_steps=step - start,
+        seconds=time.perf_counter() - t0,
+        checkpoint=cfg.steps if summary["best"] is not None else step,
+    )
+    if summary["best"] is not None and jax.process_index() == 0:
+        atomic_write_json(stage_dir / "best.json", summary["best"] | {"stopped_at": step, "steps": cfg.steps})
     return summary
 
 

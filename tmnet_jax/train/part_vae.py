@@ -58,6 +58,18 @@ def make_part_vae_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation,
     return data_parallel_step(per_device, mesh, ("features",))
 
 
+def part_vae_held_out_loss(graphdef: nnx.GraphDef):
+    """(params, extra, {"features"}) -> the mean reconstruction error (summed squared error per part) of held-out
+    parts, decoded from a fixed noise key (early stopping watches it; the KL term anneals, so it is left out)."""
+
+    def loss(params, extra, batch):
+        model = model_of(graphdef, params, extra)
+        recon, mu, logvar = model(batch["features"], jax.random.key(0))
+        return part_vae_losses(recon, batch["features"], mu, logvar, model.config, 0)["reconstruction"]
+
+    return loss
+
+
 def mean_features(source: PartFeatureSource) -> np.ndarray:
     """(N, 9) mean normalised features of a source's parts (the decoder's initial output)."""
     return np.mean([source[i]["features"] for i in range(len(source))], axis=0)
@@ -72,6 +84,7 @@ def part_stage(config: RunConfig, group: str, mean: np.ndarray | None = None) ->
         init_model=lambda rngs: build_part_vae(config, rngs, mean),
         make_step=make_part_vae_step,
         unit="parts",
+        held_out_loss=part_vae_held_out_loss,
     )
 
 
@@ -106,7 +119,13 @@ def train_part_vaes(
             skipped.append(group)
             continue
         summaries[group] = run_stage(
-            part_stage(config, group, mean_features(source)), config, source, workdir, mesh=mesh, progress=progress
+            part_stage(config, group, mean_features(source)),
+            config,
+            source,
+            workdir,
+            mesh=mesh,
+            progress=progress,
+            held_out=PartFeatureSource(dataset, "test", list(parts)),
         )
     trained = [g for g in all_groups if layout.has_stage(group_stage(g))]
     if lead:

@@ -61,6 +61,16 @@ def make_prior_step(
     return data_parallel_step(per_device, mesh, keys)
 
 
+def prior_held_out_loss(graphdef: nnx.GraphDef):
+    """(params, extra, batch) -> the prior's mean negative log-likelihood (nats per token) of held-out maps,
+    without dropout."""
+
+    def loss(params, extra, batch):
+        return prior_nll(model_of(graphdef, params, extra), batch, deterministic=True).mean()
+
+    return loss
+
+
 def prior_stage(config: RunConfig, level: str, part: str) -> Stage:
     """The shared loop's description of one prior stage (config already resolved)."""
     prior = prior_config(config, level)
@@ -79,6 +89,7 @@ def prior_stage(config: RunConfig, level: str, part: str) -> Stage:
         ),
         examples_per_item=prior.height * prior.width,
         unit="tokens",
+        held_out_loss=prior_held_out_loss,
     )
 
 
@@ -94,9 +105,11 @@ def train_prior(
     progress: bool = True,
 ) -> dict:
     """Train (or resume) one prior on the encoded training maps; see `run_stage` for what it returns."""
-    index, train, _ = prior_sources(workdir, dataset, level, part, encoded, config)
+    index, train, test = prior_sources(workdir, dataset, level, part, encoded, config)
     cond_dim = int(train[0]["cond"].shape[-1]) if level == "top" else 0
     if image_guided(config, level):
         cond_dim += config.image_condition.image_dim
     config = resolve_prior(config, index, level, cond_dim)
-    return run_stage(prior_stage(config, level, part), config, train, workdir, mesh=mesh, progress=progress)
+    return run_stage(
+        prior_stage(config, level, part), config, train, workdir, mesh=mesh, progress=progress, held_out=test
+    )

@@ -49,6 +49,24 @@ def make_sp_vae_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, m
     return data_parallel_step(per_device, mesh, ("latents", "structure"))
 
 
+def sp_vae_held_out_loss(graphdef: nnx.GraphDef):
+    """(params, extra, {"latents", "structure"}) -> the SP-VAE's loss on held-out shapes without its KL term
+    (weighted structure cross-entropy, continuous and latent errors), from a fixed noise key."""
+
+    def loss(params, extra, batch):
+        model = model_of(graphdef, params, extra)
+        output, mu, logvar = model(batch["latents"], batch["structure"], jax.random.key(0))
+        losses = sp_vae_losses(model, output, batch["latents"], batch["structure"], mu, logvar, 0)
+        c = model.config
+        return (
+            c.binary_weight * losses["binary_ce"]
+            + c.continuous_weight * losses["continuous"]
+            + (c.latent_weight * losses["latent"])
+        )
+
+    return loss
+
+
 def sp_stage(config: RunConfig, stats: dict[str, np.ndarray]) -> Stage:
     """The shared loop's description of the SP-VAE stage."""
     if config.sp_vae.batchnorm:
@@ -63,6 +81,7 @@ def sp_stage(config: RunConfig, stats: dict[str, np.ndarray]) -> Stage:
         init_model=lambda rngs: build_sp_vae(config, rngs, stats),
         make_step=make_sp_vae_step,
         unit="shapes",
+        held_out_loss=sp_vae_held_out_loss,
     )
 
 
@@ -90,6 +109,13 @@ def train_sp_vae(config: RunConfig, dataset: Dataset, workdir: str | Path, *, me
             f"{RunLayout(workdir).latents_path}: part latents have {latent} values but "
             f"part_vae.latent is {config.part_vae.latent}; use the PartVAEs' config"
         )
+    held_out = structure_source(dataset, workdir, "test") if dataset.split("test") else None
     return run_stage(
-        sp_stage(config, training_statistics(source)), config, source, workdir, mesh=mesh, progress=progress
+        sp_stage(config, training_statistics(source)),
+        config,
+        source,
+        workdir,
+        mesh=mesh,
+        progress=progress,
+        held_out=held_out,
     )

@@ -61,6 +61,18 @@ def make_texture_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, 
     return data_parallel_step(per_device, mesh, ("patches",))
 
 
+def texture_held_out_loss(graphdef: nnx.GraphDef):
+    """(params, extra, {"patches"}) -> the TextureVAE's loss on held-out patches (L1, holes, seams, commitment;
+    the codebooks are not updated)."""
+
+    def loss(params, extra, batch):
+        model = model_of(graphdef, params, extra)
+        recon, commitment, _ = model(batch["patches"])
+        return texture_losses(recon, batch["patches"], commitment, model.config)["loss"]
+
+    return loss
+
+
 def _reused_step(make_step):
     """make_step, returning one compiled step per (model structure, mesh): the parts' stages of a run with one
     TextureVAE per part have the same model and optimizer settings, so they share one compilation."""
@@ -84,6 +96,7 @@ def texture_stage(config: RunConfig, part: str | None = None, make_step=make_tex
         make_step=make_step,
         examples_per_item=6,
         unit="patches",
+        held_out_loss=texture_held_out_loss,
     )
 
 
@@ -100,7 +113,13 @@ def train_texture_vae(
     check_dataset(config, dataset)
     if config.texture_vaes == "shared":
         return run_stage(
-            texture_stage(config), config, TexturePatchSource(dataset, "train"), workdir, mesh=mesh, progress=progress
+            texture_stage(config),
+            config,
+            TexturePatchSource(dataset, "train"),
+            workdir,
+            mesh=mesh,
+            progress=progress,
+            held_out=TexturePatchSource(dataset, "test"),
         )
     layout = RunLayout(workdir)
     if jax.process_index() == 0:
@@ -112,7 +131,13 @@ def train_texture_vae(
             skipped[part] = "no training shape has this part"
             continue
         summaries[part] = run_stage(
-            texture_stage(config, part, make_step), config, source, workdir, mesh=mesh, progress=progress
+            texture_stage(config, part, make_step),
+            config,
+            source,
+            workdir,
+            mesh=mesh,
+            progress=progress,
+            held_out=TexturePatchSource(dataset, "test", [part]),
         )
     if jax.process_index() == 0:
         layout.write_texture_parts(list(summaries), skipped)
