@@ -77,7 +77,8 @@ def _card(folder: Path, labels: dict, part_names: tuple[str, ...]) -> str:
             f'<td><select data-piece="p{i:02d}" data-rule="{html.escape(rule)}">{options}</select></td></tr>'
         )
     legend = " ".join(
-        f'<span class="sw" style="background:{_hex(label_color(part))}"></span>{html.escape(part)}' for part in parts
+        f'<span class="sw" style="background:{_hex(label_color(part))}"></span>{html.escape(part)}'
+        for part in sorted(parts, key=lambda p: part_names.index(p) if p in part_names else len(part_names))
     )
     image = f"{REVIEW_DIR}/{name}.png"
     picture = (
