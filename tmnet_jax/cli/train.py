@@ -11,7 +11,7 @@ from tmnet_jax.cli.common import QUIET, bounded, parent
 
 def _train_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--config", required=True, help="run config: a packaged name (tiny, chair, table, car, plane) or a file"
+        "--config", required=True, help="run config: a packaged name (tiny, real_chair, chair, ...) or a file"
     )
     p.add_argument("--data", required=True, help="prepared data set folder (tmnet data prepare)")
     p.add_argument("--workdir", required=True, help="run folder (RUN)")
@@ -39,9 +39,12 @@ def _stage_line(summary: dict, workdir: str, devices: int, unit: str = "") -> st
         return f"{stage}: skipped ({summary['skipped']}); such parts take the seed part's texture"
     if summary["trained_steps"] == 0:
         return f"{stage}: already trained to step {summary['steps']} in {Path(workdir) / stage}/"
+    end, best = summary["resumed_from"] + summary["trained_steps"], summary.get("best")
+    stopped = f"; stopped early at step {end} of {summary['steps']}" if summary.get("stopped_early") else ""
+    kept = f"{stopped}; kept step {best['step']} (held-out loss {best['held_out_loss']:.4f})" if best else ""
     return (
-        f"{stage}: trained steps {summary['resumed_from']}..{summary['checkpoint']} on {devices} devices "
-        f"in {summary['seconds']:.1f} s; loss {summary['final'].get('loss', float('nan')):.4f}{unit}; "
+        f"{stage}: trained steps {summary['resumed_from']}..{end} on {devices} devices "
+        f"in {summary['seconds']:.1f} s; loss {summary['final'].get('loss', float('nan')):.4f}{unit}{kept}; "
         f"checkpoints in {Path(workdir) / stage / 'checkpoints'}/"
     )
 
@@ -54,10 +57,7 @@ def _report(args: argparse.Namespace, dataset, devices: int):
             for group in summary["groups"].values():
                 print(_stage_line(group, args.workdir, devices))
             for group in summary["skipped"]:
-                print(
-                    f"part_vae/{group}: no training parts in {dataset.root}; these parts are never generated",
-                    file=sys.stderr,
-                )
+                print(f"part_vae/{group}: no training parts in {dataset.root}; never generated", file=sys.stderr)
             if summary["latents"]:
                 print(f"part latents of {len(dataset.shapes)} shapes in {summary['latents']}")
         elif spec.name == "texture_vae" and "parts" in summary:  # one TextureVAE per part
@@ -287,10 +287,9 @@ def register(sub) -> None:
         parents=[QUIET],
         help="index maps of every part with a trained TextureVAE",
         description=(
-            "Encode every shape of the data set with RUN/texture_vae's newest checkpoint: writes "
-            "RUN/encoded/<shape>.npz "
-            "(top and bottom index maps of each part's six patches stacked vertically, pooled texture features) and "
-            "RUN/encoded/index.json. A second run skips shapes encoded with the same checkpoint."
+            "Encode every shape of the data set with RUN/texture_vae's newest checkpoint: writes RUN/encoded/<shape>"
+            ".npz (top and bottom index maps of each part's six patches stacked vertically, pooled texture features) "
+            "and RUN/encoded/index.json. A second run skips shapes encoded with the same checkpoint."
         ),
     )
     p.add_argument("--workdir", required=True, help="run folder with a trained texture_vae stage")
