@@ -58,6 +58,12 @@ def base_name(name: str) -> str:
     return name.split(SEPARATOR, 1)[0]
 
 
+def different_shapes(a: str, b: str) -> bool:
+    """Whether two data set names are different shapes, not one shape and its copy (or two copies of one): the
+    nearest *other* training shape of a baseline must not be the shape's own mirror image."""
+    return base_name(a) != base_name(b)
+
+
 def variant_of(name: str) -> str | None:
     """The variant of an augmented shape name ("mirror", "scale..."), None for a shape as it came."""
     return name.split(SEPARATOR, 1)[1] if SEPARATOR in name else None

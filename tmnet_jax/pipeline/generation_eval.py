@@ -19,6 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 from flax import nnx
 
+from tmnet_jax.data.augment import different_shapes
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.data.references import textured_boxes
 from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
@@ -127,8 +128,8 @@ def novelty_ssim(
 ) -> dict[str, Any]:
     """Each generated shape's nearest training shape by the mean SSIM of 6 views (each shape under its own
     normalisation): {"views", "size", "nearest_ssim": stats, "training_to_training": stats of each training
-    shape's nearest other training shape (among the first SPREAD_SHAPES), "per_sample": [{"sample", "nearest",
-    "ssim"}]}. A copy of a training shape scores 1."""
+    shape's nearest other training shape, not its augmented copy (among the first SPREAD_SHAPES),
+    "per_sample": [{"sample", "nearest", "ssim"}]}. A copy of a training shape scores 1."""
     protocol = RenderProtocol(views=NOVELTY_VIEWS, size=size)
     bar = Progress(len(generated) + len(training), label="novelty SSIM", enabled=progress)
     rendered = {}
@@ -146,7 +147,12 @@ def novelty_ssim(
     mean_ssim = lambda a, b: float(np.mean([render_ssim(x, y) for x, y in zip(a, b)]))  # noqa: E731
     names = list(rendered)[:SPREAD_SHAPES]
     spread = (
-        [max(mean_ssim(rendered[a], rendered[b]) for b in names if b != a) for a in names] if len(names) > 1 else []
+        [
+            max((mean_ssim(rendered[a], rendered[b]) for b in names if different_shapes(a, b)), default=float("nan"))
+            for a in names
+        ]
+        if len(names) > 1
+        else []
     )
     return {
         "views": NOVELTY_VIEWS,

@@ -21,6 +21,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from tmnet_jax.data.augment import different_shapes
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.geometry.assembly import floor_gaps, merge_parts, mirror_error
 from tmnet_jax.geometry.box import template_box
@@ -171,7 +172,8 @@ def novelty(
     points: int = NOVELTY_POINTS,
 ) -> dict[str, Any]:
     """Nearest-training-shape Chamfer distance per sample and, for reference, of every training
-    shape to its nearest other training shape (unit-cube units, `points` surface points, the paper's 1,024)."""
+    shape to its nearest other training shape, not one of its augmented copies (unit-cube units, `points`
+    surface points, the paper's 1,024)."""
     train = [normalised_points(*true_shape(dataset, name)[:2], count=points) for name in dataset.split(split)]
     train_trees = [cKDTree(p) for p in train]
     bar = Progress(len(samples) + len(train), label="novelty", enabled=progress)
@@ -184,11 +186,10 @@ def novelty(
         nearest.append(d[k])
         nearest_name.append(dataset.split(split)[k])
         bar.update(1)
-    reference, copy = [], []
+    reference, copy, names = [], [], dataset.split(split)
     for i, (t, q) in enumerate(zip(train_trees, train)):
-        reference.append(
-            min(point_chamfer(t, q, t2, q2) for j, (t2, q2) in enumerate(zip(train_trees, train)) if j != i)
-        )
+        others = [j for j in range(len(train)) if different_shapes(names[i], names[j])]  # not its augmented copies
+        reference.append(min((point_chamfer(t, q, train_trees[j], train[j]) for j in others), default=float("nan")))
         resampled = normalised_points(*true_shape(dataset, dataset.split(split)[i])[:2], count=points, seed=1)
         copy.append(point_chamfer(cKDTree(resampled), resampled, t, q))
         bar.update(1)
