@@ -135,3 +135,16 @@ def test_normalizer_maps_training_range_and_inverts(registered_targets):
     ] == pytest.approx([-0.95, -0.95 + 1.9 * 6.70715 / (14.3377 + 6.70715), 0.95])
     with pytest.raises(ShapeError):
         FeatureNormalizer.fit(np.zeros((0, 9)))
+
+
+@pytest.mark.parametrize("scale", [1.870178346179853e-161, 1e-300, 1e200])
+def test_polar_decomposition_of_tiny_and_huge_matrices(scale):
+    """T^T T of a tiny T is subnormal (and of a huge one infinite): R must stay a rotation all the same."""
+    t = np.zeros((3, 3))
+    t[2, 2] = scale
+    t2 = np.diag([1.0, 2.0, 3.0]) * scale
+    for m in (t, t2):
+        r, s = polar_decomposition(m[None])
+        np.testing.assert_allclose(r[0] @ r[0].T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(r[0]) == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(r[0] @ s[0], t2, rtol=1e-12)

@@ -148,11 +148,15 @@ def polar_decomposition(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     the SVD recipe of docs/representation.md#acap-features does. Robust to a rank-deficient T.
     """
     t = np.asarray(t, dtype=np.float64)
-    _, v = np.linalg.eigh(np.swapaxes(t, -1, -2) @ t)  # ascending eigenvalues
+    # R does not depend on T's scale: find it from T scaled to a largest entry of 1, so that T^T T neither
+    # underflows (a T of 1e-161 gives subnormal products, and R loses its orthogonality) nor overflows
+    peak = np.abs(t).max(axis=(-2, -1), keepdims=True)
+    unit = t / np.where(peak > 0, peak, 1.0)
+    _, v = np.linalg.eigh(np.swapaxes(unit, -1, -2) @ unit)  # ascending eigenvalues
     v = v[..., ::-1]  # descending: v_1 largest
     v[..., :, 2] *= np.where(np.linalg.det(v) < 0, -1.0, 1.0)[..., None]
-    tv = t @ v
-    eps = 1e-12 * np.maximum(np.linalg.norm(t, axis=(-2, -1)), 1e-300)[..., None]
+    tv = unit @ v
+    eps = 1e-12 * np.maximum(np.linalg.norm(unit, axis=(-2, -1)), 1e-300)[..., None]
     u1 = _unit_or(tv[..., :, 0], v[..., :, 0], eps)
     u2 = _unit_or(_reject(tv[..., :, 1], u1), _reject(v[..., :, 1], u1), eps)
     u2 = _unit_or(u2, _any_orthogonal(u1), 1e-6)
