@@ -280,8 +280,8 @@ def _named_like_the_file(path: Path, items: list[tuple[str, object]]) -> list[tu
                 names.append(match.name)
             else:
                 return [(name or default, g) for name, (default, g) in zip(names, items)]
-    except (ValueError, IndexError, OSError):  # a file trimesh read but this simple reading cannot
-        pass
+    except (ValueError, IndexError, OSError):  # a file trimesh read but this simple reading cannot: trimesh's names
+        return items
     return items
 
 
