@@ -130,6 +130,11 @@ class Named:
     corrections: dict[str, str]
 
 
+def names_groups(corrections: dict[str, str] | None) -> bool:
+    """Whether a shape's corrections name the file's own groups (any key that is not a piece number pNN)."""
+    return bool(corrections) and not all(PIECE_KEY.fullmatch(k) for k in corrections)
+
+
 def _corrected(labelling: Labelling, corrections: dict[str, str]) -> Named:
     n = len(labelling.pieces)
     piece_part = {i: part for part, indices in labelling.parts.items() for i in indices}
@@ -172,7 +177,7 @@ def name_model(
     """Label a model's pieces (in the metric frame): by the rules, corrected by `corrections` {pNN: part}, or by
     `corrections` {group: part} over `groups` [(group name, mesh)] (also in the metric frame)."""
     corrections = corrections or {}
-    if corrections and not all(PIECE_KEY.fullmatch(k) for k in corrections):
+    if names_groups(corrections):
         if groups is None:
             raise LabelError("the labels file names groups, but this model's file has no named groups")
         return _by_groups(groups, corrections)
@@ -250,7 +255,7 @@ def label_model_file(path: Path, category: str, corrections=None, height_m=None,
     parts cannot be named, InvalidMeshError when it cannot be read."""
     pieces = list(load_textured_shape(path, SPLIT).values())
     groups = None
-    if corrections and not all(PIECE_KEY.fullmatch(k) for k in corrections):
+    if names_groups(corrections):
         groups = load_textured(path, split_objects=True)
     rotation = np.eye(3) if rotation is None else rotation
     meshes = [transformed(m, rotation) for m in pieces + [g for _, g in groups or []]]
