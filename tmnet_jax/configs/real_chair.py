@@ -20,8 +20,9 @@ def get_config() -> RunConfig:
     return replace(
         base,
         name="real_chair",
-        # latent 16 instead of 64 and a KL ten times stronger: 27 chairs let the tiny PartVAEs memorise
-        part_vae=PartVAEConfig(conv="sdm", channels=(9, 9), latent=16, recon_weight=1.0, kl_weight=1e-2),
+        # latent 32 instead of 64: on the 51 Sweet Home 3D chairs the held-out vertex error was 13.5 % at
+        # latent 32 / KL 1e-3, 14.7 % at 16 / 1e-2, 14.1 % at 16 / 1e-1 (docs/results.md#all-the-real-chairs)
+        part_vae=PartVAEConfig(conv="sdm", channels=(9, 9), latent=32, recon_weight=1.0, kl_weight=1e-3),
         part_vae_train=StageConfig(
             batch_size=16, steps=800, log_every=25, checkpoint_every=200, keep_checkpoints=2, eval_every=25, patience=6
         ),
