@@ -89,6 +89,8 @@ def test_packaged_names_and_paths(tmp_path, monkeypatch):
         config = load_config(f"tiny_{category}")
         assert config.category == category and config.l == load_config("tiny").l
         assert config.texture_vae.channels == (3 if category == "car" else 4)
+    real_table, real_chair = load_config("real_table"), load_config("real_chair")
+    assert real_table.category == "table" and real_table.part_vae == real_chair.part_vae  # sizes as for chairs
     packaged = config_source("tiny")
     assert (
         packaged.name == "tiny.py" and packaged.parent.name == "configs" and packaged.parent.parent.name == "tmnet_jax"
