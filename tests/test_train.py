@@ -303,6 +303,37 @@ def test_encode_writes_index_maps_for_the_priors(prepared_tables, tmp_path):
     assert again["skipped"] == len(prepared_tables.shapes) and again["encoded"] == 0
 
 
+LATE_PROCESS = """
+import time
+import numpy as np
+from tmnet_jax.train.mesh import initialize_distributed
+initialize_distributed()
+import jax
+from tmnet_jax.runs.processes import wait_for_processes
+from tmnet_jax.train.mesh import data_mesh, replicated
+if jax.process_index() == 1:
+    time.sleep(40)
+wait_for_processes("the late process")
+x = jax.device_put(np.arange(4.0), replicated(data_mesh()))  # a collective: compares x across processes
+print("replicated", float(x.sum()))
+"""
+
+
+@pytest.mark.slow
+def test_processes_wait_for_a_late_one_before_a_collective():
+    """Process 1 arrives 40 s late, past the 30 s in which XLA's CPU collectives connect: the barrier holds
+    process 0 until it comes (without it, process 0 fails with "Gloo context initialization failed")."""
+    run = subprocess.run(
+        [sys.executable, str(ROOT / "launch" / "local.py"), "--processes", "2", "--cpu-devices", "1", "--"]
+        + [sys.executable, "-c", LATE_PROCESS],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert run.returncode == 0, run.stdout[-3000:]
+    assert "[p0] replicated 6.0" in run.stdout and "[p1] replicated 6.0" in run.stdout
+
+
 @pytest.mark.slow
 def test_two_processes_with_two_devices_each(prepared_tables, tmp_path):
     """launch/local.py runs 2 JAX processes x 2 CPU devices on 127.0.0.1: one 4-device data mesh."""

@@ -41,6 +41,7 @@ from orbax.checkpoint.checkpoint_managers import preservation_policy
 
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json, file_digest
+from tmnet_jax.runs.processes import wait_for_processes
 
 logging.getLogger("absl").setLevel(logging.ERROR)  # orbax logs every save, and read-only opens, below that
 
@@ -263,10 +264,7 @@ class Checkpoints:
                 os.replace(source, target)  # a rename: the damaged files stay byte for byte as they were
                 warnings.warn(f"{source}: damaged checkpoint ({reason}) moved to {target}", stacklevel=3)
             self._damaged.pop(s, None)
-        if jax.process_count() > 1:
-            from jax.experimental import multihost_utils
-
-            multihost_utils.sync_global_devices("tmnet checkpoints set aside")
+        wait_for_processes("damaged checkpoints set aside")
         self._manager.reload()
 
     def _candidates(self, step: int | None) -> list[int]:

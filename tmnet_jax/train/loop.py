@@ -39,6 +39,7 @@ from tmnet_jax.runs.checkpoints import Checkpoints
 from tmnet_jax.runs.config import ConfigError, OptimizerConfig, RunConfig, StageConfig
 from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.runs.metrics import MetricsWriter, read_metrics
+from tmnet_jax.runs.processes import compile_for_collectives, wait_for_processes
 from tmnet_jax.train.mesh import batch_sharding, check_batch_size, data_mesh, replicated
 from tmnet_jax.train.optim import learning_rate_schedule, make_optimizer
 from tmnet_jax.train.state import TrainState, create_train_state
@@ -140,6 +141,7 @@ def run_stage(
     if lead:  # only once the model builds: a config it rejects must not be recorded as the stage's
         stage_dir.mkdir(parents=True, exist_ok=True)
         layout.write_stage_config(stage.name, config)
+    wait_for_processes(f"{stage.name}: model built")  # device_put below compares the state across processes
     state = jax.device_put(fresh, replicated(mesh))
     checkpoints = Checkpoints(layout.checkpoints_dir(stage.name), keep=cfg.keep_checkpoints)
     loader = Loader(source, LoaderConfig(batch_size=cfg.batch_size, seed=cfg.seed))
@@ -182,6 +184,8 @@ def run_stage(
     try:
         while step < cfg.steps:
             batch = to_global(next(loader), sharding)
+            if step == start:
+                compile_for_collectives(step_fn, state, batch, name=f"{stage.name}: step compiled")
             state, metrics = step_fn(state, batch)
             metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
             if not (math.isfinite(metrics["loss"]) and math.isfinite(metrics.get("grad_norm", 0.0))):
