@@ -8,7 +8,8 @@ Each process gets TMNET_COORDINATOR (127.0.0.1 and a free port), TMNET_NUM_PROCE
 and TMNET_PROCESS_ID, which `tmnet train` passes to jax.distributed.initialize;
 --cpu-devices N simulates N CPU devices per process (TMNET_CPU_DEVICES), so
 2 x 2 gives a 4-device data mesh. Output lines are prefixed with [pK]. If one
-process fails, the others are stopped and the exit status is the first failure's.
+process fails, the others are stopped (SIGTERM, then SIGKILL after GRACE_SECONDS) and the exit status is
+the first failure's.
 Standard library only.
 """
 
@@ -22,6 +23,10 @@ import socket
 import subprocess
 import sys
 import threading
+import time
+
+# how long the other processes have to stop after SIGTERM once one has failed, before SIGKILL
+GRACE_SECONDS = 10
 
 
 def _free_port() -> int:
@@ -68,20 +73,23 @@ def main(argv: list[str] | None = None) -> int:
         thread.start()
         procs.append(proc)
         relays.append(thread)
-    status = 0
+    status, kill_at = 0, None
     try:
         remaining = list(procs)
         while remaining:
+            time.sleep(0.05)  # short: when one process fails, the others soon fail too, and the first failure counts
             for proc in list(remaining):
-                try:
-                    code = proc.wait(timeout=0.5)
-                except subprocess.TimeoutExpired:
+                code = proc.poll()
+                if code is None:
                     continue
                 remaining.remove(proc)
                 if code != 0 and status == 0:
-                    status = code
+                    status, kill_at = code, time.monotonic() + GRACE_SECONDS
                     for other in remaining:  # a lone process would wait for its peers forever
                         other.send_signal(signal.SIGTERM)
+            if kill_at is not None and time.monotonic() > kill_at:
+                for other in remaining:  # JAX takes SIGTERM for a pre-emption notice and goes on waiting
+                    other.kill()
     except KeyboardInterrupt:
         for proc in procs:
             proc.send_signal(signal.SIGINT)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -332,6 +333,30 @@ def test_processes_wait_for_a_late_one_before_a_collective():
     )
     assert run.returncode == 0, run.stdout[-3000:]
     assert "[p0] replicated 6.0" in run.stdout and "[p1] replicated 6.0" in run.stdout
+
+
+@pytest.mark.slow
+def test_a_process_that_fails_stops_the_run_at_once(prepared_tables, tmp_path):
+    """Process 1 cannot read the data set (a host without the shared file system): its one-line error, exit
+    status 2, and process 0 stopped within the launcher's grace period instead of waiting for it (JAX takes
+    SIGTERM for a pre-emption notice, and its exit handler waits 5 min for the peers)."""
+    command = _train_command(Path("DATA"), tmp_path / "run", 4)
+    script = (
+        f'if [ "$TMNET_PROCESS_ID" = 1 ]; then DATA={tmp_path / "missing"}; else DATA={prepared_tables.root}; fi; '
+        + "exec "
+        + " ".join('"$DATA"' if c == "DATA" else shlex.quote(c) for c in command)
+    )
+    t0 = time.monotonic()
+    run = subprocess.run(
+        [sys.executable, str(ROOT / "launch" / "local.py"), "--processes", "2", "--cpu-devices", "1", "--"]
+        + ["sh", "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 2, run.stdout[-3000:]
+    assert f"[p1] tmnet: error: {tmp_path / 'missing' / 'manifest.json'}: missing" in run.stdout
+    assert time.monotonic() - t0 < 60, run.stdout[-3000:]
 
 
 @pytest.mark.slow

@@ -7,7 +7,9 @@ without a traceback, and exit with status 2. docs/cli.md lists every command.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import traceback
 import warnings
 
 from tmnet_jax import __version__
@@ -50,6 +52,34 @@ def main(argv: list[str] | None = None) -> int:
     warnings.formatwarning = _one_line_warning
     args = build_parser().parse_args(argv)
     configure_compile_cache(args.compile_cache)
+    try:
+        code = _run(args)
+    except Exception:
+        if _one_of_several_processes():
+            traceback.print_exc()
+            _leave_now(1)
+        raise
+    if code and _one_of_several_processes():
+        _leave_now(code)
+    return code
+
+
+def _one_of_several_processes() -> bool:
+    """Whether this process is one of a multi-process JAX run (`jax.distributed` started)."""
+    return "jax" in sys.modules and sys.modules["jax"].distributed.is_initialized()
+
+
+def _leave_now(code: int) -> None:
+    """Exit at once with `code`, skipping JAX's exit handler: it waits up to 5 min for the other processes at
+    a shutdown barrier, while they wait for this one at their next barrier or collective. launch/local.py
+    (or srun) then stops the others; failing that, the coordination service does when this one is gone."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """args.func(args), with bad input turned into one error line and exit status 2."""
     try:
         return args.func(args)
     except TmnetError as exc:
