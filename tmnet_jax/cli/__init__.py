@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import traceback
 import warnings
 
 from tmnet_jax import __version__
@@ -56,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         code = _run(args)
     except Exception:
         if _one_of_several_processes():
-            traceback.print_exc()
+            sys.excepthook(*sys.exc_info())  # a bug, not bad input: reported as Python reports any uncaught one
             _leave_now(1)
         raise
     if code and _one_of_several_processes():
