@@ -25,6 +25,7 @@ import numpy as np
 from flax import nnx
 
 from tmnet_jax.geometry.box import seam_texel_indices
+from tmnet_jax.models.conv import PointwiseConv, StridedConv, UpConv
 from tmnet_jax.models.pure import model_of, split_model
 
 
@@ -133,13 +134,18 @@ def texture_vae_preset(name: str, **overrides) -> TextureVAEConfig:
 _HE = nnx.initializers.he_normal()
 
 
-def _conv(a: int, b: int, kernel: int, rngs: nnx.Rngs, stride: int = 1, padding=None) -> nnx.Conv:
-    pad = (kernel - 1) // 2 if padding is None else padding
-    return nnx.Conv(a, b, (kernel, kernel), strides=(stride, stride), padding=pad, kernel_init=_HE, rngs=rngs)
+def _conv(a: int, b: int, kernel: int, rngs: nnx.Rngs) -> nnx.Conv:
+    if kernel == 1:
+        return PointwiseConv(a, b, kernel_init=_HE, rngs=rngs)
+    return nnx.Conv(a, b, (kernel, kernel), padding=(kernel - 1) // 2, kernel_init=_HE, rngs=rngs)
 
 
-def _up(a: int, b: int, rngs: nnx.Rngs) -> nnx.ConvTranspose:
-    return nnx.ConvTranspose(a, b, (4, 4), strides=(2, 2), padding="SAME", kernel_init=_HE, rngs=rngs)
+def _down(a: int, b: int, rngs: nnx.Rngs) -> StridedConv:
+    return StridedConv(a, b, kernel_init=_HE, rngs=rngs)
+
+
+def _up(a: int, b: int, rngs: nnx.Rngs) -> UpConv:
+    return UpConv(a, b, kernel_init=_HE, rngs=rngs)
 
 
 class Codebook(nnx.Variable):
@@ -175,7 +181,7 @@ class Encoder(nnx.Module):
     ):
         chans = (in_ch,) + tuple(widths)
         out = chans[-1] if out is None else out
-        self.down = nnx.List([_conv(a, b, 4, rngs, stride=2, padding=1) for a, b in zip(chans[:-1], chans[1:])])
+        self.down = nnx.List([_down(a, b, rngs) for a, b in zip(chans[:-1], chans[1:])])
         self.conv = _conv(chans[-1], out, 3, rngs)
         self.res = nnx.List([ResBlock(out, res_channels, rngs, inplace_relu) for _ in range(res_blocks)])
 

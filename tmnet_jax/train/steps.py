@@ -40,13 +40,19 @@ def finish_step(tx: optax.GradientTransformation, state, grads, losses: dict, rn
     )
 
 
-def data_parallel_step(per_device: Callable, mesh, batch_keys: tuple[str, ...]) -> Callable:
+def data_parallel_step(
+    per_device: Callable, mesh, batch_keys: tuple[str, ...], compiler_options: dict | None = None
+) -> Callable:
     """The compiled step (TrainState, global batch dict) -> (TrainState, metrics).
 
     per_device(state, *arrays) runs on each device's share of the batch (the arrays of `batch_keys`, split on
     their first axis over the mesh's data axis) and returns the replicated (next state, metrics); the state
-    is replicated and donated."""
+    is replicated and donated. `compiler_options` go to XLA (e.g. `models.conv.conv_compiler_options()`)."""
     sharded = jax.shard_map(
         per_device, mesh=mesh, in_specs=(P(),) + (P(DATA_AXIS),) * len(batch_keys), out_specs=(P(), P())
     )
-    return jax.jit(lambda state, batch: sharded(state, *(batch[k] for k in batch_keys)), donate_argnums=0)
+    return jax.jit(
+        lambda state, batch: sharded(state, *(batch[k] for k in batch_keys)),
+        donate_argnums=0,
+        compiler_options=compiler_options or None,
+    )

@@ -21,6 +21,7 @@ from flax import nnx
 
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.data.loaders import TexturePatchSource
+from tmnet_jax.models.conv import conv_compiler_options
 from tmnet_jax.models.pure import model_of, split_model
 from tmnet_jax.models.texture_vae import LevelStats, apply_codebook_updates, perplexity, texture_losses
 from tmnet_jax.runs.config import RunConfig, check_dataset
@@ -58,7 +59,7 @@ def make_texture_step(graphdef: nnx.GraphDef, tx: optax.GradientTransformation, 
         metrics = dict(losses, grad_norm=optax.tree.norm(grads), **levels)
         return TrainState(state.step + 1, params, extra, opt_state, rng), metrics
 
-    return data_parallel_step(per_device, mesh, ("patches",))
+    return data_parallel_step(per_device, mesh, ("patches",), conv_compiler_options())
 
 
 def texture_held_out_loss(graphdef: nnx.GraphDef):
