@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from tmnet_jax.models.conv import PointwiseConv, StridedConv, UpConv, conv_compiler_options
+from tmnet_jax.models.conv import Conv, PointwiseConv, StridedConv, UpConv, conv_compiler_options
 
 PAIRS = {
     "strided": (
@@ -16,6 +16,10 @@ PAIRS = {
     "up": (
         lambda a, b: UpConv(a, b, rngs=nnx.Rngs(3)),
         lambda a, b: nnx.ConvTranspose(a, b, (4, 4), strides=(2, 2), padding="SAME", rngs=nnx.Rngs(3)),
+    ),
+    "3x3": (
+        lambda a, b: Conv(a, b, 3, rngs=nnx.Rngs(3)),
+        lambda a, b: nnx.Conv(a, b, (3, 3), padding=1, rngs=nnx.Rngs(3)),
     ),
     "pointwise": (
         lambda a, b: PointwiseConv(a, b, rngs=nnx.Rngs(3)),

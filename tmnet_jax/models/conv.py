@@ -20,6 +20,8 @@ initialisation, so checkpoints and converted reference weights load unchanged. C
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 from flax import nnx
@@ -144,11 +146,48 @@ def _up_bwd(residuals, g):
 up_conv.defvjp(_up_fwd, _up_bwd)
 
 
+def add_bias(y, bias):
+    """y (..., C) + bias (C,); the bias gradient is a matmul with ones (XLA's CPU reduction over all but the last
+    axis is 2-4x slower). Inside `jax.shard_map`, a bias replicated over axes that y varies over is cast to
+    varying first, so that its gradient is summed over them as for a plain addition."""
+    axes = tuple(jax.typeof(y).manual_axis_type.varying - jax.typeof(bias).manual_axis_type.varying)
+    return _add_bias(y, jax.lax.pcast(bias, axes, to="varying") if axes else bias)
+
+
+@jax.custom_vjp
+def _add_bias(y, bias):
+    return y + bias
+
+
+def _add_bias_fwd(y, bias):
+    return y + bias, None
+
+
+def _add_bias_bwd(_, g):
+    return g, jnp.ones((g.size // g.shape[-1],), g.dtype) @ g.reshape(-1, g.shape[-1])
+
+
+_add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)
+
+
 def _batched(fn, x, *args):
     """fn on x (*batch, H, W, C) with its batch dimensions flattened into one."""
     lead = x.shape[:-3]
     y = fn(x.reshape((-1,) + x.shape[-3:]), *args)
     return y.reshape(lead + y.shape[1:])
+
+
+class Conv(nnx.Conv):
+    """`nnx.Conv(a, b, (k, k), padding=(k - 1) // 2)` (stride 1, odd k), its bias added by `add_bias`."""
+
+    def __init__(self, in_features: int, out_features: int, kernel: int, *, rngs: nnx.Rngs, **kwargs):
+        super().__init__(in_features, out_features, (kernel, kernel), padding=(kernel - 1) // 2, rngs=rngs, **kwargs)
+
+    def __call__(self, x):
+        p = (self.kernel_size[0] - 1) // 2
+        conv = partial(jax.lax.conv_general_dilated, window_strides=(1, 1), padding=((p, p), (p, p)))
+        y = _batched(lambda x, w: conv(x, w, dimension_numbers=_DIMS), x, self.kernel[...])
+        return add_bias(y, self.bias[...]) if self.bias is not None else y
 
 
 class PointwiseConv(nnx.Conv):
@@ -159,7 +198,7 @@ class PointwiseConv(nnx.Conv):
 
     def __call__(self, x):
         y = x @ self.kernel[...][0, 0]
-        return y + self.bias[...] if self.bias is not None else y
+        return add_bias(y, self.bias[...]) if self.bias is not None else y
 
 
 class StridedConv(nnx.Conv):
@@ -172,7 +211,7 @@ class StridedConv(nnx.Conv):
         if x.shape[-3] % 2 or x.shape[-2] % 2:  # down_conv's adjoint assumes even sizes
             return super().__call__(x)
         y = _batched(down_conv, x, self.kernel[...])
-        return y + self.bias[...] if self.bias is not None else y
+        return add_bias(y, self.bias[...]) if self.bias is not None else y
 
 
 class UpConv(nnx.ConvTranspose):
@@ -183,4 +222,4 @@ class UpConv(nnx.ConvTranspose):
 
     def __call__(self, x):
         y = _batched(up_conv, x, self.kernel[...])
-        return y + self.bias[...] if self.bias is not None else y
+        return add_bias(y, self.bias[...]) if self.bias is not None else y

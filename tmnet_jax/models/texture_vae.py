@@ -25,7 +25,7 @@ import numpy as np
 from flax import nnx
 
 from tmnet_jax.geometry.box import seam_texel_indices
-from tmnet_jax.models.conv import PointwiseConv, StridedConv, UpConv
+from tmnet_jax.models.conv import Conv, PointwiseConv, StridedConv, UpConv
 from tmnet_jax.models.pure import model_of, split_model
 
 
@@ -137,7 +137,7 @@ _HE = nnx.initializers.he_normal()
 def _conv(a: int, b: int, kernel: int, rngs: nnx.Rngs) -> nnx.Conv:
     if kernel == 1:
         return PointwiseConv(a, b, kernel_init=_HE, rngs=rngs)
-    return nnx.Conv(a, b, (kernel, kernel), padding=(kernel - 1) // 2, kernel_init=_HE, rngs=rngs)
+    return Conv(a, b, kernel, kernel_init=_HE, rngs=rngs)
 
 
 def _down(a: int, b: int, rngs: nnx.Rngs) -> StridedConv:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -64,6 +64,7 @@ class Stage:
     examples_per_item: throughput unit per source example (6 patches per part).
     unit: the throughput unit's name.
     held_out_loss: the loss early stopping watches (`HeldOutLoss`), None when the stage has none.
+    compiler_options: XLA options for its held-out loss (its step's are make_step's own).
     """
 
     name: str
@@ -74,6 +75,7 @@ class Stage:
     examples_per_item: int = 1
     unit: str = "examples"
     held_out_loss: HeldOutLoss | None = None
+    compiler_options: dict[str, str] = field(default_factory=dict)
 
 
 def held_out_batches(source: Source, batch_size: int) -> list[tuple[dict[str, np.ndarray], int]]:
@@ -91,7 +93,7 @@ class _HeldOut:
 
     def __init__(self, stage: Stage, graphdef, source: Source, batch_size: int, mesh):
         self.batches = [(jax.device_put(b, replicated(mesh)), n) for b, n in held_out_batches(source, batch_size)]
-        self.loss_fn = jax.jit(stage.held_out_loss(graphdef))
+        self.loss_fn = jax.jit(stage.held_out_loss(graphdef), compiler_options=stage.compiler_options or None)
         self.best_loss, self.best_step, self.best_state, self.waited = math.inf, None, None, 0
 
     def evaluate(self, state: TrainState, step: int) -> tuple[float, bool]:

@@ -98,6 +98,7 @@ def texture_stage(config: RunConfig, part: str | None = None, make_step=make_tex
         examples_per_item=6,
         unit="patches",
         held_out_loss=texture_held_out_loss,
+        compiler_options=conv_compiler_options(),
     )
 
 
