@@ -86,3 +86,32 @@ def test_generate_benchmark_times_a_whole_chair(tmp_path):
     # the seed part's 48 x 8 top and 96 x 16 bottom maps, then 4 other parts' (the mirrored 3 share)
     assert record["tokens"] == 5 * (48 * 8 + 96 * 16)
     assert 0.0 < record["fraction_of_floor"] <= 1.0
+
+
+TRAIN_FIELDS = {
+    "stage",
+    "config",
+    "step_s",
+    "items_per_s",
+    "item",
+    "flops",
+    "matmul_flops_per_s",
+    "fraction_of_floor",
+    "device",
+    "dtype",
+    "compile_s",
+    "batch_patches",
+}
+
+
+def test_train_throughput_records(tmp_path):
+    config = str(ROOT / "tests" / "micro_config.py")
+    result = run_benchmark("train_throughput", tmp_path, "--configs", config, "--steps", "2", "--rounds", "2")
+    (r,) = result["results"]
+    assert TRAIN_FIELDS <= set(r)
+    assert r["stage"] == "texture-vae" and r["dtype"] == "float32" and r["steps_timed"] == 4
+    assert r["items_per_s"] == pytest.approx(r["batch_patches"] / r["step_s"])
+    assert r["flops"] > 0
+    assert 0.0 < r["fraction_of_floor"] <= 1.0  # the matmul rate bounds what the step can reach
+    assert r["fraction_of_floor"] == pytest.approx(r["flops"] / r["step_s"] / r["matmul_flops_per_s"])
+    assert "speedup" not in r  # no reference without --reference
