@@ -15,7 +15,7 @@ here with the other's fast form (same mathematics, another order of summation):
 `StridedConv` and `UpConv` (and `PointwiseConv`, a 1 x 1 convolution as a matmul) are `nnx.Conv` /
 `nnx.ConvTranspose` with these calls: the same parameters, names and
 initialisation, so checkpoints and converted reference weights load unchanged. Compile steps that use them with
-`CONV_COMPILER_OPTIONS` (see there).
+`conv_compiler_options()` (see `CONV_COMPILER_OPTIONS`).
 """
 
 from __future__ import annotations
