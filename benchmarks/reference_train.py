@@ -2,7 +2,7 @@
 
 Runs with a Python that has torch (never a dependency of tmnet-jax) and a checkout of rosinality/vq-vae-2-pytorch:
 
-    python benchmarks/reference_train.py --rosinality DIR --network vqvae --batch BATCH.npz --weights-out W.npz
+    python benchmarks/reference_train.py --rosinality DIR --batch BATCH.npz --weights-out W.npz
 
 It builds rosinality's `VQVAE` (their defaults: RGB, channel 128, 2 residual blocks of 32, 512 codes of 64, bottom
 stride 4: the `rosinality` TextureVAE preset), fills it with the parity fixtures' seeded weights
@@ -46,7 +46,6 @@ def build_vqvae(rosinality: Path, seed: int):
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rosinality", type=Path, required=True)
-    parser.add_argument("--network", choices=["vqvae"], default="vqvae")
     parser.add_argument("--batch", type=Path, required=True, help=".npz with `images` (N, H, W, C) in [-1, 1]")
     parser.add_argument("--weights-out", type=Path, required=True, help="where to write the state dict (.npz)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the weights")

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -92,15 +93,13 @@ class Reference:
 
 
 def _cpu_threads() -> int:
-    import os
-
     return len(os.sched_getaffinity(0))
 
 
 def _is_rosinality(config) -> bool:
     from tmnet_jax.models.texture_vae import texture_vae_preset
 
-    return config.texture_vae == texture_vae_preset("rosinality", hole_weight=config.texture_vae.hole_weight)
+    return config.texture_vae == texture_vae_preset("rosinality")
 
 
 def measure(config_name: str, steps: int, rounds: int, batch_per_device: int | None, reference: dict | None) -> dict:

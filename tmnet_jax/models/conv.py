@@ -20,8 +20,6 @@ initialisation, so checkpoints and converted reference weights load unchanged. C
 
 from __future__ import annotations
 
-from functools import partial
-
 import jax
 import jax.numpy as jnp
 from flax import nnx
@@ -62,6 +60,11 @@ def _adjoint_kernel(w):
 _PHASES = {0: ((0, 2), (1, 0)), 1: ((1, 3), (0, 1))}
 
 
+# Below this many output channels (an RGBA decoder's last layer) one matmul for all 16 taps and shifted sums beat
+# four convolutions with a handful of outputs each.
+_FEW_OUTPUTS = 16
+
+
 def _sub_pixel(x, w):
     """The transposed convolution (4 x 4, stride 2, "SAME"): x (N, H, W, Ci), w (4, 4, Ci, Co) -> (N, 2H, 2W, Co)."""
     if w.shape[-1] < _FEW_OUTPUTS:
@@ -77,11 +80,6 @@ def _sub_pixel(x, w):
             cols.append(jax.lax.conv_general_dilated(x, k, (1, 1), (pad_a, pad_b), dimension_numbers=_DIMS))
         rows.append(jnp.stack(cols, axis=3))  # (N, H, W, 2 [b], Co)
     return jnp.stack(rows, axis=2).reshape(n, 2 * h, 2 * wd, w.shape[-1])
-
-
-# Below this many output channels (an RGBA decoder's last layer) one matmul for all 16 taps and shifted sums beat
-# four convolutions with a handful of outputs each.
-_FEW_OUTPUTS = 16
 
 
 def _sub_pixel_taps(x, w):
@@ -170,6 +168,17 @@ def _add_bias_bwd(_, g):
 _add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)
 
 
+def _plus_bias(module: nnx.Conv | nnx.ConvTranspose, y):
+    """y with the module's bias added (by `add_bias`), if it has one."""
+    return add_bias(y, module.bias[...]) if module.bias is not None else y
+
+
+def _same_conv(x, w):
+    """Stride-1 convolution, "same" padding, odd k: x (N, H, W, Ci), w (k, k, Ci, Co) -> (N, H, W, Co)."""
+    p = (w.shape[0] - 1) // 2
+    return jax.lax.conv_general_dilated(x, w, (1, 1), ((p, p), (p, p)), dimension_numbers=_DIMS)
+
+
 def _batched(fn, x, *args):
     """fn on x (*batch, H, W, C) with its batch dimensions flattened into one."""
     lead = x.shape[:-3]
@@ -184,10 +193,7 @@ class Conv(nnx.Conv):
         super().__init__(in_features, out_features, (kernel, kernel), padding=(kernel - 1) // 2, rngs=rngs, **kwargs)
 
     def __call__(self, x):
-        p = (self.kernel_size[0] - 1) // 2
-        conv = partial(jax.lax.conv_general_dilated, window_strides=(1, 1), padding=((p, p), (p, p)))
-        y = _batched(lambda x, w: conv(x, w, dimension_numbers=_DIMS), x, self.kernel[...])
-        return add_bias(y, self.bias[...]) if self.bias is not None else y
+        return _plus_bias(self, _batched(_same_conv, x, self.kernel[...]))
 
 
 class PointwiseConv(nnx.Conv):
@@ -197,8 +203,7 @@ class PointwiseConv(nnx.Conv):
         super().__init__(in_features, out_features, (1, 1), rngs=rngs, **kwargs)
 
     def __call__(self, x):
-        y = x @ self.kernel[...][0, 0]
-        return add_bias(y, self.bias[...]) if self.bias is not None else y
+        return _plus_bias(self, x @ self.kernel[...][0, 0])
 
 
 class StridedConv(nnx.Conv):
@@ -210,8 +215,7 @@ class StridedConv(nnx.Conv):
     def __call__(self, x):
         if x.shape[-3] % 2 or x.shape[-2] % 2:  # down_conv's adjoint assumes even sizes
             return super().__call__(x)
-        y = _batched(down_conv, x, self.kernel[...])
-        return add_bias(y, self.bias[...]) if self.bias is not None else y
+        return _plus_bias(self, _batched(down_conv, x, self.kernel[...]))
 
 
 class UpConv(nnx.ConvTranspose):
@@ -221,5 +225,4 @@ class UpConv(nnx.ConvTranspose):
         super().__init__(in_features, out_features, (4, 4), strides=(2, 2), padding="SAME", rngs=rngs, **kwargs)
 
     def __call__(self, x):
-        y = _batched(up_conv, x, self.kernel[...])
-        return add_bias(y, self.bias[...]) if self.bias is not None else y
+        return _plus_bias(self, _batched(up_conv, x, self.kernel[...]))
