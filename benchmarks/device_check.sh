@@ -32,6 +32,7 @@ step sampling_bf16 90 "$PY" "$here/sampling.py" --presets rosinality-top tmnet-t
     --methods cached --dtype bfloat16 --repeats 2 --json "$OUT/sampling_bf16.json"
 step generate 120 "$PY" "$here/generate.py" --sizes paper tiny --repeats 2 --json "$OUT/generate.json"
 step generate_bf16 60 "$PY" "$here/generate.py" --sizes paper --repeats 2 --no-split --dtype bfloat16 --json "$OUT/generate_bf16.json"
-step train 60 "$PY" "$here/train_throughput.py" --configs chair --steps 3 --rounds 2 --json "$OUT/train.json"
+step train 120 "$PY" "$here/train_throughput.py" --configs chair --batch-per-device 16 --steps 2 --rounds 2 \
+    --json "$OUT/train.json"
 for f in "$OUT"/*.json; do echo "== $f"; cat "$f"; echo; done
 exit $status

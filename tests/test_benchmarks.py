@@ -8,7 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from tmnet_jax.runs.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLING_FIELDS = {
@@ -94,24 +97,54 @@ TRAIN_FIELDS = {
     "step_s",
     "items_per_s",
     "item",
+    "items_per_step",
+    "batch",
+    "parameters",
     "flops",
     "matmul_flops_per_s",
     "fraction_of_floor",
     "device",
     "dtype",
     "compile_s",
-    "batch_patches",
 }
 
 
 def test_train_throughput_records(tmp_path):
+    """One record per stage, each timing the stage's real step on a batch of the config's sizes."""
     config = str(ROOT / "tests" / "micro_config.py")
     result = run_benchmark("train_throughput", tmp_path, "--configs", config, "--steps", "2", "--rounds", "2")
-    (r,) = result["results"]
-    assert TRAIN_FIELDS <= set(r)
-    assert r["stage"] == "texture-vae" and r["dtype"] == "float32" and r["steps_timed"] == 4
-    assert r["items_per_s"] == pytest.approx(r["batch_patches"] / r["step_s"])
-    assert r["flops"] > 0
-    assert 0.0 < r["fraction_of_floor"] <= 1.0  # the matmul rate bounds what the step can reach
-    assert r["fraction_of_floor"] == pytest.approx(r["flops"] / r["step_s"] / r["matmul_flops_per_s"])
-    assert "speedup" not in r  # no reference without --reference
+    records = {r["stage"]: r for r in result["results"]}
+    assert list(records) == ["part-vae", "sp-vae", "texture-vae", "prior-top", "prior-bottom", "image-condition"]
+    for r in records.values():
+        assert TRAIN_FIELDS <= set(r), r["stage"]
+        assert r["dtype"] == "float32" and r["steps_timed"] == 4 and r["batch"] == 4 and r["parameters"] > 0
+        assert r["items_per_s"] == pytest.approx(r["items_per_step"] / r["step_s"])
+        assert r["flops"] > 0 and np.isfinite(r["loss_after"])
+        assert 0.0 < r["fraction_of_floor"] <= 1.0  # the matmul rate bounds what the step can reach
+        assert r["fraction_of_floor"] == pytest.approx(r["flops"] / r["step_s"] / r["matmul_flops_per_s"])
+        assert "speedup" not in r  # no reference without --reference
+    assert records["texture-vae"]["items_per_step"] == 4 * 6 and records["texture-vae"]["item"] == "patch"
+    assert records["part-vae"]["item"] == "part" and records["sp-vae"]["item"] == "shape"
+    micro = load_config(config)
+    for level in ("top", "bottom"):
+        prior = getattr(micro, f"prior_{level}")
+        assert records[f"prior-{level}"]["item"] == "token"
+        assert records[f"prior-{level}"]["items_per_step"] == 4 * prior.height * prior.width
+    top = records["prior-top"]
+    # the image-guided prior is the top prior plus the image encoder
+    assert records["image-condition"]["parameters"] > top["parameters"]
+
+
+def test_train_throughput_cases():
+    """The rosinality config is an image model: only its TextureVAE and priors are measured."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from train_throughput import STAGES, cases
+    finally:
+        sys.path.pop(0)
+    assert cases(["tiny"], list(STAGES)) == [(s, "tiny") for s in STAGES]
+    assert cases(["rosinality"], list(STAGES)) == [
+        ("texture-vae", "rosinality"),
+        ("prior-top", "rosinality"),
+        ("prior-bottom", "rosinality"),
+    ]
