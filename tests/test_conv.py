@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from tmnet_jax.models.conv import Conv, PointwiseConv, StridedConv, UpConv, conv_compiler_options
+from tmnet_jax.models.conv import Conv, PointwiseConv, StridedConv, UpConv, conv_compiler_options, conv_jit
 
 PAIRS = {
     "strided": (
@@ -79,3 +79,19 @@ def test_strided_conv_odd_sizes_fall_back_to_the_plain_convolution():
     _close(out, ref_out, "output")
     _close(grad_x, ref_x, "input gradient")
     _close(grads["kernel"][...], ref_grads["kernel"][...], "kernel gradient")
+
+
+def test_conv_jit_compiles_with_the_conv_options():
+    """A conv_jit function computes what jax.jit's does, static arguments included, and on a CPU is compiled
+    with conv_compiler_options(): XLA's own convolutions, not YNNPACK's."""
+    graphdef, state = nnx.split(Conv(32, 32, 3, rngs=nnx.Rngs(0)))  # YNNPACK takes convolutions this wide
+
+    def apply(graphdef, state, x):
+        return nnx.merge(graphdef, state)(x)
+
+    x = jnp.asarray(np.random.default_rng(2).normal(size=(2, 16, 16, 32)).astype(np.float32))
+    fast, plain = conv_jit(apply, static_argnums=0), jax.jit(apply, static_argnums=0)
+    np.testing.assert_allclose(np.asarray(fast(graphdef, state, x)), np.asarray(plain(graphdef, state, x)), atol=1e-5)
+    if jax.default_backend() == "cpu":
+        assert "__ynn_fusion" in plain.lower(graphdef, state, x).compile().as_text()
+        assert "__ynn_fusion" not in fast.lower(graphdef, state, x).compile().as_text()

@@ -20,6 +20,9 @@ initialisation, so checkpoints and converted reference weights load unchanged. C
 
 from __future__ import annotations
 
+from functools import wraps
+from typing import Callable
+
 import jax
 import jax.numpy as jnp
 from flax import nnx
@@ -36,6 +39,24 @@ def conv_compiler_options() -> dict[str, str]:
     """The compiler options for steps with convolutions on this backend: `CONV_COMPILER_OPTIONS` on a CPU, none
     elsewhere."""
     return dict(CONV_COMPILER_OPTIONS) if jax.default_backend() == "cpu" else {}
+
+
+def conv_jit(fn: Callable, **jit_kwargs) -> Callable:
+    """`jax.jit(fn, **jit_kwargs)` compiled with `conv_compiler_options()`, chosen at the first call (when the
+    backend is known, not at import): for the TextureVAE's inference programs. `.lower(...)` as jax.jit's."""
+    jitted = []
+
+    def get():
+        if not jitted:
+            jitted.append(jax.jit(fn, compiler_options=conv_compiler_options() or None, **jit_kwargs))
+        return jitted[0]
+
+    @wraps(fn)
+    def call(*args, **kwargs):
+        return get()(*args, **kwargs)
+
+    call.lower = lambda *args, **kwargs: get().lower(*args, **kwargs)
+    return call
 
 
 def _strided(x, w):

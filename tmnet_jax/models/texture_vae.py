@@ -25,7 +25,7 @@ import numpy as np
 from flax import nnx
 
 from tmnet_jax.geometry.box import seam_texel_indices
-from tmnet_jax.models.conv import Conv, PointwiseConv, StridedConv, UpConv
+from tmnet_jax.models.conv import Conv, PointwiseConv, StridedConv, UpConv, conv_jit
 from tmnet_jax.models.pure import model_of, split_model
 
 
@@ -489,7 +489,7 @@ def texture_features(encoded: Encoded) -> jax.Array:
     return per_patch.reshape(-1, 6 * per_patch.shape[-1])
 
 
-@partial(jax.jit, static_argnums=0)
+@partial(conv_jit, static_argnums=0)
 def _reconstruct(graphdef, params, extra, patches):
     model = model_of(graphdef, params, extra)
     codes = model.encode_parts(patches)

@@ -11,11 +11,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import partial
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from tmnet_jax.models.conv import conv_jit
 from tmnet_jax.models.pure import model_of, split_model
 from tmnet_jax.models.texture_features import seed_features
 from tmnet_jax.models.texture_vae import TextureVAE, TextureVAEConfig, reconstruct
@@ -107,12 +107,12 @@ class TextureVAEs:
         return self._by_model(lambda m, x: (seed_features(m, x, vgg16),), patches, part_ids)[0]
 
 
-@partial(jax.jit, static_argnums=0)
+@partial(conv_jit, static_argnums=0)
 def _decode(graphdef, params, extra, maps):
     return jnp.clip(model_of(graphdef, params, extra).decode_parts(maps), -1.0, 1.0)
 
 
-@partial(jax.jit, static_argnums=0)
+@partial(conv_jit, static_argnums=0)
 def _index_maps(graphdef, params, extra, patches):
     return model_of(graphdef, params, extra).encode_parts(patches).maps
 
