@@ -45,6 +45,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from tmnet_jax.errors import ShapeError
+from tmnet_jax.models.dropout import Dropout
 
 COND_KINDS = ("none", "vector", "top_map", "quantized_vector")
 DTYPES = ("float32", "bfloat16", "float16")
@@ -374,7 +375,7 @@ class GatedResBlock(nnx.Module):
         self.aux_conv = WNConv(aux_ch, ch, (1, 1), rngs) if aux_ch else None
         self.conv2 = WNConv(ch, 2 * in_ch, (kernel, kernel), rngs, causal=mask)
         self.cond_conv = WNConv(cond_ch, 2 * in_ch, (1, 1), rngs, bias=False) if cond_ch else None
-        self.dropout = nnx.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
     def padding(self):
         k = self.kernel_size
@@ -430,7 +431,7 @@ class CausalAttention(nnx.Module):
         self.key = WNConv(key_ch, channel, (1, 1), rngs)
         self.value = WNConv(key_ch, channel, (1, 1), rngs)
         self.n_head = n_head
-        self.dropout = nnx.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
     def __call__(self, query, key, deterministic: bool = True, rngs: nnx.Rngs | None = None):
         """query (B, H, W, Cq), key (B, H, W, Ck) -> (B, H, W, channel)."""

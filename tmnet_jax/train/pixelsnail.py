@@ -24,6 +24,7 @@ import optax
 from flax import nnx
 
 from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.models.conv import conv_compiler_options
 from tmnet_jax.models.image_prior import prior_nll
 from tmnet_jax.models.pure import model_of
 from tmnet_jax.runs.config import ConfigError, RunConfig
@@ -58,7 +59,7 @@ def make_prior_step(
         metrics = {"loss": loss, "bits_per_token": loss / math.log(2.0), "grad_norm": optax.tree.norm(grads)}
         return TrainState(state.step + 1, params, state.extra, opt_state, rng), metrics
 
-    return data_parallel_step(per_device, mesh, keys)
+    return data_parallel_step(per_device, mesh, keys, conv_compiler_options())
 
 
 def prior_held_out_loss(graphdef: nnx.GraphDef):
@@ -90,6 +91,7 @@ def prior_stage(config: RunConfig, level: str, part: str) -> Stage:
         examples_per_item=prior.height * prior.width,
         unit="tokens",
         held_out_loss=prior_held_out_loss,
+        compiler_options=conv_compiler_options(),
     )
 
 
