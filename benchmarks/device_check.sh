@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The accelerator check: sampling, a whole textured chair and training throughput at the paper's sizes, in
-# under 8 minutes on one GPU. Writes one JSON per benchmark into OUT (default: ./device_check) and prints
+# under 9 minutes on one GPU. Writes one JSON per benchmark into OUT (default: ./device_check) and prints
 # them; each step has its own time limit, so that one slow step cannot take the others' time.
 #
 #     benchmarks/device_check.sh [OUT]        # PYTHON=... to use another interpreter (default .venv/bin/python)
