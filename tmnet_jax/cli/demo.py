@@ -42,7 +42,7 @@ def register(sub) -> None:
             "Synthesize procedural textured shapes (chairs by default, or tables, cars, planes), prepare them, train "
             "every stage (the category's tiny config, shortened), then generate textured shapes, texture a held-out "
             "shape, interpolate two shapes, evaluate, and write a gallery "
-            "(OUT/index.html). About 20 minutes on 2 CPU cores; running it again resumes."
+            "(OUT/index.html). About 18 minutes on 2 CPU cores; running it again resumes."
         ),
     )
     p.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
