@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import partial
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import nnx
@@ -107,7 +108,9 @@ class TextureVAEs:
         return self._by_model(lambda m, x: (seed_features(m, x, vgg16),), patches, part_ids)[0]
 
 
-@partial(conv_jit, static_argnums=0)
+# jax.jit, not conv_jit: the sampler decodes in the same program as it samples (`tmnet_jax.sampling.phase`), with
+# XLA's default convolutions, and a decode here must give the same patches
+@partial(jax.jit, static_argnums=0)
 def _decode(graphdef, params, extra, maps):
     return jnp.clip(model_of(graphdef, params, extra).decode_parts(maps), -1.0, 1.0)
 
