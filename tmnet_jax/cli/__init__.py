@@ -12,12 +12,12 @@ import sys
 import warnings
 
 from tmnet_jax import __version__
-from tmnet_jax.cli import data, demo, evaluate, geometry, imports, reproduce, results, study, train, view
+from tmnet_jax.cli import data, demo, evaluate, geometry, imports, info, reproduce, results, study, train, view
 from tmnet_jax.compile_cache import configure_compile_cache
 from tmnet_jax.errors import TmnetError
 
 # The command groups in the order `tmnet --help` lists them; each registers its commands.
-GROUPS = (demo, geometry, evaluate, study, reproduce, data, train, results, view, imports)
+GROUPS = (demo, geometry, evaluate, study, reproduce, data, train, results, view, info, imports)
 
 
 class OneLineParser(argparse.ArgumentParser):

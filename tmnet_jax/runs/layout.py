@@ -15,11 +15,13 @@
     RUN/encoded/index.json, <shape>.npz   TextureVAE index maps (`tmnet_jax.runs.encoded`)
     RUN/image_condition/<shape>.npz, index.json   guide renders of image-guided runs
                                    (`tmnet_jax.data.image_condition`)
+    RUN/provenance.json            where the run came from, when recorded (`tmnet info` shows it)
 
 Stages: part_vae/<group>, sp_vae, texture_vae (texture_vae/<part> with one per part),
 pixelsnail_{top,bottom}_{seed,others} (with per-part priors: pixelsnail_{top,bottom}_<part> for every part but
 the seed).
-docs/runs.md describes every file.
+docs/runs.md describes every file. A folder is a run folder once it holds dataset.json, part_vae/groups.json or a
+stage's config.json (`is_run_folder`).
 """
 
 from __future__ import annotations
@@ -42,6 +44,8 @@ SP_VAE = "sp_vae"
 TEXTURE_VAE = "texture_vae"
 ENCODED = "encoded"
 IMAGE_CONDITION = "image_condition"
+DATASET_RECORD = "dataset.json"
+PROVENANCE = "provenance.json"
 PRIOR_LEVELS = ("top", "middle", "bottom")  # "middle": runs over whole atlases (texture_vae.layout = "atlas")
 PRIOR_PARTS = ("seed", "others")  # the prior keys of a run with shared priors (`tmnet_jax.runs.priors.PriorPlan`)
 
@@ -80,6 +84,22 @@ def prior_stage(level: str, part: str) -> str:
             f"got {level!r}, {part!r}"
         )
     return f"pixelsnail_{level}_{part}"
+
+
+def is_run_folder(path: str | Path) -> bool:
+    """Whether `path` is a run folder: it holds dataset.json, part_vae/groups.json or a stage's config.json."""
+    return RunLayout(path).is_run()
+
+
+def runs_inside(path: str | Path) -> list[Path]:
+    """The run folders directly inside `path` (the OUT of `tmnet demo` holds OUT/run), by name; [] when `path` is
+    not a readable folder."""
+    root = Path(path)
+    try:
+        children = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    except OSError:
+        return []
+    return [child for child in children if is_run_folder(child)]
 
 
 def dataset_record(dataset) -> dict[str, Any]:
@@ -137,9 +157,48 @@ class RunLayout:
         """True once a stage has been started (its config.json exists)."""
         return self.config_path(stage).exists()
 
+    def stages_on_disk(self) -> list[str]:
+        """Every stage of RUN that has been started (holds its config.json), by name."""
+        folders = [self.root / SP_VAE, self.root / TEXTURE_VAE, *self.root.glob(f"{TEXTURE_VAE}/*")]
+        folders += [*self.root.glob(f"{PART_VAE}/*"), *self.root.glob("pixelsnail_*")]
+        return sorted(p.relative_to(self.root).as_posix() for p in folders if (p / "config.json").is_file())
+
+    def is_run(self) -> bool:
+        """Whether RUN is a run folder: it holds dataset.json, part_vae/groups.json or a stage's config.json."""
+        return self.dataset_path.is_file() or self.groups_path.is_file() or bool(self.stages_on_disk())
+
+    def not_a_run(self) -> str | None:
+        """The error line "RUN: not a run folder; did you mean RUN/run?" when RUN is not a run folder but a folder
+        in it is one (the OUT of `tmnet demo`); None otherwise."""
+        if self.is_run():
+            return None
+        inside = runs_inside(self.root)
+        if not inside:
+            return None
+        return f"{self.root}: not a run folder; did you mean {' or '.join(str(p) for p in inside)}?"
+
+    def _read_json(self, path: Path, missing: str, error: type[Exception] = TmnetError) -> Any:
+        """`read_json` of a file of RUN; when the file is missing and RUN is not a run folder but holds one, the
+        error is `not_a_run`'s line instead."""
+        if not path.exists():
+            hint = self.not_a_run()
+            if hint:
+                raise error(hint)
+        return read_json(path, missing, error)
+
+    def _read_record(self, path: Path, what: str) -> dict[str, Any] | None:
+        """A file of RUN holding a JSON object, None when it is absent; TmnetError naming it when it holds another
+        value (`what` says what it should be)."""
+        if not path.exists():
+            return None
+        record = read_json(path, "missing")
+        if not isinstance(record, dict):
+            raise TmnetError(f"{path}: not {what} (a JSON object expected)")
+        return record
+
     def read_stage_config(self, stage: str, hint: str = "train this stage first") -> RunConfig:
         """The resolved RunConfig of RUN/<stage>/config.json; ConfigError naming the file when missing."""
-        return from_dict(read_json(self.config_path(stage), f"missing; {hint}", ConfigError))
+        return from_dict(self._read_json(self.config_path(stage), f"missing; {hint}", ConfigError))
 
     def write_stage_config(self, stage: str, config: RunConfig) -> None:
         """Write RUN/<stage>/config.json; ConfigError when an existing one differs in more than run length / logging."""
@@ -165,7 +224,12 @@ class RunLayout:
 
     @property
     def dataset_path(self) -> Path:
-        return self.root / "dataset.json"
+        return self.root / DATASET_RECORD
+
+    def read_dataset_record(self) -> dict[str, Any] | None:
+        """RUN/dataset.json (see `dataset_record`; "previous" when the run went on with another data set), None
+        when the run has not recorded one."""
+        return self._read_record(self.dataset_path, "a data set record")
 
     def bind_dataset(self, dataset, allow_other: bool = False) -> None:
         """Record the data set in RUN/dataset.json on a run's first stage; later stages must use the same one
@@ -186,6 +250,19 @@ class RunLayout:
                 "or --allow-other-data to go on with this one"
             )
         atomic_write_json(self.dataset_path, new | ({"previous": old} if isinstance(old, dict) else {}))
+
+    def read_eval(self, stage: str) -> dict[str, Any] | None:
+        """RUN/<stage>/eval.json, None when the stage has none; TmnetError naming the file when it is not a JSON
+        object."""
+        return self._read_record(self.eval_path(stage), "an evaluation report")
+
+    @property
+    def provenance_path(self) -> Path:
+        return self.root / PROVENANCE
+
+    def read_provenance(self) -> dict[str, Any] | None:
+        """RUN/provenance.json, None when the run has none."""
+        return self._read_record(self.provenance_path, "a provenance record")
 
     def write_eval(self, stage: str, report: dict) -> Path:
         """RUN/<stage>/eval.json."""
@@ -208,7 +285,7 @@ class RunLayout:
 
     def read_groups(self) -> dict[str, Any]:
         """RUN/part_vae/groups.json: {"share", "groups": {group: [parts]}, "trained", "skipped"}."""
-        return read_json(self.groups_path, "missing; train the PartVAEs first (tmnet train part-vae)")
+        return self._read_json(self.groups_path, "missing; train the PartVAEs first (tmnet train part-vae)")
 
     def write_groups(self, share: bool, groups: dict[str, list[str]], trained: list[str]) -> None:
         atomic_write_json(
@@ -217,7 +294,7 @@ class RunLayout:
         )
 
     def read_normalizer(self) -> FeatureNormalizer:
-        return FeatureNormalizer.from_dict(read_json(self.normalizer_path, "missing; train the PartVAEs first"))
+        return FeatureNormalizer.from_dict(self._read_json(self.normalizer_path, "missing; train the PartVAEs first"))
 
     def write_normalizer(self, normalizer: FeatureNormalizer) -> None:
         atomic_write_json(self.normalizer_path, normalizer.to_dict())
@@ -225,7 +302,9 @@ class RunLayout:
     def read_part_latents(self) -> dict[str, np.ndarray]:
         """shape name -> (n, d) part latents of RUN/part_vae/latents.npz."""
         if not self.latents_path.exists():
-            raise TmnetError(f"{self.latents_path}: missing; train the PartVAEs first (tmnet train part-vae)")
+            raise TmnetError(
+                self.not_a_run() or f"{self.latents_path}: missing; train the PartVAEs first (tmnet train part-vae)"
+            )
         return read_npz(self.latents_path)
 
     def write_part_latents(self, latents: dict[str, np.ndarray]) -> Path:
@@ -239,7 +318,9 @@ class RunLayout:
 
     def read_texture_parts(self) -> dict[str, Any]:
         """RUN/texture_vae/parts.json: {"trained": [parts with their own TextureVAE], "skipped": {part: why}}."""
-        return read_json(self.texture_parts_path, "missing; train the TextureVAEs first (tmnet train texture-vae)")
+        return self._read_json(
+            self.texture_parts_path, "missing; train the TextureVAEs first (tmnet train texture-vae)"
+        )
 
     def write_texture_parts(self, trained: list[str], skipped: dict[str, str]) -> None:
         atomic_write_json(self.texture_parts_path, {"trained": trained, "skipped": skipped})
