@@ -42,7 +42,8 @@ def run_chromium(url: str, profile: Path, *action: str, budget_ms: int = 60000) 
     """Chromium on `url` with a fresh profile folder, `action` (--dump-dom, --screenshot=PATH, ...) after
     `budget_ms` of virtual time (the page's timers run; nothing waits in real time once it is idle)."""
     command = [need_chromium(), *FLAGS, f"--user-data-dir={profile}", f"--virtual-time-budget={budget_ms}", *action]
-    return subprocess.run([*command, url], capture_output=True, text=True, timeout=180)
+    # software WebGL next to another test worker on 2 cores: one viewer screenshot took over 180 s of wall time
+    return subprocess.run([*command, url], capture_output=True, text=True, timeout=420)
 
 
 def dump_dom(url: str, profile: Path, budget_ms: int = 60000) -> str:
