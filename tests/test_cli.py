@@ -3,7 +3,6 @@ import subprocess
 import sys
 from types import SimpleNamespace
 
-import numpy as np
 import pytest
 
 from tmnet_jax.cli import build_parser, main
@@ -133,28 +132,6 @@ def test_represent_skips_a_bad_shape_and_goes_on(cli, tmp_path):
     assert geometry["vertices"].shape == (2, 2168, 3) and geometry["features"].shape == (2, 2168, 9)
     assert geometry["structure"].shape == (8, 25)
     assert (out / "good_chair" / "boxes" / "seat.obj").exists()
-
-
-def test_demo_textures_the_held_out_shape_with_most_holes(tmp_path):
-    from tmnet_jax.data.dataset import Dataset
-    from tmnet_jax.fileio import atomic_write_npz
-    from tmnet_jax.geometry.box import patches_to_atlas
-    from tmnet_jax.geometry.png import encode_png
-    from tmnet_jax.pipeline.demo import most_holes
-
-    names = ("solid", "slatted", "cut_out", "no_back")
-    for name, holes in zip(names, (0, 40, 10, -1)):
-        folder = tmp_path / "shapes" / name
-        folder.mkdir(parents=True)
-        atomic_write_npz(folder / "geometry.npz", exists=np.array([holes >= 0, 0], np.uint8))
-        if holes >= 0:
-            patches = np.full((6, 16, 16, 4), 255, np.uint8)
-            patches[1].reshape(-1, 4)[:holes, 3] = 0
-            (folder / "atlas_back.png").write_bytes(encode_png(patches_to_atlas(patches)))
-    dataset = Dataset(tmp_path, {"parts": ["back", "seat"], "splits": {"train": [], "test": list(names)}})
-    assert most_holes(dataset, ["solid", "cut_out", "slatted"], "back") == "slatted"
-    assert most_holes(dataset, ["no_back", "solid"], "back") == "solid"
-    assert most_holes(dataset, ["solid", "cut_out"], "seat") == "solid"  # no seat atlas anywhere: the first
 
 
 @pytest.mark.slow

@@ -284,6 +284,19 @@ def test_eval_reports_every_metric(prepared_tables, full_run, tmp_path):
     nearest = report["novelty"]["ssim"]
     assert nearest["views"] == 6 and nearest["nearest_ssim"]["count"] == 2
     assert {r["nearest"] for r in nearest["per_sample"]} <= set(prepared_tables.split("train"))
+    holes = report["holes"]
+    assert holes["part"] == "surface" and holes["patch"] == "front" and holes["generated"]["shapes"] == 2
+    assert holes["training"]["shapes"] == len(prepared_tables.split("train"))
+    assert 0.0 <= holes["total_variation"] <= 1.0
+    assert sum(holes["generated"]["counts"].values()) == pytest.approx(1.0)
+    assert {"shapes", "samples", "keep_fraction", "per_shape"} <= set(holes["textured"])
+    consistency = report["part_consistency"]
+    assert consistency["generated"]["count"] + 0 <= 2 and consistency["data"]["count"] >= 1
+    held_out = report["kid"]["texture_vae_kid_held_out"]
+    assert held_out["held_out_parts"] > 0
+    assert np.isfinite(held_out["generated_vs_held_out"]["kid"]) and np.isfinite(
+        held_out["training_vs_held_out"]["kid"]
+    )
     # without weight files: null with the reason, and the TextureVAE-feature distances still there
     bare = tmp_path / "bare.json"
     assert main(common + ["--json", str(bare), "--max-shapes", "1"]) == 0

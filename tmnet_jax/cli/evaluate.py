@@ -20,6 +20,7 @@ from tmnet_jax.cli.common import (
     VIEWS,
     bounded,
     registration_config,
+    run_folder,
     split_config,
     weights_file,
 )
@@ -44,6 +45,7 @@ def _eval_run(args: argparse.Namespace) -> int:
         guided_shapes=args.guided_shapes,
         guided_k=args.guided_k,
         guidance=args.guidance,
+        holes_k=args.holes_k,
         lpips=weights_file(args.lpips, "--lpips", "LPIPS v0.1 (VGG16 trunk + linear heads)"),
         fid_weights=weights_file(args.fid_weights, "--fid-weights", "pytorch-fid's pt_inception-2015-12-05"),
         reference=args.reference,
@@ -73,7 +75,22 @@ def run_report_line(r: dict) -> str:
         f"features: FD {r['fid']['texture_vae_fd']:.2f}, KID {r['kid']['texture_vae_kid']['kid']:.4f}); diversity "
         f"LPIPS {fmt(d['lpips'])}, 1 - SSIM {d['one_minus_ssim']:.3f}; novelty: median nearest-training Chamfer "
         f"{r['novelty']['chamfer']['nearest_training']['median']:.4f}, SSIM "
-        f"{r['novelty']['ssim']['nearest_ssim']['median']:.3f} ({r['seconds']:.0f} s)" + guided_line(r)
+        f"{r['novelty']['ssim']['nearest_ssim']['median']:.3f}; "
+        + holes_line(r)
+        + f" ({r['seconds']:.0f} s)"
+        + guided_line(r)
+    )
+
+
+def holes_line(r: dict) -> str:
+    """The holes and part-consistency part of `run_report_line`."""
+    h, c = r["holes"], r["part_consistency"]
+    fmt = lambda v, spec: "n/a" if v is None else format(v, spec)  # noqa: E731
+    return (
+        f"holey {h['part']}s: {h['generated']['holey_fraction']:.0%} generated vs "
+        f"{h['training']['holey_fraction']:.0%} training (TVD {h['total_variation']:.2f}), kept by "
+        f"{fmt(h['textured']['keep_fraction'], '.0%')} of re-texturings; seed colour distance "
+        f"{fmt(c['median_ratio'], '.2f')}x the data's"
     )
 
 
@@ -85,7 +102,8 @@ def guided_line(r: dict) -> str:
     return (
         f"; image-guided over {r['image_guided']['shapes']} shapes: masked SSIM {g['masked_ssim']:.3f} guided vs "
         f"{u['masked_ssim']:.3f} unguided, Lab EMD {g['histogram_emd']:.2f} vs {u['histogram_emd']:.2f}; camera "
-        f"estimate IoU {c['estimated_iou']:.3f} (known {c['known_iou']:.3f}), {c['angle_error_deg']:.1f} deg off"
+        f"estimate IoU {c['estimated_iou']:.3f} (known {c['known_iou']:.3f}), {c['angle_error_deg']:.1f} deg off; "
+        f"dominant colour nearer the guide's in {r['image_guided']['dominant_colour']['guided_nearer']:.0%} of pairs"
     )
 
 
@@ -181,7 +199,7 @@ def register(sub) -> None:
             "`tmnet eval WHAT ...` evaluates one part, or other methods' meshes."
         ),
     )
-    p.add_argument("--workdir", help="run folder with every stage trained")
+    p.add_argument("--workdir", type=run_folder, help="run folder with every stage trained")
     p.add_argument("--data", help="prepared data set folder")
     p.add_argument("--json", type=JSON_FILE, help="write the report here")
     p.add_argument("--views", type=VIEWS, default=12, help="rendered views (default 12)")
@@ -205,6 +223,12 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--guided-k", type=COUNT, default=4, help="image-guided runs: guided and unguided samples per shape (default 4)"
+    )
+    p.add_argument(
+        "--holes-k",
+        type=COUNT,
+        default=4,
+        help="textures per held-out shape with holes in its seed part, for the holes report (default 4)",
     )
     p.add_argument(
         "--guidance",
@@ -285,7 +309,7 @@ def register(sub) -> None:
             "the decoded atlases of a data set split."
         ),
     )
-    p.add_argument("--workdir", required=True, help="run folder with a trained texture_vae stage")
+    p.add_argument("--workdir", type=run_folder, required=True, help="run folder with a trained texture_vae stage")
     p.add_argument("--data", required=True, help="prepared data set folder")
     p.add_argument("--split", default="test", help="train or test (default test)")
     p.add_argument("--json", type=JSON_FILE, help="write the numbers to this JSON file")

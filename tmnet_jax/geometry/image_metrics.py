@@ -2,6 +2,7 @@
 
 - `masked_ssim`: scikit-image's SSIM map (7 x 7 windows, per channel, averaged over the channels), averaged
   over the mask's pixels (1 = identical there);
+- `dominant_lab`: the Lab colour of the most common RGB bin (its pixels' mean), for "which colour is it";
 - `lab_histogram_emd`: the colour distributions of the two masked regions compared in CIELAB: per channel
   (L in [0, 100], a and b in [-128, 128]) the earth mover's distance between the two normalised histograms of
   `bins` bins (one-dimensional, so the closed form: the area between the cumulative histograms, in Lab units),
@@ -54,3 +55,15 @@ def lab_histogram_emd(a: np.ndarray, mask_a: np.ndarray, b: np.ndarray, mask_b: 
     ha, hb = lab_histograms(a, mask_a, bins), lab_histograms(b, mask_b, bins)
     widths = np.asarray([(hi - lo) / bins for lo, hi in LAB_RANGES])
     return float((np.abs(np.cumsum(ha - hb, axis=1)).sum(1) * widths).sum())
+
+
+def dominant_lab(image: np.ndarray, mask: np.ndarray, levels: int = 8) -> np.ndarray:
+    """(3,) CIELAB of the dominant colour of an (H, W, 3) uint8 sRGB image inside mask (H, W): the pixels are
+    binned on a levels^3 RGB grid and the mean Lab of the most populated bin's pixels returned."""
+    from skimage.color import rgb2lab
+
+    image, mask = _rgb_and_mask(image, mask, "dominant_lab")
+    pixels = image[mask].astype(np.int64)  # (M, 3)
+    bins = (pixels * levels // 256) @ np.array([levels * levels, levels, 1])
+    top = np.bincount(bins).argmax()
+    return rgb2lab(pixels[bins == top][None].astype(np.float64) / 255.0)[0].mean(0)

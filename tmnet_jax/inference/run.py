@@ -23,11 +23,13 @@ from tmnet_jax.runs.encoded import INDEX
 from tmnet_jax.runs.layout import TEXTURE_VAE, RunLayout, prior_stage
 from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_texture_vaes
+from tmnet_jax.runs.shipped import resolve_run
 from tmnet_jax.sampling.geometry import GeneratedGeometry, GeometryModel
 from tmnet_jax.sampling.textures import (
     DEFAULT_GUIDANCE,
     TextureModel,
     geometry_vectors,
+    hole_counts,
     textured_parts,
     transparent_fractions,
 )
@@ -75,6 +77,7 @@ class Run:
         names = self.part_names
         record = record | {
             "transparent": transparent_fractions(drawn, self.category.name),
+            "holes": hole_counts(drawn, self.category.name),
             "texture_from": {names[t]: names[s] for t, s in shared.items()},
         }
         return TexturedShape(name, parts, record, drawn, geometry)
@@ -259,7 +262,8 @@ def load_run(workdir: str | Path, *, vgg16: str | Path | None = None, priors: bo
     """Load a trained run for inference: the PartVAEs and the SP-VAE (required), and the TextureVAE and the
     four priors when they are trained. vgg16: the local VGG16 weights file the run was encoded with, if it was;
     priors=False skips the priors (interpolation needs only the TextureVAE). TmnetError naming the missing file
-    when the run is incomplete."""
+    when the run is incomplete. workdir may name a shipped run ("demo-chair", `tmnet_jax.runs.shipped`)."""
+    workdir = resolve_run(workdir)
     layout = RunLayout(workdir)
     if not layout.root.is_dir():
         raise TmnetError(f"{layout.root}: no such run folder")

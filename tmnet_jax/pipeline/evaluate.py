@@ -13,6 +13,11 @@
   run's own TextureVAE features, labelled as not comparable with the paper);
 - novelty (Fig 11): each generated shape's nearest training shape by Chamfer distance on
   1,024 surface points and by 6-view SSIM;
+- holes: the hole counts of generated seed parts against the training ones', and the share of
+  re-texturings of held-out holey shapes that keep holes (`tmnet_jax.pipeline.holes_eval`);
+- part_consistency (Fig 21): the seed colour distance of generated shapes against the held-out
+  shapes'; kid.texture_vae_kid_held_out: KID on TextureVAE features of generated and of
+  training parts, each against the held-out parts;
 - image_guided (Fig 16, runs with image-guided priors): guided against unguided texturing of held-out shapes
   in the view of a render of their ground truth (`tmnet_jax.pipeline.guided_eval`).
 
@@ -38,14 +43,19 @@ from tmnet_jax.models.lpips import load_lpips
 from tmnet_jax.models.texture_vaes import TextureVAEs
 from tmnet_jax.pipeline.generation_eval import (
     NOT_COMPARABLE,
+    data_coherence,
+    distances,
     fid_kid,
     novelty_ssim,
+    seed_coherence,
     texture_vae_distances,
+    texture_vae_features,
     training_boxes,
     training_patches,
 )
-from tmnet_jax.pipeline.geometry_eval import novelty
-from tmnet_jax.pipeline.guided_eval import evaluate_image_guided
+from tmnet_jax.pipeline.geometry_eval import describe, novelty
+from tmnet_jax.pipeline.guided_eval import evaluate_image_guided, run_latents, shape_vectors
+from tmnet_jax.pipeline.holes_eval import generated_holes, textured_holes
 from tmnet_jax.pipeline.render_compare import RenderProtocol, compare_to_reference, summarise
 from tmnet_jax.pipeline.stage_eval import evaluate_prior, evaluate_texture_vae
 from tmnet_jax.pipeline.texture import pairwise_diversity, pairwise_lpips
@@ -156,6 +166,25 @@ def texturing_diversity(
     return report
 
 
+def prepared_parts(dataset: Dataset, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """A prepared shape's (patches (P, 6, l, l, C) in [-1, 1], part indices (P,)) of its existing parts."""
+    return training_patches(dataset, name), np.flatnonzero(dataset.geometry(name)["exists"])
+
+
+def seed_sampler(textures: TextureModel, dataset: Dataset, workdir):
+    """(name, keys) -> the seed-part patches (len(keys), 6, l, l, C) in [-1, 1] sampled (unguided) for a
+    prepared shape's own geometry, one per key (only the seed part's priors run)."""
+    latents = run_latents(textures, workdir)
+    seed = textures.plan.seed
+
+    def sample(name: str, keys: list) -> np.ndarray:
+        vector = shape_vectors(textures, dataset, latents, name)[seed]
+        drawn = textures.sample_shapes([{seed: vector}] * len(keys), keys)
+        return np.stack([d[seed]["patches"] for d in drawn])
+
+    return sample
+
+
 def generate_textured(workdir, geometry: GeometryModel, textures: TextureModel, count: int, seed: int, progress=True):
     """`count` textured shapes of `seed` (`inference.Run.generate_one`, draws k = 0, 1, ...). A draw without the
     run's seed part (possible when the seed part is not in every shape, e.g. `seed_part=seat`) cannot be textured
@@ -201,13 +230,22 @@ def generation(
     scores = fid_kid(
         [list(s.parts.values()) for s in shapes], [reference_of(n) for n in train], protocol, inception, progress
     )
-    own = texture_vae_distances(
-        textures.texture_vaes,
-        [(np.stack([t["patches"] for t in s.textures.values()]), np.array(list(s.textures))) for s in shapes],
-        [(training_patches(dataset, n), np.flatnonzero(dataset.geometry(n)["exists"])) for n in train],
-    )
+    vaes = textures.texture_vaes
+    feats = {
+        "generated": texture_vae_features(
+            vaes, [(np.stack([t["patches"] for t in s.textures.values()]), np.array(list(s.textures))) for s in shapes]
+        ),
+        "training": texture_vae_features(vaes, [prepared_parts(dataset, n) for n in train]),
+    }
+    own = texture_vae_distances(feats["generated"], feats["training"])
     fid = {"value": None if scores is None else scores["fid"], "protocol": fid_protocol, "texture_vae_fd": own["fd"]}
     kid = {"value": None, "protocol": fid_protocol, "texture_vae_kid": own["kid"]}
+    if held_out := dataset.split("test"):
+        feats["held_out"] = texture_vae_features(vaes, [prepared_parts(dataset, n) for n in held_out])
+        kid["texture_vae_kid_held_out"] = {
+            f"{side}_vs_held_out": distances(feats[side], feats["held_out"])["kid"]
+            for side in ("generated", "training")
+        } | {"held_out_parts": len(feats["held_out"])}
     if scores is None:
         fid["reason"] = kid["reason"] = FID_MISSING
     else:
@@ -221,7 +259,27 @@ def generation(
             {s.name: list(s.parts.values()) for s in shapes}, training, min(protocol.size, 128), progress
         ),
     }
-    return {"fid": fid, "kid": kid, "novelty": novel}
+    seed = textures.plan.seed
+    generated_colour = [seed_coherence({p: t["patches"] for p, t in s.textures.items()}, seed) for s in shapes]
+    consistency = part_consistency(
+        [c for c in generated_colour if c is not None], data_coherence(dataset, held_out or train, seed)
+    )
+    holes = generated_holes([{p: t["patches"] for p, t in s.textures.items()} for s in shapes], dataset, seed)
+    return {"fid": fid, "kid": kid, "novelty": novel, "part_consistency": consistency, "holes": holes}
+
+
+def part_consistency(generated: list[float], data: list[float]) -> dict[str, Any]:
+    """Fig 21's seed colour distance (`seed_coherence`) of generated shapes against held-out data shapes':
+    {"generated": stats, "data": stats, "median_ratio": generated median / data median}."""
+    a, b = describe(generated), describe(data)
+    ratio = a["median"] / b["median"] if generated and data and b["median"] > 0 else None
+    return {
+        "generated": a,
+        "data": b,
+        "median_ratio": ratio,
+        "protocol": "per shape, the mean over its other parts of the RGB distance between their mean opaque colour "
+        "and the seed part's (in [0, 1]); data: the held-out shapes (the training ones without a test split)",
+    }
 
 
 def evaluate_run(
@@ -239,6 +297,7 @@ def evaluate_run(
     guided_shapes: int = 8,
     guided_k: int = 4,
     guidance: float = DEFAULT_GUIDANCE,
+    holes_k: int = 4,
     seed: int = 0,
     vgg16=None,
     lpips: str | Path | None = None,
@@ -250,7 +309,8 @@ def evaluate_run(
     lpips, fid_weights: local weight files (`tmnet_jax.models.lpips`, `tmnet_jax.models.fid_inception`);
     reference: the raw folder of ground-truth shapes (default: the one the manifest records); guided_shapes,
     guided_k, guidance: held-out shapes, samples per shape and classifier-free guidance strength of the
-    image-guided evaluation (runs with image-guided priors)."""
+    image-guided evaluation (runs with image-guided priors); holes_k: textures per held-out holey shape of
+    the holes report."""
     t0 = time.perf_counter()
     # weights and the reference folder first: a bad file is an error before minutes of evaluation
     lpips_model = load_lpips(lpips) if lpips is not None else None
@@ -300,6 +360,9 @@ def evaluate_run(
         inception,
         fid_reference,
         progress,
+    )
+    report["holes"]["textured"] = textured_holes(
+        seed_sampler(textures, dataset, workdir), dataset, test, textures.plan.seed, holes_k, seed, progress
     )
     report["seconds"] = time.perf_counter() - t0
     if json_path is not None:

@@ -4,7 +4,8 @@ Textured: for each sample k (deterministic per (seed, k), so a second process wi
 the same seed reproduces it) OUT/shape_<seed>_<k>/ is a textured result folder
 (`tmnet_jax.pipeline.results`); OUT/index.html is a gallery of every result,
 OUT/summary.json the settings, the geometry checks, per part how many shapes have
-holes ("holes") and timings.
+holes ("holes", with their hole-count distribution), each shape's seed colour distance
+("seed_colour_distance", `generation_eval.seed_coherence`) and timings.
 
 Geometry only: OUT/shape_<seed>_<k>/ is a geometry-only result folder,
 OUT/contact_sheet.png tiles the previews, OUT/summary.json holds the checks of
@@ -20,6 +21,7 @@ from typing import Any
 from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import contact_sheet
 from tmnet_jax.inference import load_run
+from tmnet_jax.pipeline.generation_eval import seed_coherence
 from tmnet_jax.pipeline.geometry_eval import novelty, sample_checks
 from tmnet_jax.pipeline.labels import caption
 from tmnet_jax.pipeline.results import (
@@ -106,7 +108,7 @@ def generate(
     run = load_run(workdir, vgg16=vgg16)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    samples, items, seconds, transparent = [], [], [], []
+    samples, items, seconds, transparent, colour = [], [], [], [], []
     bar = Progress(num, label="generate", enabled=progress)
     for start in range(0, num, batch):
         t0 = time.perf_counter()
@@ -114,7 +116,9 @@ def generate(
         for result in results:
             write_textured(out / result.name, result, views, size)
             samples.append(result.geometry)
-            transparent.append(result.record["transparent"])
+            transparent.append(result.record)
+            textures = {p: t["patches"] for p, t in result.textures.items()}
+            colour.append(seed_coherence(textures, run.textures.plan.seed))
             items.append(gallery_item(result.name, f"{int(result.geometry.exists.sum())} parts"))
         seconds += [(time.perf_counter() - t0) / len(results)] * len(results)
         bar.update(len(results))
@@ -128,6 +132,7 @@ def generate(
         "shapes": [sample_name(seed, k) for k in range(num)],
         "checks": sample_checks(samples, run.part_names),
         "holes": holes_summary(transparent),
+        "seed_colour_distance": colour,
         "seconds_per_shape": seconds,
     }
     write_summary(out, summary)

@@ -106,18 +106,17 @@ def fid_kid(
     return {"fid": d["fd"], "kid": d["kid"], "images": {"generated": len(features[0]), "reference": len(features[1])}}
 
 
-def texture_vae_distances(
-    vaes: TextureVAEs, generated: list[tuple[np.ndarray, np.ndarray]], reference: list[tuple[np.ndarray, np.ndarray]]
-) -> dict[str, Any]:
-    """FD and KID between the TextureVAE features (pooled z_e, each part's by its model) of generated and reference
-    part patches, each a list per shape of (patches (P, 6, l, l, C) in [-1, 1], part indices (P,));
-    {"fd", "kid", "parts": {"generated", "reference"}, "note"}."""
-    feats = [
-        vaes.features(np.concatenate([x for x, _ in p]), np.concatenate([ids for _, ids in p]))
-        for p in (generated, reference)
-    ]
-    d = distances(*feats)
-    return d | {"parts": {"generated": len(feats[0]), "reference": len(feats[1])}, "note": NOT_COMPARABLE}
+def texture_vae_features(vaes: TextureVAEs, shapes: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """The TextureVAE features (pooled z_e, each part's by its model) (N, D) of every part of shapes: a list per
+    shape of (patches (P, 6, l, l, C) in [-1, 1], part indices (P,))."""
+    return vaes.features(np.concatenate([x for x, _ in shapes]), np.concatenate([ids for _, ids in shapes]))
+
+
+def texture_vae_distances(generated: np.ndarray, reference: np.ndarray) -> dict[str, Any]:
+    """FD and KID between two sets of `texture_vae_features`: {"fd", "kid", "parts": {"generated", "reference"},
+    "note"}."""
+    d = distances(generated, reference)
+    return d | {"parts": {"generated": len(generated), "reference": len(reference)}, "note": NOT_COMPARABLE}
 
 
 def novelty_ssim(
@@ -169,6 +168,20 @@ def mean_opaque_rgb(patches: np.ndarray) -> np.ndarray | None:
     texels = (np.asarray(patches, np.float64) + 1.0) / 2.0
     opaque = texels[..., 3] > 0.5 if texels.shape[-1] == 4 else np.ones(texels.shape[:-1], bool)
     return texels[..., :3][opaque].mean(0) if opaque.any() else None
+
+
+def data_coherence(dataset: Dataset, names: list[str], seed: int) -> list[float]:
+    """`seed_coherence` of prepared shapes (those with the seed part and another opaque part)."""
+    out = []
+    for name in names:
+        g = dataset.geometry(name)
+        parts = {
+            int(p): texels_to_unit(atlas_to_patches(dataset.atlas(name, dataset.parts[p])))
+            for p in np.flatnonzero(g["exists"])
+        }
+        if (c := seed_coherence(parts, seed)) is not None:
+            out.append(c)
+    return out
 
 
 def seed_coherence(textures: dict[int, np.ndarray], seed: int) -> float | None:

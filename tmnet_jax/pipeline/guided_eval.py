@@ -5,8 +5,10 @@ random camera near the evaluation views (the image-condition settings, a stream 
 seed), with the part masks from the same rays: the guide. The shape is textured k times guided (every part
 conditioned on its crop of the guide) and k times unguided (zero crops), on its own boxes with the same keys;
 every result is rendered from the guide's camera under the ground truth's unit cube, and compared with the
-guide inside the guide's foreground: `masked_ssim` (higher is closer) and `lab_histogram_emd` (Lab units,
-lower is closer). The camera estimate is measured on the same guides: the shape's silhouette fitted to the
+guide inside the guide's foreground: `masked_ssim` (higher is closer), `lab_histogram_emd` (Lab units,
+lower is closer) and the Lab distance between the two dominant colours (`dominant_lab`); `dominant_colour`
+counts how often the guided result's dominant colour is nearer the guide's than the unguided result's with
+the same key is. The camera estimate is measured on the same guides: the shape's silhouette fitted to the
 guide's foreground (`estimate_camera`) against the known camera (IoU and the angle between the two views).
 """
 
@@ -22,7 +24,7 @@ from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.data.image_condition import guide_cameras, part_crops, render_guides
 from tmnet_jax.data.references import reference_parts
 from tmnet_jax.geometry.cameras import estimate_camera, silhouette_iou, view_angle_error
-from tmnet_jax.geometry.image_metrics import lab_histogram_emd, masked_ssim
+from tmnet_jax.geometry.image_metrics import dominant_lab, lab_histogram_emd, masked_ssim
 from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import Camera, Scene, contact_sheet
 from tmnet_jax.geometry.textured import TexturedMesh
@@ -63,11 +65,17 @@ def shape_vectors(
     return geometry_vectors(kind, g["exists"].astype(bool), latents, features, g["structure"])
 
 
+METRICS = ("masked_ssim", "histogram_emd", "dominant_distance")
+
+
 def score(guide: np.ndarray, foreground: np.ndarray, view: np.ndarray) -> dict[str, float]:
-    """masked SSIM and Lab histogram EMD of a render against the guide over the guide's foreground."""
+    """masked SSIM, Lab histogram EMD and the Lab distance of the dominant colours of a render against the guide,
+    over the guide's foreground."""
+    dominant = np.linalg.norm(dominant_lab(view, foreground) - dominant_lab(guide, foreground))
     return {
         "masked_ssim": masked_ssim(guide, view, foreground),
         "histogram_emd": lab_histogram_emd(guide, foreground, view, foreground),
+        "dominant_distance": float(dominant),
     }
 
 
@@ -104,7 +112,7 @@ def texture_against_guide(
 
 
 def _mean(rows: list[dict[str, float]]) -> dict[str, float]:
-    return {m: float(np.mean([r[m] for r in rows])) for m in ("masked_ssim", "histogram_emd")}
+    return {m: float(np.mean([r[m] for r in rows])) for m in METRICS}
 
 
 def evaluate_image_guided(
@@ -168,6 +176,12 @@ def evaluate_image_guided(
             "masked_ssim_gain": g["masked_ssim"] / u["masked_ssim"] - 1.0,
             "histogram_emd_reduction": 1.0 - g["histogram_emd"] / u["histogram_emd"],
         },
+        "dominant_colour": {
+            "guided_nearer": float(
+                np.mean([a["dominant_distance"] < b["dominant_distance"] for a, b in zip(guided, unguided)])
+            ),
+            "pairs": len(guided),
+        },
         "shapes": len(names),
         "samples": k,
         "guidance": guidance,
@@ -179,6 +193,9 @@ def evaluate_image_guided(
             "views": "each result rendered from the guide's camera, under the ground truth's unit cube",
             "masked_ssim": "scikit-image SSIM map averaged over the guide's foreground",
             "histogram_emd": "earth mover's distance of 64-bin L, a, b histograms over the foreground, summed",
+            "dominant_colour": "Lab distance of the dominant colours (mean Lab of the most common bin of an 8^3 RGB "
+            "grid over the foreground); guided_nearer: the share of the k x shapes pairs (guided and unguided with "
+            "the same key) where the guided one's is nearer the guide's",
             "camera": "silhouette fit of the ground-truth parts to the guide's foreground vs the known camera",
         },
     }

@@ -332,23 +332,13 @@ class Reproduction:
     def ablation_metrics(self, run: Path, data: Dataset, shapes, textures) -> dict[str, Any]:
         """fig-19 / fig-21: colour coherence of generated shapes with their seed part (against the data's own), and
         the held-out NLL of the priors (bits per token, from the stages' eval.json)."""
-        import numpy as np
-
-        from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
-        from tmnet_jax.pipeline.generation_eval import seed_coherence
+        from tmnet_jax.pipeline.generation_eval import data_coherence, seed_coherence
         from tmnet_jax.pipeline.geometry_eval import describe
         from tmnet_jax.runs.layout import RunLayout, prior_stage
 
         plan = textures.plan
         generated = [seed_coherence({p: t["patches"] for p, t in s.textures.items()}, plan.seed) for s in shapes]
-        real = []
-        for name in data.split("test") or data.split("train"):
-            g = data.geometry(name)
-            parts = {
-                int(p): texels_to_unit(atlas_to_patches(data.atlas(name, data.parts[p])))
-                for p in np.flatnonzero(g["exists"])
-            }
-            real.append(seed_coherence(parts, plan.seed))
+        real = data_coherence(data, data.split("test") or data.split("train"), plan.seed)
         nll = {}
         for level, key in plan.order():
             path = RunLayout(run).eval_path(prior_stage(level, key))
@@ -358,7 +348,7 @@ class Reproduction:
             "seed_part": plan.seed_name,
             "seed_texture_condition": plan.seed_texture,
             "coherence_generated": describe([c for c in generated if c is not None]),
-            "coherence_data": describe([c for c in real if c is not None]),
+            "coherence_data": describe(real),
             "prior_nll_bits_per_token": nll,
         }
 

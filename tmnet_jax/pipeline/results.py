@@ -6,7 +6,8 @@ A textured result OUT/<name>/ holds
     shape.glb                    the textured boxes (one material per part, alphaMode MASK)
     shape.obj, shape.mtl, *.png  the same as OBJ + MTL + RGBA atlases
     structure.json               the result's record (structure; "transparent": each part's fraction of
-                                 transparent texels; "texture_from": mirror partners that took their pair's texture)
+                                 transparent texels; "holes": each part's hole count (transparent components
+                                 of its front patch); "texture_from": mirror partners that took their pair's texture)
     renders/view_NN.png          the 12 evaluation views; views.png: them as one sheet
     preview.png                  view PREVIEW_VIEW
 
@@ -26,6 +27,7 @@ import numpy as np
 
 from tmnet_jax.fileio import atomic_folder, atomic_write_json, atomic_write_text
 from tmnet_jax.geometry.export import export_glb, export_obj
+from tmnet_jax.geometry.holes import count_distribution
 from tmnet_jax.geometry.mesh_io import Mesh, save_mesh
 from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import contact_sheet, render, render_views, unit_cube_normalization, view_cameras
@@ -122,17 +124,21 @@ def write_geometry(
     return image
 
 
-def holes_summary(fractions: list[dict[str, float]]) -> dict[str, dict[str, float]]:
-    """Over results' "transparent" records: per part, how many results have any hole and the largest fraction."""
-    parts = sorted({p for f in fractions for p in f})
-    return {
-        p: {
-            "with_holes": sum(f.get(p, 0.0) > 0 for f in fractions),
-            "of": sum(p in f for f in fractions),
-            "max_fraction": max(f.get(p, 0.0) for f in fractions),
+def holes_summary(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Over results' records ("transparent": part -> fraction of transparent texels, "holes": part -> hole
+    count): per part, how many results have a hole (`tmnet_jax.geometry.holes`), of how many, the hole-count
+    distribution and the largest transparent fraction."""
+    parts = sorted({p for r in records for p in r["transparent"]})
+    out = {}
+    for p in parts:
+        counts = [r["holes"][p] for r in records if p in r["holes"]]
+        out[p] = {
+            "with_holes": sum(c > 0 for c in counts),
+            "of": len(counts),
+            "counts": count_distribution(counts)["counts"],
+            "max_fraction": max(r["transparent"].get(p, 0.0) for r in records),
         }
-        for p in parts
-    }
+    return out
 
 
 def write_summary(out: str | Path, summary: dict[str, Any]) -> Path:

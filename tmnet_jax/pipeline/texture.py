@@ -111,7 +111,7 @@ def texture_shape(
         crops = None if guide is None else guide.crops
         result = run.texture_one(shape, k, seed, temperature, share_mirrored, crops, guidance)
         renders.append(write_textured(out / result.name, result, views, size))
-        transparent.append(result.record["transparent"])
+        transparent.append(result.record)
         names.append(result.name)
         item = gallery_item(result.name, f"texture {k}")
         if guide is not None:

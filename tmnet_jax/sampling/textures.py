@@ -44,6 +44,7 @@ from tmnet_jax.fileio import read_json
 from tmnet_jax.geometry.box import patches_to_atlas, template_box, texels_to_uint8, transparent_fraction
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import box_part_mesh
+from tmnet_jax.geometry.holes import hole_count
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.models.image_prior import ImagePrior, vgg16_image_features
 from tmnet_jax.models.pixelsnail import PixelSNAIL
@@ -351,3 +352,10 @@ def transparent_fractions(textures: dict[int, dict], category: str) -> dict[str,
     return {
         names[p]: round(transparent_fraction(texels_to_uint8(t["patches"])), 5) for p, t in sorted(textures.items())
     }
+
+
+def hole_counts(textures: dict[int, dict], category: str) -> dict[str, int]:
+    """Per textured part (part index -> {"patches"} in [-1, 1]): its holes, the transparent components of its
+    front patch (`tmnet_jax.geometry.holes.hole_count`: a chair back's slat gaps)."""
+    names = get_category(category).parts
+    return {names[p]: hole_count(t["patches"]) for p, t in sorted(textures.items())}
