@@ -67,6 +67,16 @@ FRACTION = bounded(float, 0.0, 0.99)
 # classifier-free guidance strength of a guide image; far above ~10 the logits are all guide
 GUIDANCE = bounded(float, 0.0, 50.0)
 GUIDANCE_DEFAULT = 0.0  # the library's (tmnet_jax.sampling.textures.DEFAULT_GUIDANCE), kept off jax's import
+
+
+def run_folder(value: str) -> str:
+    """argparse type of --workdir for commands that read a run: the path, or the packaged folder of a shipped
+    run's name (demo-chair) when no such path exists."""
+    from tmnet_jax.runs.shipped import resolve_run
+
+    return str(resolve_run(value))
+
+
 BATCH_SHAPES = 8  # the library's (tmnet_jax.pipeline.generate.DEFAULT_BATCH_SHAPES), kept off jax's import
 
 

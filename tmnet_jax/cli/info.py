@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from tmnet_jax.cli.common import run_folder
+
 
 def _info(args: argparse.Namespace) -> int:
     from tmnet_jax.fileio import dumps_json
@@ -29,6 +31,11 @@ def register(sub) -> None:
             "one above it, of these kinds, if there is one."
         ),
     )
-    p.add_argument("path", metavar="PATH", help="a run, data set, raw shapes, results or demo output folder")
+    p.add_argument(
+        "path",
+        metavar="PATH",
+        type=run_folder,
+        help="a run, data set, raw shapes, results or demo output folder, or a shipped run's name (demo-chair)",
+    )
     p.add_argument("--json", action="store_true", help="print the description as JSON")
     p.set_defaults(func=_info)

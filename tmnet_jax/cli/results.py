@@ -17,6 +17,7 @@ from tmnet_jax.cli.common import (
     TEMPERATURE,
     VGG16,
     bounded,
+    run_folder,
     weights_file,
 )
 
@@ -150,7 +151,9 @@ def register(sub) -> None:
             "(seed, k)."
         ),
     )
-    p.add_argument("--workdir", required=True, help="run folder with trained part_vae and sp_vae stages")
+    p.add_argument(
+        "--workdir", type=run_folder, required=True, help="run folder with trained part_vae and sp_vae stages"
+    )
     p.add_argument("--num", type=COUNT, default=16, help="number of shapes (default 16)")
     p.add_argument("--temperature", type=TEMPERATURE, default=1.0, help="scale of the SP-VAE prior draws (default 1.0)")
     p.add_argument("--geometry-only", action="store_true", help="untextured shapes (the boxes) only")
@@ -193,7 +196,9 @@ def register(sub) -> None:
             "masks, each result a render from that camera beside the image (docs/image-guided.md)."
         ),
     )
-    p.add_argument("--workdir", required=True, help="run folder with every stage trained (tmnet train all)")
+    p.add_argument(
+        "--workdir", type=run_folder, required=True, help="run folder with every stage trained (tmnet train all)"
+    )
     p.add_argument("--shape", required=True, help="raw shape folder of the run's category")
     p.add_argument("--num", type=COUNT, default=4, help="number of textures (default 4)")
     p.add_argument(
@@ -223,7 +228,12 @@ def register(sub) -> None:
             "views), OUT/strip.png, OUT/index.html and OUT/summary.json."
         ),
     )
-    p.add_argument("--workdir", required=True, help="run folder with the PartVAE, SP-VAE and TextureVAE stages trained")
+    p.add_argument(
+        "--workdir",
+        type=run_folder,
+        required=True,
+        help="run folder with the PartVAE, SP-VAE and TextureVAE stages trained",
+    )
     p.add_argument("--a", required=True, help="first prepared shape folder (t = 0)")
     p.add_argument("--b", required=True, help="second prepared shape folder (t = 1)")
     p.add_argument(

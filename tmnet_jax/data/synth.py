@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -317,14 +317,23 @@ def _intact(folder: Path, category: str, seed: int, redo: bool) -> bool:
     return all((folder / name).is_file() and file_digest(folder / name) == digest for name, digest in files.items())
 
 
-def synthesize(category: str, num: int, seed: int, out: str | Path, progress=None, redo: bool = False) -> list[Path]:
-    """Write `num` procedural shapes of a category under `out`. Resumable: an intact shape of the same category
+def synthesize(
+    category: str,
+    num: int,
+    seed: int,
+    out: str | Path,
+    progress=None,
+    redo: bool = False,
+    indices: Sequence[int] | None = None,
+) -> list[Path]:
+    """Write `num` procedural shapes of a category under `out` (or, with indices, only the shapes of those
+    indices: the same shapes as in a full run of the seed). Resumable: an intact shape of the same category
     and seed is kept, a damaged one rewritten; one made with another seed or category is ResumeMismatchError
     (`redo` rewrites it). progress(name) after each shape."""
     out = Path(out)
     written = []
     with FolderLock(out, "raw data folder"):
-        for index in range(num):
+        for index in range(num) if indices is None else indices:
             name = f"{get_category(category).name}_{index:05d}"
             kept = (out / name).is_dir() and _intact(out / name, category, seed, redo)
             written.append(out / name if kept else write_shape(make_shape(category, seed, index), out, seed, index))

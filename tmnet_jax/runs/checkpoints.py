@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 from orbax.checkpoint.checkpoint_managers import preservation_policy
 
@@ -327,6 +328,21 @@ class Checkpoints:
         args = ocp.args.Composite(model=ocp.args.StandardRestore({"params": params_target, "extra": extra_target}))
         out, step = self._first_intact(step, ("model",), lambda s: self._manager.restore(s, args=args))
         return out["model"]["params"], out["model"]["extra"], step
+
+    def read_model_item(self, step: int | None = None) -> tuple[Any, int]:
+        """(the `model` item as saved: {"params", "extra"} of host arrays, step) of checkpoint `step` (default:
+        the newest intact one), without a target: for copying a checkpoint (`tmnet_jax.runs.export`)."""
+        args = ocp.args.Composite(model=ocp.args.StandardRestore())
+        out, step = self._first_intact(step, ("model",), lambda s: self._manager.restore(s, args=args))
+        return jax.tree.map(np.asarray, out["model"]), step
+
+    def save_model_only(self, model: dict[str, Any], step: int) -> None:
+        """Write checkpoint `step` with the `model` item alone ({"params", "extra"}), and its checksums: a
+        stage for inference only (restore_model reads it; `restore` and so training cannot resume from it)."""
+        self._set_aside(int(step))
+        self._manager.save(int(step), args=ocp.args.Composite(model=ocp.args.StandardSave(model)), force=True)
+        self._pending.append(int(step))
+        self._finish()
 
     def close(self) -> None:
         """Finish pending saves (and their checksums), then release orbax's manager."""

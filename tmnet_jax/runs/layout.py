@@ -16,6 +16,7 @@
     RUN/image_condition/<shape>.npz, index.json   guide renders of image-guided runs
                                    (`tmnet_jax.data.image_condition`)
     RUN/provenance.json            where the run came from, when recorded (`tmnet info` shows it)
+    RUN/export.json                an exported run (`tmnet_jax.runs.export`: model items only, for inference)
 
 Stages: part_vae/<group>, sp_vae, texture_vae (texture_vae/<part> with one per part),
 pixelsnail_{top,bottom}_{seed,others} (with per-part priors: pixelsnail_{top,bottom}_<part> for every part but
@@ -46,6 +47,7 @@ ENCODED = "encoded"
 IMAGE_CONDITION = "image_condition"
 DATASET_RECORD = "dataset.json"
 PROVENANCE = "provenance.json"
+EXPORT_RECORD = "export.json"
 PRIOR_LEVELS = ("top", "middle", "bottom")  # "middle": runs over whole atlases (texture_vae.layout = "atlas")
 PRIOR_PARTS = ("seed", "others")  # the prior keys of a run with shared priors (`tmnet_jax.runs.priors.PriorPlan`)
 
@@ -259,6 +261,11 @@ class RunLayout:
     @property
     def provenance_path(self) -> Path:
         return self.root / PROVENANCE
+
+    @property
+    def export_path(self) -> Path:
+        """RUN/export.json: written by `tmnet_jax.runs.export` (every stage holds model items only)."""
+        return self.root / EXPORT_RECORD
 
     def read_provenance(self) -> dict[str, Any] | None:
         """RUN/provenance.json, None when the run has none."""

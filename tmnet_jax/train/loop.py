@@ -133,6 +133,11 @@ def run_stage(
             f"{stage_dir}: imported from a reference checkpoint ({layout.import_path(stage.name).name}), which holds "
             "no training state; train into another --workdir"
         )
+    if layout.export_path.exists():
+        raise ConfigError(
+            f"{layout.root}: an exported run ({layout.export_path.name}: model items only, no training state); "
+            "train into another --workdir"
+        )
     mesh = mesh if mesh is not None else data_mesh()
     cfg = stage.train
     check_batch_size(cfg.batch_size, mesh, f"{stage.name}: batch_size")
