@@ -163,3 +163,41 @@ def test_a_command_given_the_folder_above_a_run_names_the_run(run_parent, tmp_pa
     assert result.stderr.splitlines() == [
         f"tmnet: error: {run_parent}: not a run folder; did you mean {run_parent / 'run'}?"
     ]
+
+
+def test_a_shape_of_another_category_or_atlas_size_is_named(run_parent, prepared_tables, tmp_path, capsys):
+    """A chair given to a table run says it is a chair; a data set prepared at another l than the run says so
+    (instead of writing atlases of the data set's size from the run's TextureVAE)."""
+    from tmnet_jax.data.synth import synthesize
+
+    run = run_parent / "run"
+    (chair,) = synthesize("chair", 1, 0, tmp_path / "raw", indices=[3])
+    args = ["--num", "1", "--views", "1", "--size", "32", "--quiet"]
+    assert main(["texture", "--workdir", str(run), "--shape", str(chair), "--out", str(tmp_path / "t")] + args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"tmnet: error: {chair}: a chair shape (its files are chair parts), not a table"]
+    assert not (tmp_path / "t").exists()
+    other = tmp_path / "data64"
+    shutil.copytree(prepared_tables.root, other)
+    manifest = json.loads((other / "manifest.json").read_text())
+    atomic_write_json(other / "manifest.json", manifest | {"l": 64})
+    a, b = (str(other / "shapes" / n) for n in prepared_tables.shapes[:2])
+    interpolate = [
+        "interpolate",
+        "--workdir",
+        str(run),
+        "--a",
+        a,
+        "--b",
+        b,
+        "--steps",
+        "2",
+        "--out",
+        str(tmp_path / "i"),
+    ]
+    assert main(interpolate + args[2:]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"tmnet: error: {a}: prepared at l = 64, but {run} was trained at l = 32; prepare the shapes again with "
+        "`tmnet data prepare ... --l 32`"
+    ]

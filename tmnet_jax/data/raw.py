@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from tmnet_jax.errors import InvalidMeshError
-from tmnet_jax.geometry.categories import get_category
+from tmnet_jax.geometry.categories import CATEGORIES, get_category
 from tmnet_jax.geometry.mesh_io import Mesh, load_mesh
 from tmnet_jax.geometry.textured import TexturedMesh, concatenate
 from tmnet_jax.geometry.textured_io import load_textured
@@ -34,10 +34,20 @@ def part_files(folder: str | Path, category: str) -> dict[str, Path]:
                 )
             found[path.stem] = path
     if not found:
+        if other := _other_category(folder, cat.name):
+            raise InvalidMeshError(str(folder), f"a {other} shape (its files are {other} parts), not a {cat.name}")
         raise InvalidMeshError(
             str(folder), f"no part mesh found; expected files named after the {cat.name} parts: {', '.join(cat.parts)}"
         )
     return found
+
+
+def _other_category(folder: Path, category: str) -> str | None:
+    """The category whose part names most of a folder's mesh files carry, when it is not `category`."""
+    stems = {p.stem for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES}
+    counts = {name: len(stems & set(cat.parts)) for name, cat in CATEGORIES.items() if name != category}
+    best = max(counts, key=counts.get, default=None)
+    return best if best is not None and counts[best] > 0 else None
 
 
 def load_raw_shape(folder: str | Path, category: str) -> dict[str, Mesh]:

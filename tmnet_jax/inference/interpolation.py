@@ -12,7 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.errors import TmnetError
 from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
+from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.inference.shapes import TexturedShape
 from tmnet_jax.models.pure import model_of, split_model
 from tmnet_jax.pipeline.results import step_name, structure_record
@@ -35,10 +37,19 @@ def _decode_z_e(graphdef, params, extra, z_e):
     return jnp.clip(patches[0], -1.0, 1.0)
 
 
-def read_prepared_shape(folder: str | Path, parts: tuple[str, ...]) -> dict[str, Any]:
-    """A prepared shape folder DATASET/shapes/<name> -> {"name", "exists" (n,) bool, "features" (n, N, 9) raw,
-    "structure", "patches": {part index: (6, l, l, C) float32 in [-1, 1]}}, read through its Dataset."""
+def read_prepared_shape(folder: str | Path, category: str, l: int, run: str | Path) -> dict[str, Any]:
+    """A prepared shape folder DATASET/shapes/<name> of `category` at atlas size l (those of `run`, named in the
+    error otherwise) -> {"name", "exists" (n,) bool, "features" (n, N, 9) raw, "structure", "patches": {part
+    index: (6, l, l, C) float32 in [-1, 1]}}, read through its Dataset."""
     dataset, name = Dataset.open_shape(folder)
+    if dataset.category != category:
+        raise TmnetError(f"{folder}: a {dataset.category} shape, but {run} is a {category} run")
+    if dataset.l != l:
+        raise TmnetError(
+            f"{folder}: prepared at l = {dataset.l}, but {run} was trained at l = {l}; prepare the shapes again "
+            f"with `tmnet data prepare ... --l {l}`"
+        )
+    parts = get_category(category).parts
     g = dataset.geometry(name)
     exists = g["exists"].astype(bool)
     patches = {int(i): texels_to_unit(atlas_to_patches(dataset.atlas(name, parts[i]))) for i in np.flatnonzero(exists)}

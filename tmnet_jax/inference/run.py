@@ -236,7 +236,7 @@ class Run:
         """The two ends of an interpolation: prepared shape folders (DATASET/shapes/<name>)."""
         if self.texture_vaes is None:
             raise TmnetError(f"{self.workdir}: no trained TextureVAE; run `tmnet train texture-vae`")
-        return Interpolation(self, [read_prepared_shape(p, self.part_names) for p in (a, b)])
+        return Interpolation(self, [read_prepared_shape(p, self.category.name, self.l, self.workdir) for p in (a, b)])
 
     def interpolate(self, a: str | Path, b: str | Path, steps: int) -> list[TexturedShape]:
         """`steps` shapes from a (t = 0) to b (t = 1), both ends included (see `Interpolation`)."""
