@@ -201,3 +201,16 @@ def test_a_shape_of_another_category_or_atlas_size_is_named(run_parent, prepared
         f"tmnet: error: {a}: prepared at l = 64, but {run} was trained at l = 32; prepare the shapes again with "
         "`tmnet data prepare ... --l 32`"
     ]
+
+
+@pytest.mark.slow  # starts a tmnet process
+def test_a_reader_that_leaves_early_is_not_an_error(run_parent):
+    """`tmnet info RUN | true`: the pipe is closed before tmnet writes (as `| head` does midway)."""
+    proc = subprocess.Popen(
+        ["/bin/sh", "-c", f"{sys.executable} -m tmnet_jax.cli info {run_parent / 'run'} | true"],
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, JAX_PLATFORMS="cpu"),
+    )
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and "Broken pipe" not in err and "error" not in err, err

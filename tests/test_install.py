@@ -45,6 +45,21 @@ MICRO = [
 ]
 
 
+# the shipped run, loaded by name from the installed package: one textured chair with finite, varied atlases
+SHIPPED_CHAIR = """
+import json
+import numpy as np
+from tmnet_jax.inference import load_run
+
+run = load_run("demo-chair")
+shape = run.generate_one(0, seed=0)
+for part, texture in shape.textures.items():
+    patches = np.asarray(texture["patches"], np.float64)  # (6, l, l, 4) in [-1, 1]
+    assert np.isfinite(patches).all() and patches[..., :3].std() > 0.01, part
+print(json.dumps({"workdir": str(run.workdir), "parts": len(shape.textures)}))
+"""
+
+
 def _wheel(tmp: Path) -> Path:
     """The package built as a wheel from a copy of the tracked files (the checkout is not touched)."""
     source = tmp / "source"
@@ -95,11 +110,18 @@ def test_non_editable_install_runs_the_demo_outside_the_checkout(tmp_path):
         check=True,
     ).stdout.strip()
     assert Path(where).is_relative_to(site) and not Path(where).is_relative_to(ROOT)
+    shipped = subprocess.run(
+        [str(python), "-c", SHIPPED_CHAIR], cwd=work, env=env, capture_output=True, text=True, timeout=600
+    )
+    assert shipped.returncode == 0, shipped.stderr[-3000:]
+    report = json.loads(shipped.stdout.strip().splitlines()[-1])
+    assert Path(report["workdir"]).is_relative_to(site) and report["parts"] >= 5
     flags = [a for kv in MICRO for a in ("--set", kv)]
     demo = subprocess.run(
         [
             str(env_dir / "bin" / "tmnet"),
             "demo",
+            "--train",
             "--out",
             "demo",
             "--shapes",

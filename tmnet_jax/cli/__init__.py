@@ -84,6 +84,9 @@ def _run(args: argparse.Namespace) -> int:
     except TmnetError as exc:
         print(f"tmnet: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of our output left (`tmnet info RUN | head`): not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at the exit's flush
+        return 0
     except OSError as exc:  # a path the user named that cannot be read or written (missing, a file, full disk)
         where = f"{exc.filename}: " if exc.filename else ""
         hint = " (a folder was expected there)" if isinstance(exc, (FileExistsError, NotADirectoryError)) else ""

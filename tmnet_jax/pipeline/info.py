@@ -506,8 +506,13 @@ def _run_lines(info: dict[str, Any]) -> list[str]:
         lines.append("  provenance (provenance.json):")
         for key, value in info["provenance"].items():
             shown = value if isinstance(value, str) else json.dumps(value)
+            if len(shown) > PROVENANCE_WIDTH:  # a long record (the run's whole eval.json): its start, --json has all
+                shown = shown[: PROVENANCE_WIDTH - 30] + f"... ({len(shown)} characters; --json shows all)"
             lines.append(f"    {key}: {shown}")
     return lines
+
+
+PROVENANCE_WIDTH = 300  # characters of one provenance entry in the text output
 
 
 def info_lines(info: dict[str, Any]) -> list[str]:
