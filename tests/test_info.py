@@ -214,3 +214,14 @@ def test_a_reader_that_leaves_early_is_not_an_error(run_parent):
     )
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0 and "Broken pipe" not in err and "error" not in err, err
+
+
+def test_train_and_plot_given_the_folder_above_a_run_name_the_run(run_parent, prepared_tables, capsys):
+    """Neither writes anything into the folder above the run (train would otherwise start a new run there)."""
+    before = sorted(p.name for p in run_parent.iterdir())
+    train = ["train", "sp-vae", "--config", "tiny_table", "--data", str(prepared_tables.root)]
+    for args in (train + ["--workdir", str(run_parent), "--quiet"], ["plot", str(run_parent)]):
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"tmnet: error: {run_parent}: not a run folder; did you mean {run_parent / 'run'}?"], args
+    assert sorted(p.name for p in run_parent.iterdir()) == before

@@ -19,6 +19,7 @@ import numpy as np
 
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_bytes, atomic_write_text
+from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.runs.metrics import read_metrics
 
 METRICS = "metrics.jsonl"
@@ -90,6 +91,8 @@ def plot_run(workdir: str | Path, out: str | Path | None = None) -> list[Path]:
     """Write the figure of every stage of RUN into OUT (default RUN/plots) as PNG and SVG, and OUT/index.html;
     returns the PNG paths. TmnetError when RUN has no metrics."""
     workdir = Path(workdir)
+    if (why := RunLayout(workdir).not_a_run()) is not None:  # a demo's OUT: plot OUT/run, not every run inside
+        raise TmnetError(why)
     stages = stage_metrics(workdir)
     if not stages:
         raise TmnetError(f"{workdir}: no stage has logged metrics ({METRICS}); is it a run folder?")

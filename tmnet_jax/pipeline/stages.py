@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from tmnet_jax.data.dataset import Dataset, DatasetError
+from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import FolderLock
 from tmnet_jax.pipeline.geometry_eval import evaluate_reconstruction
 from tmnet_jax.pipeline.stage_eval import evaluate_part_vaes, evaluate_prior, evaluate_sp_vae, evaluate_texture_vae
@@ -266,6 +267,8 @@ def run_stages(
 
     if jax.process_index() != 0:
         return _run_stages(specs, ctx, evaluate, report)
+    if (why := RunLayout(ctx.workdir).not_a_run()) is not None:  # e.g. a demo's OUT: its run is OUT/run
+        raise TmnetError(why)
     with FolderLock(ctx.workdir, "run folder"):
         RunLayout(ctx.workdir).bind_dataset(ctx.dataset, bool(ctx.options.get("allow_other_data")))
         return _run_stages(specs, ctx, evaluate, report)
