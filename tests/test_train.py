@@ -386,3 +386,21 @@ def test_two_processes_with_two_devices_each(prepared_tables, tmp_path):
     assert [r["step"] for r in records] == list(range(1, 9))  # written once, by process 0
     model, _, step = load_texture_vae(tmp_path / "run")  # restores in this single process
     assert step == 8
+
+
+def test_geometry_stages_resume_under_another_texture_or_prior_config(tmp_path):
+    """The PartVAEs and the SP-VAE read no TextureVAE or prior field: a run may keep them and train its texture
+    stages with other settings; their own fields, and the texture stage's, still have to match."""
+    from tmnet_jax.runs.config import load_config
+    from tmnet_jax.runs.layout import RunLayout
+
+    layout, config = RunLayout(tmp_path), load_config("tiny")
+    for stage in ("part_vae/back", "sp_vae", "texture_vae"):
+        layout.write_stage_config(stage, config)
+    other = override(config, ["texture_vae.dead_fraction=0.1", "prior_top.dropout=0.2", "texture_train.batch_size=4"])
+    layout.write_stage_config("part_vae/back", other)
+    layout.write_stage_config("sp_vae", other)
+    with pytest.raises(ConfigError, match="texture_vae.dead_fraction"):
+        layout.write_stage_config("texture_vae", other)
+    with pytest.raises(ConfigError, match="part_vae.latent"):
+        layout.write_stage_config("part_vae/back", override(config, ["part_vae.latent=32"]))

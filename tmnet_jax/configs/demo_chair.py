@@ -10,6 +10,7 @@ from dataclasses import replace
 from tmnet_jax.configs import tiny
 from tmnet_jax.data.image_condition import ImageConditionConfig
 from tmnet_jax.models.part_vae import PartVAEConfig
+from tmnet_jax.models.texture_vae import TextureVAEConfig
 from tmnet_jax.runs.config import RunConfig, StageConfig
 
 
@@ -32,6 +33,18 @@ def get_config() -> RunConfig:
             keep_checkpoints=2,
             eval_every=100,
             patience=4,
+        ),
+        # dead_fraction 0.1: without it the top codebook collapsed to 3.4 codes in use (perplexity, of 64) within
+        # 225 steps on these 200 chairs and never recovered (docs/results.md#the-shipped-demo-run)
+        texture_vae=TextureVAEConfig(
+            hidden=(32, 64),
+            top_downsamples=1,
+            res_channels=32,
+            res_blocks=2,
+            n_codes=64,
+            code_dim=32,
+            hole_weight=4.0,
+            dead_fraction=0.1,
         ),
         texture_train=StageConfig(
             batch_size=8, steps=2500, log_every=25, checkpoint_every=250, keep_checkpoints=2, eval_every=125, patience=4

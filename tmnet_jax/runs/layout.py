@@ -63,8 +63,19 @@ _PRIOR_ONLY_FIELDS = {
     "prior_condition_order",
     "image_condition",
 }
-# Fields the geometry stages (PartVAEs, SP-VAE) do not read: a run with one TextureVAE per part shares them
-_TEXTURE_FIELDS = {"texture_vaes"}
+# Fields the geometry stages (PartVAEs, SP-VAE) do not read: runs that differ only in their TextureVAE or priors
+# (one TextureVAE per part, another codebook setting) share them
+_TEXTURE_FIELDS = {
+    "texture_vaes",
+    "texture_vae",
+    "texture_train",
+    "texture_optimizer",
+    "prior_top",
+    "prior_bottom",
+    "prior_top_train",
+    "prior_bottom_train",
+    "prior_optimizer",
+}
 
 
 def group_stage(group: str) -> str:
