@@ -280,7 +280,9 @@ BAD_COMMANDS = [
     ("generate", "--workdir", "{j}/nothing", "--out", "{j}/g", "--temperature", "inf"),
     ("eval", "--workdir", "{j}/nothing", "--data", "{j}/escape"),
     ("encode", "--workdir", "{j}/nothing", "--data", "{j}/nothing"),
-    ("demo", "--out", "{j}/afile", "--shapes", "1"),
+    ("demo", "--train", "--out", "{j}/afile", "--shapes", "1"),
+    ("demo", "--out", "{j}/d", "--shapes", "5"),  # --train's option: the shipped run is trained already
+    ("demo", "--out", "{j}/d", "--run", "{j}/nothing"),
 ]
 
 

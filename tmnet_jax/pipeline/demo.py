@@ -275,14 +275,17 @@ def run_demo(
     from tmnet_jax.geometry.baking import BakeConfig
     from tmnet_jax.pipeline.results import write_gallery, write_summary
     from tmnet_jax.runs.layout import RunLayout
-    from tmnet_jax.runs.shipped import resolve_run
+    from tmnet_jax.runs.shipped import SHIPPED_RUNS, resolve_run
 
     out = Path(out_dir)
     workdir = resolve_run(run)
+    if not workdir.is_dir():
+        raise TmnetError(f"{workdir}: no such run folder, nor a shipped run ({', '.join(SHIPPED_RUNS)})")
     provenance = RunLayout(workdir).read_provenance()
     if provenance is None or "showcase" not in provenance:
         raise TmnetError(f"{workdir}: no provenance.json with a showcase; `tmnet demo --train` trains a run instead")
     data, show = provenance["data"], provenance["showcase"]
+    name = provenance.get("name", str(run))
     t0 = time.perf_counter()
     names = list(dict.fromkeys([show["textured"], show["guide"], *show["interpolate"], *show["evaluate"]]))
     indices = [int(n.rsplit("_", 1)[1]) for n in names]
@@ -312,8 +315,8 @@ def run_demo(
     holes, colour = report["holes"], report["part_consistency"]
     full = provenance.get("eval", {})
     notes = [
-        f"The shipped run {run} ({provenance['config']} config, {data['train']} training / {data['test']} held-out "
-        f"procedural chairs; how it was made: {workdir / 'provenance.json'}). The chairs below come from it in "
+        f"The shipped run {name} ({provenance['config']} config, {data['train']} training / {data['test']} held-out "
+        f"procedural chairs; how it was made: `tmnet info {name}`). The chairs below come from it in "
         "this run of the demo; nothing was trained.",
         f"Generated backs with holes: {holes['generated']['holey_fraction']:.0%} (training backs: "
         f"{holes['training']['holey_fraction']:.0%}); total variation distance of the hole counts "
@@ -325,10 +328,10 @@ def run_demo(
     notes += guided_note(report, "chair")
     if full:
         notes.append(f"The shipped run's full evaluation on its {data['test']} held-out chairs: " + full_line(full))
-    write_gallery(out, f"tmnet demo: the shipped run {run}", gallery_items(shown), notes)
+    write_gallery(out, f"tmnet demo: the shipped run {name}", gallery_items(shown), notes)
     summary = {
         "out": str(out),
-        "run": str(run),
+        "run": name,
         "workdir": str(workdir),
         "category": data["category"],
         "config": provenance["config"],
