@@ -6,8 +6,9 @@ the run's `tmnet eval` report.
     .venv/bin/python scripts/ship_demo_run.py --run RUN --data DATASET --eval EVAL.json --log TRAINING.log \
         --command "tmnet data synth ..." --command ... [--name demo-chair] [--dtype float16]
 
-TRAINING.log holds `/usr/bin/time -f "<what> %e s"` lines (synth, prepare, train), as docs/training.md's recipe
-writes them. An existing shipped folder is replaced.
+Each TRAINING.log (--log is repeatable: a run trained in several sittings) holds `/usr/bin/time -f
+"<what> %e s"` lines (synth, prepare, train; summed over the logs) and the stages' own "trained ... in S s"
+lines. An existing shipped folder is replaced.
 """
 
 from __future__ import annotations
@@ -44,25 +45,17 @@ from tmnet_jax.sampling.textures import TextureModel
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def wall_times(log: Path) -> dict[str, float]:
-    """{what: seconds} of the `<what> <seconds> s` lines of /usr/bin/time in a training log."""
-    out = {}
-    for line in log.read_text(errors="replace").replace("\r", "\n").splitlines():
-        if m := re.fullmatch(r"(\w[\w-]*) (\d+(?:\.\d+)?) s", line.strip()):
-            out[m.group(1)] = float(m.group(2))
-    return out
-
-
-def stage_seconds(run: Path) -> dict[str, float]:
-    """Each stage's training wall seconds, from the wall clock of its metrics.jsonl ("time" per row, if logged),
-    else the span of its checkpoint folders' modification times."""
-    layout = RunLayout(run)
-    out = {}
-    for stage in layout.stages_on_disk():
-        steps = sorted(layout.checkpoints_dir(stage).glob("[0-9]*"), key=lambda p: p.stat().st_mtime)
-        config = layout.config_path(stage)
-        if steps and config.exists():
-            out[stage] = round(steps[-1].stat().st_mtime - config.stat().st_mtime, 1)
+def wall_times(logs: list[Path]) -> dict[str, float]:
+    """{what: seconds} of the `<what> <seconds> s` lines of /usr/bin/time, and {"stages": {stage: seconds}} of
+    the stages' "<stage>: trained steps a..b on N devices in S s" lines, in training logs."""
+    out: dict = {"stages": {}}
+    for log in logs:
+        text = log.read_text(errors="replace").replace("\r", "\n")
+        for line in text.splitlines():
+            if m := re.fullmatch(r"(\w[\w-]*) (\d+(?:\.\d+)?) s", line.strip()):
+                out[m.group(1)] = out.get(m.group(1), 0.0) + float(m.group(2))
+        for m in re.finditer(r"([\w/]+): trained steps \d+\.\.\d+ on \d+ devices in (\d+(?:\.\d+)?) s", text):
+            out["stages"][m.group(1)] = float(m.group(2))
     return out
 
 
@@ -130,7 +123,9 @@ def main() -> int:
     p.add_argument("--run", type=Path, required=True)
     p.add_argument("--data", type=Path, required=True)
     p.add_argument("--eval", type=Path, required=True, help="the run's `tmnet eval --json` report")
-    p.add_argument("--log", type=Path, required=True, help="the training log with /usr/bin/time lines")
+    p.add_argument(
+        "--log", type=Path, action="append", required=True, help="a training log with /usr/bin/time lines (repeatable)"
+    )
     p.add_argument("--command", action="append", required=True, help="each command that made the run, in order")
     p.add_argument("--name", default="demo-chair", choices=sorted(SHIPPED_RUNS))
     p.add_argument("--dtype", default="float16")
@@ -176,7 +171,7 @@ def main() -> int:
             "test": len(test),
             "held_out": test,
         },
-        "wall_seconds": wall_times(args.log) | {"stages": stage_seconds(args.run)},
+        "wall_seconds": wall_times(args.log),
         "export": exported | {"precision": precision_check(args.run, dest, dataset)},
         "showcase": showcase(dataset, seed_part),
         "data_statistics": {
