@@ -20,7 +20,7 @@ from tmnet_jax.geometry.render import Scene, contact_sheet, unit_cube_normalizat
 from tmnet_jax.inference import load_run
 
 ROOT = Path(__file__).resolve().parents[1]
-CAMERA = (35.0, 18.0, 2.6)  # azimuth, elevation (degrees), distance: front left, back and seat in view
+CAMERA = (35.0, 18.0, 2.0)  # azimuth, elevation (degrees), distance: front left, back and seat in view
 
 
 def strip(run: str, num: int, seed: int, size: int) -> np.ndarray:

@@ -60,7 +60,7 @@ from tmnet_jax.pipeline.render_compare import RenderProtocol, compare_to_referen
 from tmnet_jax.pipeline.stage_eval import evaluate_prior, evaluate_texture_vae
 from tmnet_jax.pipeline.texture import pairwise_diversity, pairwise_lpips
 from tmnet_jax.progress import Progress
-from tmnet_jax.runs.layout import RunLayout
+from tmnet_jax.runs.layout import RunLayout, prior_stage
 from tmnet_jax.runs.restore import load_prior
 from tmnet_jax.runs.sources import prior_sources
 from tmnet_jax.sampling.geometry import GeometryModel
@@ -312,6 +312,11 @@ def evaluate_run(
     image-guided evaluation (runs with image-guided priors); holes_k: textures per held-out holey shape of
     the holes report."""
     t0 = time.perf_counter()
+    if not dataset.split("train") or not dataset.split("test"):
+        raise TmnetError(
+            f"{dataset.root}: {len(dataset.split('train'))} training / {len(dataset.split('test'))} test shapes; the "
+            "evaluation needs both (generated shapes are compared with the training ones, the rest with the test ones)"
+        )
     # weights and the reference folder first: a bad file is an error before minutes of evaluation
     lpips_model = load_lpips(lpips) if lpips is not None else None
     inception = load_fid_inception(fid_weights) if fid_weights is not None else None
@@ -326,7 +331,12 @@ def evaluate_run(
     )
     report["texture"] = evaluate_texture_vae(textures.texture_vaes, dataset, "test")
     priors = {}
+    layout = RunLayout(workdir)
     for level, part in (k for k in textures.plan.order() if k in textures.priors):  # per-part priors may be missing
+        if layout.export_path.exists():  # an exported run has no encoded maps: its stages' own held-out NLL
+            recorded = layout.read_eval(prior_stage(level, part))
+            priors[f"{level}_{part}"] = None if recorded is None else recorded | {"from": "the run's eval.json"}
+            continue
         model, config, _ = load_prior(workdir, level, part)
         _, train, held_out = prior_sources(workdir, dataset, level, part, config=config)
         priors[f"{level}_{part}"] = evaluate_prior(model, train, held_out) if held_out is not None else None
