@@ -81,9 +81,8 @@ def test_bad_config_files(tmp_path):
 
 def test_packaged_names_and_paths(tmp_path, monkeypatch):
     assert packaged_configs() == [
-        *("car", "chair", "plane", "real_chair", "real_table", "rosinality", "table", "tiny", "tiny_car", "tiny_plane"),
-        "tiny_table",
-        "tmnet_pytorch",
+        *("car", "chair", "demo_chair", "plane", "real_chair", "real_table", "rosinality", "table", "tiny"),
+        *("tiny_car", "tiny_plane", "tiny_table", "tmnet_pytorch"),
     ]
     for category in ("table", "car", "plane"):  # the tiny config of every category: its parts and channels
         config = load_config(f"tiny_{category}")

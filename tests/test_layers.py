@@ -22,6 +22,7 @@ LAYERS = {
     "models": 3,
     "runs": 4,
     "configs": 4,
+    "shipped": 4,  # data only: the shipped runs' files (tmnet_jax/runs/shipped.py opens them)
     "train": 5,
     "sampling": 5,
     "inference": 6,

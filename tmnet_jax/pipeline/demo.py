@@ -10,7 +10,7 @@ By default on the shipped run (`demo-chair`, `tmnet_jax.runs.shipped`), in minut
 3. a light evaluation (OUT/eval.json, `light_evaluation`) beside the shipped run's full one, and
    OUT/index.html, a gallery of every result.
 
-With train=True (`tmnet demo --train`), the whole chain from scratch instead (`train_demo`): synthesize 40
+`train_demo` (`tmnet demo --train`) runs the whole chain from scratch instead: synthesize 40
 procedural shapes of a category, prepare them, train every stage with the category's tiny config shortened by
 DEMO_OVERRIDES (OUT/run), the same results, the full `tmnet eval` and the gallery. Every step resumes: running
 the demo again after an interruption continues where it stopped (finished stages are skipped).

@@ -378,3 +378,51 @@ def evaluate_run(
     if json_path is not None:
         atomic_write_json(json_path, report)
     return report
+
+
+def report_line(r: dict) -> str:
+    """One line summing up a `tmnet eval` report."""
+    fmt = lambda v, spec=".3f": "n/a" if v is None else format(v, spec)  # noqa: E731
+    a, d = r["autoencoding"], r["diversity"]
+    nll = ", ".join(
+        f"{k} {v['nll_bits_per_token']:.2f} (unigram {v['unigram_bits_per_token']:.2f})"
+        for k, v in r["priors"].items()
+        if v
+    )
+    return (
+        f"autoencoding over {a['shapes']} test shapes: SSIM alpha {fmt(a['ssim_alpha'])}, colour "
+        f"{fmt(a['ssim_color'])}, LPIPS {fmt(a['lpips'])}; texture PSNR {r['texture']['psnr']:.2f} dB; prior NLL "
+        f"bits/token: {nll}; FID {fmt(r['fid']['value'], '.1f')}, KID {fmt(r['kid']['value'], '.4f')} (TextureVAE "
+        f"features: FD {r['fid']['texture_vae_fd']:.2f}, KID {r['kid']['texture_vae_kid']['kid']:.4f}); diversity "
+        f"LPIPS {fmt(d['lpips'])}, 1 - SSIM {d['one_minus_ssim']:.3f}; novelty: median nearest-training Chamfer "
+        f"{r['novelty']['chamfer']['nearest_training']['median']:.4f}, SSIM "
+        f"{r['novelty']['ssim']['nearest_ssim']['median']:.3f}; "
+        + holes_line(r)
+        + f" ({r['seconds']:.0f} s)"
+        + guided_line(r)
+    )
+
+
+def holes_line(r: dict) -> str:
+    """The holes and part-consistency part of `report_line`."""
+    h, c = r["holes"], r["part_consistency"]
+    fmt = lambda v, spec: "n/a" if v is None else format(v, spec)  # noqa: E731
+    return (
+        f"holey {h['part']}s: {h['generated']['holey_fraction']:.0%} generated vs "
+        f"{h['training']['holey_fraction']:.0%} training (TVD {h['total_variation']:.2f}), kept by "
+        f"{fmt(h['textured']['keep_fraction'], '.0%')} of re-texturings; seed colour distance "
+        f"{fmt(c['median_ratio'], '.2f')}x the data's"
+    )
+
+
+def guided_line(r: dict) -> str:
+    """The image-guided part of `report_line` ("" for runs without image-guided priors)."""
+    if "image_guided" not in r:
+        return ""
+    g, u, c = r["image_guided"]["guided"], r["image_guided"]["unguided"], r["image_guided"]["camera"]
+    return (
+        f"; image-guided over {r['image_guided']['shapes']} shapes: masked SSIM {g['masked_ssim']:.3f} guided vs "
+        f"{u['masked_ssim']:.3f} unguided, Lab EMD {g['histogram_emd']:.2f} vs {u['histogram_emd']:.2f}; camera "
+        f"estimate IoU {c['estimated_iou']:.3f} (known {c['known_iou']:.3f}), {c['angle_error_deg']:.1f} deg off; "
+        f"dominant colour nearer the guide's in {r['image_guided']['dominant_colour']['guided_nearer']:.0%} of pairs"
+    )
