@@ -10,7 +10,6 @@ from dataclasses import replace
 from tmnet_jax.configs import tiny
 from tmnet_jax.data.image_condition import ImageConditionConfig
 from tmnet_jax.models.part_vae import PartVAEConfig
-from tmnet_jax.models.texture_vae import TextureVAEConfig
 from tmnet_jax.runs.config import RunConfig, StageConfig
 
 
@@ -36,16 +35,7 @@ def get_config() -> RunConfig:
         ),
         # dead_fraction 0.1: without it the top codebook collapsed to 3.4 codes in use (perplexity, of 64) within
         # 225 steps on these 200 chairs and never recovered (docs/results.md#the-shipped-demo-run)
-        texture_vae=TextureVAEConfig(
-            hidden=(32, 64),
-            top_downsamples=1,
-            res_channels=32,
-            res_blocks=2,
-            n_codes=64,
-            code_dim=32,
-            hole_weight=4.0,
-            dead_fraction=0.1,
-        ),
+        texture_vae=replace(base.texture_vae, dead_fraction=0.1),
         texture_train=StageConfig(
             batch_size=8, steps=2500, log_every=25, checkpoint_every=250, keep_checkpoints=2, eval_every=125, patience=4
         ),

@@ -64,13 +64,14 @@ def textured_holes(
     """The share of k textures per held-out holey shape (of names) whose seed part keeps a hole. sample_seed:
     (name, keys) -> the k seed-part patches (k, 6, l, l, C) in [-1, 1] drawn for that prepared shape. Returns
     {"shapes", "samples", "keep_fraction", "most_holes": {"shape", "data_holes", "kept", "of"}, "per_shape"}."""
-    holey = [n for n in names if (data_hole_count(dataset, n, part) or 0) > 0]
+    in_data = {n: data_hole_count(dataset, n, part) or 0 for n in names}
+    holey = [n for n in names if in_data[n] > 0]
     rows = []
     bar = Progress(len(holey), label="holes kept", enabled=progress)
+    keys = [jax.random.fold_in(jax.random.key(seed), j) for j in range(k)]
     for name in holey:
-        keys = [jax.random.fold_in(jax.random.key(seed), j) for j in range(k)]
         counts = [hole_count(p) for p in sample_seed(name, keys)]
-        rows.append({"shape": name, "data_holes": data_hole_count(dataset, name, part), "sample_holes": counts})
+        rows.append({"shape": name, "data_holes": in_data[name], "sample_holes": counts})
         bar.update(1)
     bar.close()
     kept = [c > 0 for r in rows for c in r["sample_holes"]]
