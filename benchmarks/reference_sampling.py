@@ -48,7 +48,7 @@ def ours(weights: Path, batches: list[int], repeats: int) -> list[dict]:
     from tmnet_jax.runs.config import load_config
     from tmnet_jax.runs.imports import import_checkpoint
     from tmnet_jax.runs.restore import load_prior
-    from tmnet_jax.sampling import sample
+    from tmnet_jax.sampling.prior import sample
 
     out = []
     with tempfile.TemporaryDirectory() as run:

@@ -16,7 +16,7 @@ import re
 from pathlib import Path
 
 from tmnet_jax.data.sh3f import extract_models
-from tmnet_jax.pipeline.fidelity import RepresentationConfig, evaluate_representation
+from tmnet_jax.eval.fidelity import RepresentationConfig, evaluate_representation
 
 DEFAULT_DIRS = [
     Path("third_party/sweethome3d/usr/share/sweethome3d/furniture"),

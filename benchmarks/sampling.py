@@ -12,7 +12,7 @@
 One record per (preset, batch, method), random weights at the preset's real sizes (--narrow: channel 64,
 2 x 2 blocks, same grid, for a quick look on a CPU):
 
-- "cached": `tmnet_jax.sampling.sample` (the cached sampler) on whole maps, the median of --repeats
+- "cached": `tmnet_jax.sampling.prior.sample` (the cached sampler) on whole maps, the median of --repeats
   calls after a first call, whose extra time is `compile_s`;
 - "reference": the reference's algorithm (rosinality's `sample.py`, which TM-NET uses) on this network: at
   every position the network runs on the rows generated so far (`PixelSNAIL.first_rows_logits`), so a
@@ -55,7 +55,7 @@ from flax import nnx
 
 from tmnet_jax.fileio import atomic_write_json, dumps_json
 from tmnet_jax.models.pixelsnail import PRESETS, PixelSNAIL, from_preset, param_count
-from tmnet_jax.sampling import cached, sample
+from tmnet_jax.sampling.prior import cached, sample
 
 NARROW = dict(channel=64, res_channel=64, n_block=2, n_res_block=2)
 WHOLE_LOOP_POSITIONS = 64

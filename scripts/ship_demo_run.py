@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from tmnet_jax.data.dataset import Dataset
+from tmnet_jax.eval.generation import data_coherence, training_patches
+from tmnet_jax.eval.geometry import describe
+from tmnet_jax.eval.holes import data_hole_count, most_holes
 from tmnet_jax.fileio import atomic_write_json
 from tmnet_jax.geometry.box import atlas_to_patches
 from tmnet_jax.geometry.holes import count_distribution
-from tmnet_jax.pipeline.generation_eval import data_coherence, training_patches
-from tmnet_jax.pipeline.geometry_eval import describe
-from tmnet_jax.pipeline.holes_eval import data_hole_count, most_holes
 from tmnet_jax.runs.export import export_run, folder_bytes
 from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.runs.priors import PriorPlan
@@ -90,7 +90,7 @@ def precision_check(source: Path, shipped: Path, dataset: Dataset) -> dict[str, 
         diff = np.abs(ta.texture_vaes.decode(maps, ids) - tb.texture_vaes.decode(maps, ids)).max()
         texels = max(texels, float(diff))
     nll = {}
-    from tmnet_jax.pipeline.stage_eval import evaluate_prior
+    from tmnet_jax.eval.stages import evaluate_prior
 
     for level, part in ta.plan.order():
         ma, config, _ = load_prior(source, level, part)

@@ -102,10 +102,11 @@ def test_shipped_runs_resolve_by_name_unless_a_folder_of_that_name_exists(tmp_pa
 def test_eval_of_an_exported_run_reports_the_priors_recorded_held_out_nll(exported, prepared_tables, tmp_path):
     """An exported run has no encoded maps: `tmnet eval` takes each prior's held-out numbers from its eval.json
     (None where the stage has none) and computes everything else."""
-    from tmnet_jax.pipeline.evaluate import evaluate_run
+    from tmnet_jax.eval.config import EvalConfig
+    from tmnet_jax.eval.run import evaluate_run
 
-    small = dict(views=1, size=32, generated=2, diversity_shapes=1, diversity_k=2, holes_k=1, progress=False)
-    report = evaluate_run(exported, prepared_tables, tmp_path / "eval.json", **small)
+    small = EvalConfig(views=1, size=32, generated=2, diversity_shapes=1, diversity_k=2, holes_k=1)
+    report = evaluate_run(exported, prepared_tables, small, tmp_path / "eval.json", progress=False)
     assert set(report["priors"]) == {"top_seed", "top_others", "bottom_seed", "bottom_others"}
     assert all(v is None or v["from"] == "the run's eval.json" for v in report["priors"].values())
     assert report["holes"]["generated"]["shapes"] == 2 and report["autoencoding"]["shapes"] >= 1

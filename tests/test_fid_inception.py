@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from flax import nnx
 
+from tmnet_jax.eval.generation import inception_features
 from tmnet_jax.fileio import read_npz
 from tmnet_jax.models.fid_inception import FEATURES, load_fid_inception, state_dict_shapes
 from tmnet_jax.models.vgg16 import WeightsError
-from tmnet_jax.pipeline.generation_eval import inception_features
 
 REFERENCE = Path(__file__).resolve().parent / "data" / "fid_inception_reference.npz"
 

@@ -112,7 +112,7 @@ def fake_dataset(tmp_path, backs: dict[str, int | None], l: int = 64, test: tupl
 
 
 def test_most_holes_picks_the_shape_with_most_transparent_texels(tmp_path):
-    from tmnet_jax.pipeline.holes_eval import most_holes
+    from tmnet_jax.eval.holes import most_holes
 
     dataset = fake_dataset(tmp_path, {"solid": 0, "slatted": 5, "cut_out": 1, "no_back": None})
     assert most_holes(dataset, ["solid", "cut_out", "slatted"], 0) == "slatted"
@@ -123,7 +123,7 @@ def test_most_holes_picks_the_shape_with_most_transparent_texels(tmp_path):
 def test_generated_holes_against_training_and_kept_holes(tmp_path):
     import jax
 
-    from tmnet_jax.pipeline.holes_eval import generated_holes, textured_holes
+    from tmnet_jax.eval.holes import generated_holes, textured_holes
 
     backs = {"a": 0, "b": 3, "c": 3, "d": 1, "held_solid": 0, "held_slats": 4, "held_cut": 1}
     dataset = fake_dataset(tmp_path, backs, test=("held_solid", "held_slats", "held_cut"))

@@ -14,12 +14,12 @@ from tmnet_jax.data.conditions import prior_condition
 from tmnet_jax.data.image_condition import (
     ImageConditionConfig,
     blank_crops,
-    crops_to_rgb,
     part_crops,
     read_guides,
     write_guides,
 )
 from tmnet_jax.geometry.cameras import orbit_camera
+from tmnet_jax.geometry.crops import crops_to_rgb
 from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import Camera
 from tmnet_jax.models.image_prior import ImageEncoder, ImagePrior, prior_nll
@@ -217,7 +217,7 @@ def test_image_guided_priors_train_evaluate_and_sample(prepared_tables, guided_r
     assert test[1]["cond"][:size].any() and test[1]["image"].any()
     textures = TextureModel.load(run)
     assert textures.image_guided
-    from tmnet_jax.pipeline.guided_eval import run_latents, shape_vectors
+    from tmnet_jax.eval.guided import run_latents, shape_vectors
 
     shape = prepared_tables.split("test")[0]
     vectors = shape_vectors(textures, prepared_tables, run_latents(textures, run), shape)
@@ -247,7 +247,7 @@ def test_image_guided_priors_train_evaluate_and_sample(prepared_tables, guided_r
 def _guide_image(prepared_tables, run, tmp_path, camera):
     """A render of a held-out raw table from `camera` (the guide), written as PNG; returns its path and size."""
     from tmnet_jax.data.references import reference_parts
-    from tmnet_jax.pipeline.guided_eval import render_guide
+    from tmnet_jax.eval.guided import render_guide
     from tmnet_jax.sampling.textures import TextureModel
 
     of, _ = reference_parts(prepared_tables)
@@ -349,13 +349,14 @@ def test_bad_guide_inputs_are_one_line_and_write_nothing(prepared_tables, guided
 
 @pytest.mark.slow
 def test_image_guided_evaluation_reports_guided_and_unguided(prepared_tables, guided_run, tmp_path):
-    from tmnet_jax.pipeline.guided_eval import evaluate_image_guided
-    from tmnet_jax.sampling.textures import TextureModel
+    from tmnet_jax.eval.config import EvalConfig
+    from tmnet_jax.eval.guided import evaluate_image_guided
+    from tmnet_jax.inference import load_run
 
     run, _ = guided_run
     names = prepared_tables.split("test")[:1]
     report = evaluate_image_guided(
-        TextureModel.load(run), prepared_tables, run, names, k=2, progress=False, sheet=tmp_path / "sheet.png"
+        load_run(run), prepared_tables, names, EvalConfig(guided_k=2), progress=False, sheet=tmp_path / "sheet.png"
     )
     assert report["shapes"] == 1 and report["samples"] == 2 and report["guidance"] == 0.0
     for mode in ("guided", "unguided"):
@@ -426,7 +427,7 @@ def test_vgg16_image_features_train_and_sample(prepared_tables, encoded_tables_r
         extractor,
     )
     np.testing.assert_allclose(textures.image_inputs(crops), guides["vgg16"][0], rtol=1e-4, atol=1e-4)
-    from tmnet_jax.pipeline.guided_eval import run_latents, shape_vectors
+    from tmnet_jax.eval.guided import run_latents, shape_vectors
 
     vectors = shape_vectors(textures, prepared_tables, run_latents(textures, run), shape)
     seed = textures.plan.seed

@@ -61,7 +61,7 @@ def test_an_imported_prior_loads_in_a_fresh_process_and_matches_the_reference(tm
     code = f"""
 import json, numpy as np, jax.numpy as jnp
 from tmnet_jax.runs.restore import load_prior
-from tmnet_jax.sampling import sample
+from tmnet_jax.sampling.prior import sample
 model, config, step = load_prior({str(run)!r}, "top", "seed")
 io = np.load({str(FIXTURES / "rosinality_pixelsnail_top.io.npz")!r})
 logits = np.asarray(model(jnp.asarray(io["codes"])))

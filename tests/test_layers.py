@@ -8,7 +8,8 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "tmnet_jax"
 
-# geometry -> data -> models -> runs (and the packaged configs) -> train | sampling -> inference | pipeline -> cli
+# geometry -> data | models -> runs (and the packaged configs) -> train | sampling -> inference -> eval -> pipeline
+# -> cli; data and models know nothing of each other, nor do train and sampling
 LAYERS = {
     "compile_cache": 0,
     "program_cache": 0,
@@ -19,16 +20,18 @@ LAYERS = {
     "workers": 0,
     "geometry": 1,
     "data": 2,
-    "models": 3,
+    "models": 2,
     "runs": 4,
     "configs": 4,
     "shipped": 4,  # data only: the shipped runs' files (tmnet_jax/runs/shipped.py opens them)
     "train": 5,
     "sampling": 5,
     "inference": 6,
-    "pipeline": 6,
-    "cli": 7,
+    "eval": 7,
+    "pipeline": 8,
+    "cli": 9,
 }
+SIBLINGS = [{"train", "sampling"}, {"data", "models"}]  # layers that must not import each other
 # the only modules outside train/ that may import it: the stage table and the training commands
 TRAIN_USERS = {"pipeline/stages.py", "cli/train.py"}
 
@@ -59,7 +62,7 @@ def test_lower_layers_never_import_higher_ones():
             other = _top(module)
             if other is None or other == own:
                 continue
-            if LAYERS[other] > LAYERS[own] or {own, other} == {"train", "sampling"}:
+            if LAYERS[other] > LAYERS[own] or {own, other} in SIBLINGS:
                 bad.append(f"{rel} imports {module}")
             if other == "train" and rel.as_posix() not in TRAIN_USERS:
                 bad.append(f"{rel} imports {module} (only {', '.join(sorted(TRAIN_USERS))} may)")

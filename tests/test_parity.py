@@ -23,7 +23,7 @@ from tmnet_jax.models.convert.state_dict import ConversionError, read_state_dict
 from tmnet_jax.models.convert.vqvae import convert_vqvae
 from tmnet_jax.models.pixelsnail import PixelSNAILConfig, param_count, preset_config
 from tmnet_jax.models.texture_vae import TextureVAEConfig, texture_vae_preset
-from tmnet_jax.sampling import teacher_forced_logits
+from tmnet_jax.sampling.prior import teacher_forced_logits
 
 FIXTURES = Path(__file__).parent / "fixtures" / "parity"
 RTOL = 1e-4  # of the reference output's largest magnitude

@@ -10,7 +10,7 @@ from flax import nnx
 
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.models.pixelsnail import PRESETS, PixelSNAILConfig, from_preset, param_count, preset_config
-from tmnet_jax.sampling import sample, teacher_forced_logits
+from tmnet_jax.sampling.prior import sample, teacher_forced_logits
 
 # Cached (one position per step) vs full-forward logits, float32 on CPU: observed
 # differences are ~1e-7 (summation order only).

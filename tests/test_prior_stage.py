@@ -8,13 +8,13 @@ from micro_config import micro
 
 from tmnet_jax.data.conditions import geometry_descriptor, prior_condition
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.eval.stages import evaluate_prior
 from tmnet_jax.models.texture_vae import texture_features
-from tmnet_jax.pipeline.stage_eval import evaluate_prior
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.metrics import read_metrics
 from tmnet_jax.runs.restore import load_prior, load_texture_vae
 from tmnet_jax.runs.sources import PriorSource, prior_sources
-from tmnet_jax.sampling import sample
+from tmnet_jax.sampling.prior import sample
 from tmnet_jax.train.encode import encode_dataset
 from tmnet_jax.train.mesh import data_mesh
 from tmnet_jax.train.pixelsnail import train_prior

@@ -7,11 +7,19 @@ import pytest
 from micro_config import PATH as MICRO_CONFIG
 
 from tmnet_jax.cli import main
+from tmnet_jax.eval.config import EvalConfig
 from tmnet_jax.pipeline.reproduce import Scale, reproduce
 
 pytestmark = pytest.mark.slow
 
-MICRO = Scale("micro", str(MICRO_CONFIG), (), 2, 32, 2, 1, 2, 1, (16, 32))
+MICRO = Scale(
+    "micro",
+    str(MICRO_CONFIG),
+    (),
+    EvalConfig(views=2, size=32, generated=2, diversity_shapes=1, diversity_k=2),
+    study_textures=1,
+    table5_l=(16, 32),
+)
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,9 @@ from tmnet_jax.models.image_prior import ImageEncoder, ImagePrior
 from tmnet_jax.models.pixelsnail import PixelSNAIL, preset_config
 from tmnet_jax.models.texture_vae import TextureVAE, TextureVAEConfig
 from tmnet_jax.models.texture_vaes import TextureVAEs
-from tmnet_jax.sampling import sample
 from tmnet_jax.sampling.draws import row_key
 from tmnet_jax.sampling.phase import draw_phase
+from tmnet_jax.sampling.prior import sample
 
 VAE = TextureVAEConfig(hidden=(8, 16), res_channels=8, res_blocks=1, n_codes=16, code_dim=8)
 COND = 4

@@ -86,7 +86,7 @@ def test_per_part_texture_vaes_train_on_their_part_and_serve_encoding_and_decodi
     index = json.loads((run / "encoded" / "index.json").read_text())
     assert set(index["checkpoint_step"]) == set(present)
 
-    from tmnet_jax.pipeline.stage_eval import evaluate_texture_vae
+    from tmnet_jax.eval.stages import evaluate_texture_vae
 
     report = evaluate_texture_vae(vaes, prepared_tables, "test")
     assert report["models"] >= 1 and np.isfinite(report["psnr"])

@@ -21,8 +21,8 @@ from micro_config import PATH as MICRO_CONFIG
 from micro_config import micro, set_flags
 
 from tmnet_jax.data.loaders import TexturePatchSource
+from tmnet_jax.eval.stages import evaluate_texture_vae
 from tmnet_jax.models.texture_vae import reconstruct
-from tmnet_jax.pipeline.stage_eval import evaluate_texture_vae
 from tmnet_jax.runs.checkpoints import Checkpoints
 from tmnet_jax.runs.config import ConfigError, OptimizerConfig, RunConfig, override, to_dict
 from tmnet_jax.runs.metrics import read_metrics

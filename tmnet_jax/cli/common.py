@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.sampling.options import SamplingOptions
 
 # the largest seed NumPy and JAX accept
 MAX_SEED = 2**32 - 1
@@ -66,7 +67,15 @@ TEMPERATURE = bounded(float, 1e-3, 100.0)
 FRACTION = bounded(float, 0.0, 0.99)
 # classifier-free guidance strength of a guide image; far above ~10 the logits are all guide
 GUIDANCE = bounded(float, 0.0, 50.0)
-GUIDANCE_DEFAULT = 0.0  # the library's (tmnet_jax.sampling.textures.DEFAULT_GUIDANCE), kept off jax's import
+SAMPLING_DEFAULTS = SamplingOptions()
+GUIDANCE_DEFAULT = SAMPLING_DEFAULTS.guidance
+
+
+def sampling_options(args: argparse.Namespace):
+    """The `tmnet_jax.sampling.options.SamplingOptions` of a command's flags (those it does not have keep their
+    defaults)."""
+    names = ("temperature", "geometry_temperature", "guidance", "share_mirrored")
+    return SamplingOptions(**{n: getattr(args, n) for n in names if hasattr(args, n)})
 
 
 def run_folder(value: str) -> str:
@@ -140,6 +149,22 @@ def _sampling(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=SEED, default=0, help="sampling seed (default 0)")
 
 
+def _temperatures(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--temperature",
+        type=TEMPERATURE,
+        default=SAMPLING_DEFAULTS.temperature,
+        help=f"sampling temperature of the texture priors (default {SAMPLING_DEFAULTS.temperature})",
+    )
+    p.add_argument(
+        "--geometry-temperature",
+        type=TEMPERATURE,
+        default=SAMPLING_DEFAULTS.geometry_temperature,
+        help="scale of the SP-VAE prior draws, the generated shapes' geometry (default "
+        f"{SAMPLING_DEFAULTS.geometry_temperature})",
+    )
+
+
 QUIET = parent(_quiet)
 REGISTRATION = parent(_registration)
 SPLIT = parent(_split)
@@ -147,6 +172,7 @@ RENDER = parent(_render)
 VGG16 = parent(_vgg16)
 PAIRS = parent(_pairs)
 SAMPLING = parent(_sampling)
+TEMPERATURES = parent(_temperatures)  # of generated shapes
 
 
 def registration_config(args: argparse.Namespace):

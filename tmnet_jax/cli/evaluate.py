@@ -8,51 +8,59 @@ import sys
 from tmnet_jax.cli.common import (
     COUNT,
     GUIDANCE,
-    GUIDANCE_DEFAULT,
     JSON_FILE,
+    PAIRS,
     PATCH,
     QUIET,
     REGISTRATION,
     SEED,
     SIZE,
     SPLIT,
+    TEMPERATURES,
     VGG16,
     VIEWS,
     bounded,
     registration_config,
     run_folder,
+    sampling_options,
     split_config,
     weights_file,
 )
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.eval.config import EvalConfig
+
+D = EvalConfig()  # the evaluation's defaults
 
 
 def _eval_run(args: argparse.Namespace) -> int:
     if not (args.workdir and args.data):
         raise TmnetError("tmnet eval needs --workdir RUN and --data DATASET (or a WHAT: representation, texture-vae)")
     from tmnet_jax.data.dataset import Dataset
-    from tmnet_jax.pipeline.evaluate import evaluate_run, report_line
+    from tmnet_jax.eval.run import evaluate_run, report_line
 
-    r = evaluate_run(
-        args.workdir,
-        Dataset.open(args.data),
-        args.json,
+    config = EvalConfig(
         views=args.views,
         size=args.size,
         max_shapes=args.max_shapes,
+        generated=args.generated,
         diversity_shapes=args.diversity_shapes,
         diversity_k=args.diversity_k,
         guided_shapes=args.guided_shapes,
         guided_k=args.guided_k,
-        guidance=args.guidance,
         holes_k=args.holes_k,
+        fid_reference=args.fid_reference,
+        seed=args.seed,
+        sampling=sampling_options(args),
+    )
+    r = evaluate_run(
+        args.workdir,
+        Dataset.open(args.data),
+        config,
+        args.json,
+        vgg16=args.vgg16,
         lpips=weights_file(args.lpips, "--lpips", "LPIPS v0.1 (VGG16 trunk + linear heads)"),
         fid_weights=weights_file(args.fid_weights, "--fid-weights", "pytorch-fid's pt_inception-2015-12-05"),
         reference=args.reference,
-        generated=args.generated,
-        fid_reference=args.fid_reference,
-        seed=args.seed,
-        vgg16=args.vgg16,
         progress=not args.quiet,
     )
     print(report_line(r) + (f"; report {args.json}" if args.json else ""))
@@ -60,9 +68,9 @@ def _eval_run(args: argparse.Namespace) -> int:
 
 
 def _eval_representation(args: argparse.Namespace) -> int:
+    from tmnet_jax.eval.fidelity import RepresentationConfig, evaluate_representation
     from tmnet_jax.geometry.baking import BakeConfig
     from tmnet_jax.geometry.categories import get_category
-    from tmnet_jax.pipeline.fidelity import RepresentationConfig, evaluate_representation
 
     get_category(args.category)
     config = RepresentationConfig(
@@ -91,8 +99,8 @@ def _eval_representation(args: argparse.Namespace) -> int:
 
 
 def _eval_meshes(args: argparse.Namespace) -> int:
-    from tmnet_jax.pipeline.mesh_eval import evaluate_meshes
-    from tmnet_jax.pipeline.render_compare import RenderProtocol
+    from tmnet_jax.eval.meshes import evaluate_meshes
+    from tmnet_jax.eval.render_compare import RenderProtocol
 
     lpips = weights_file(args.lpips, "--lpips", "LPIPS v0.1 (VGG16 trunk + linear heads)")
     if lpips is not None:
@@ -120,8 +128,8 @@ def _eval_meshes(args: argparse.Namespace) -> int:
 
 def _eval_texture_vae(args: argparse.Namespace) -> int:
     from tmnet_jax.data.dataset import Dataset
+    from tmnet_jax.eval.stages import evaluate_texture_vae
     from tmnet_jax.fileio import atomic_write_json
-    from tmnet_jax.pipeline.stage_eval import evaluate_texture_vae
     from tmnet_jax.pipeline.stages import texture_vae_line
     from tmnet_jax.runs.config import check_dataset
     from tmnet_jax.runs.restore import load_texture_vaes
@@ -139,7 +147,7 @@ def _eval_texture_vae(args: argparse.Namespace) -> int:
 def register(sub) -> None:
     p = sub.add_parser(
         "eval",
-        parents=[QUIET, VGG16],
+        parents=[QUIET, VGG16, TEMPERATURES, PAIRS],
         help="evaluate a trained run (or, with WHAT, one part of the system)",
         description=(
             "`tmnet eval --workdir RUN --data DATASET --json OUT`: the paper's evaluation of a trained run on the data "
@@ -154,39 +162,57 @@ def register(sub) -> None:
     p.add_argument("--workdir", type=run_folder, help="run folder with every stage trained")
     p.add_argument("--data", help="prepared data set folder")
     p.add_argument("--json", type=JSON_FILE, help="write the report here")
-    p.add_argument("--views", type=VIEWS, default=12, help="rendered views (default 12)")
-    p.add_argument("--size", type=SIZE, default=256, help="render size in pixels (default 256)")
+    p.add_argument("--views", type=VIEWS, default=D.views, help=f"rendered views (default {D.views})")
+    p.add_argument("--size", type=SIZE, default=D.size, help=f"render size in pixels (default {D.size})")
     p.add_argument("--max-shapes", type=COUNT, help="evaluate at most this many test shapes (default all)")
-    p.add_argument("--generated", type=COUNT, default=32, help="generated shapes for novelty (default 32)")
-    p.add_argument("--diversity-shapes", type=COUNT, default=4, help="test shapes textured for diversity (default 4)")
+    p.add_argument(
+        "--generated",
+        type=COUNT,
+        default=D.generated,
+        help=f"generated shapes for FID / KID, novelty, part consistency and holes (default {D.generated})",
+    )
+    p.add_argument(
+        "--diversity-shapes",
+        type=COUNT,
+        default=D.diversity_shapes,
+        help=f"test shapes textured for diversity (default {D.diversity_shapes})",
+    )
     p.add_argument(
         "--lpips",
         metavar="WEIGHTS.npz",
         help="LPIPS weights (VGG16 + v0.1 heads, docs/evaluation.md): diversity then reports LPIPS too",
     )
     p.add_argument(
-        "--diversity-k", type=bounded(int, 2, 1000), default=4, help="textures per shape for diversity (default 4)"
+        "--diversity-k",
+        type=bounded(int, 2, 1000),
+        default=D.diversity_k,
+        help=f"textures per shape for diversity (default {D.diversity_k})",
     )
     p.add_argument(
         "--guided-shapes",
         type=COUNT,
-        default=8,
-        help="image-guided runs: held-out shapes textured from a render of their ground truth (default 8)",
+        default=D.guided_shapes,
+        help=f"image-guided runs: held-out shapes textured from a render of their ground truth (default "
+        f"{D.guided_shapes})",
     )
     p.add_argument(
-        "--guided-k", type=COUNT, default=4, help="image-guided runs: guided and unguided samples per shape (default 4)"
+        "--guided-k",
+        type=COUNT,
+        default=D.guided_k,
+        help=f"image-guided runs: guided and unguided samples per shape (default {D.guided_k})",
     )
     p.add_argument(
         "--holes-k",
         type=COUNT,
-        default=4,
-        help="textures per held-out shape with holes in its seed part, for the holes report (default 4)",
+        default=D.holes_k,
+        help=f"textures per held-out shape with holes in its seed part, for the holes report (default {D.holes_k})",
     )
     p.add_argument(
         "--guidance",
         type=GUIDANCE,
-        default=GUIDANCE_DEFAULT,
-        help=f"image-guided runs: the guided samples' classifier-free guidance (default {GUIDANCE_DEFAULT}; 0: plain)",
+        default=D.sampling.guidance,
+        help=f"image-guided runs: the guided samples' classifier-free guidance (default {D.sampling.guidance}; 0: "
+        "plain)",
     )
     p.add_argument(
         "--fid-weights",
@@ -205,7 +231,9 @@ def register(sub) -> None:
         help="raw folder of the ground-truth shapes for autoencoding and FID (default: the one `data prepare` "
         "recorded in the manifest; without one, the data set's textured boxes, as the report says)",
     )
-    p.add_argument("--seed", type=SEED, default=0, help="seed of generated shapes and sampled textures (default 0)")
+    p.add_argument(
+        "--seed", type=SEED, default=D.seed, help=f"seed of generated shapes and sampled textures (default {D.seed})"
+    )
     p.set_defaults(func=_eval_run)
     eval_sub = p.add_subparsers(dest="eval_command", metavar="WHAT", required=False)
 

@@ -15,9 +15,11 @@ from tmnet_jax.cli.common import (
     RENDER,
     SAMPLING,
     TEMPERATURE,
+    TEMPERATURES,
     VGG16,
     bounded,
     run_folder,
+    sampling_options,
     weights_file,
 )
 
@@ -31,11 +33,10 @@ def _generate(args: argparse.Namespace) -> int:
             args.num,
             args.out,
             seed=args.seed,
-            temperature=args.temperature,
+            options=sampling_options(args),
             vgg16=args.vgg16,
             views=args.views,
             size=args.size,
-            share_mirrored=args.share_mirrored,
             batch=args.batch_shapes,
             progress=not args.quiet,
         )
@@ -57,7 +58,7 @@ def _generate(args: argparse.Namespace) -> int:
         args.num,
         args.out,
         seed=args.seed,
-        temperature=args.temperature,
+        temperature=args.geometry_temperature,
         mirror=args.mirror,
         floor=args.floor,
         dataset=dataset,
@@ -92,16 +93,14 @@ def _texture(args: argparse.Namespace) -> int:
         args.num,
         args.out,
         seed=args.seed,
-        temperature=args.temperature,
+        options=sampling_options(args),
         vgg16=args.vgg16,
         views=args.views,
         size=args.size,
-        share_mirrored=args.share_mirrored,
         image=args.image,
         camera=args.camera,
         best=args.best,
         lpips=lpips,
-        guidance=args.guidance,
         progress=not args.quiet,
     )
     if "guide" in summary:
@@ -136,7 +135,7 @@ def _interpolate(args: argparse.Namespace) -> int:
 def register(sub) -> None:
     p = sub.add_parser(
         "generate",
-        parents=[SAMPLING, VGG16, RENDER, PAIRS, QUIET],
+        parents=[SAMPLING, VGG16, RENDER, PAIRS, QUIET, TEMPERATURES],
         help="sample new shapes from a trained run",
         description=(
             "Sample shapes from the SP-VAE prior and decode them with the PartVAEs: structure, parts, features -> "
@@ -155,7 +154,6 @@ def register(sub) -> None:
         "--workdir", type=run_folder, required=True, help="run folder with trained part_vae and sp_vae stages"
     )
     p.add_argument("--num", type=COUNT, default=16, help="number of shapes (default 16)")
-    p.add_argument("--temperature", type=TEMPERATURE, default=1.0, help="scale of the SP-VAE prior draws (default 1.0)")
     p.add_argument("--geometry-only", action="store_true", help="untextured shapes (the boxes) only")
     p.add_argument(
         "--batch-shapes",

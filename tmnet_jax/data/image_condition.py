@@ -33,12 +33,12 @@ import numpy as np
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.fileio import atomic_write_npz, read_npz
 from tmnet_jax.geometry.cameras import random_cameras
+from tmnet_jax.geometry.crops import VGG16_FEATURES
 from tmnet_jax.geometry.render import Camera, Scene
 from tmnet_jax.geometry.textured import TexturedMesh
 
 IMAGE_FEATURES = ("learned", "vgg16")
 CROP_MARGIN = 0.1  # of the mask's bounding box, on each side
-VGG16_FEATURES = 1000  # the ImageNet logits
 COLOUR_STATISTICS = 7  # the learned encoder's fixed features: RGB mean and standard deviation, mask coverage
 RENDER_SETTINGS = (
     "views",
@@ -232,11 +232,3 @@ def part_crops(image: np.ndarray, part_ids: np.ndarray, num_parts: int, crop: in
 def blank_crops(num_parts: int, crop: int) -> np.ndarray:
     """The crops of no image (num_parts, crop, crop, 4): zeros (unguided sampling)."""
     return np.zeros((num_parts, crop, crop, 4), np.float32)
-
-
-def crops_to_rgb(crops: np.ndarray) -> np.ndarray:
-    """Crops (..., S, S, 4) -> premultiplied RGB (..., S, S, 3) in [0, 1] (what VGG16 sees: black outside the
-    mask)."""
-    crops = np.asarray(crops, np.float32)
-    mask = crops[..., 3:]
-    return np.clip((crops[..., :3] / np.maximum(mask, 1e-6) + 1.0) * 0.5, 0.0, 1.0) * mask

@@ -15,9 +15,8 @@ from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
 from tmnet_jax.geometry.categories import get_category
-from tmnet_jax.inference.shapes import TexturedShape
+from tmnet_jax.inference.shapes import TexturedShape, step_name, structure_record
 from tmnet_jax.models.pure import model_of, split_model
-from tmnet_jax.pipeline.results import step_name, structure_record
 from tmnet_jax.sampling.textures import textured_parts
 
 if TYPE_CHECKING:

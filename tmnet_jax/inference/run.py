@@ -16,17 +16,16 @@ from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.shape import build_box_shape
 from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.inference.interpolation import Interpolation, read_prepared_shape
-from tmnet_jax.inference.shapes import BoxedInput, TexturedShape
+from tmnet_jax.inference.shapes import BoxedInput, TexturedShape, sample_name, structure_record
 from tmnet_jax.models.texture_vaes import TextureVAEs
-from tmnet_jax.pipeline.results import sample_name, structure_record
 from tmnet_jax.runs.encoded import INDEX
 from tmnet_jax.runs.layout import TEXTURE_VAE, RunLayout, prior_stage
 from tmnet_jax.runs.priors import SEED, PriorPlan
 from tmnet_jax.runs.restore import load_texture_vaes
 from tmnet_jax.runs.shipped import resolve_run
 from tmnet_jax.sampling.geometry import GeneratedGeometry, GeometryModel
+from tmnet_jax.sampling.options import SamplingOptions
 from tmnet_jax.sampling.textures import (
-    DEFAULT_GUIDANCE,
     TextureModel,
     geometry_vectors,
     hole_counts,
@@ -107,34 +106,30 @@ class Run:
         z = self.geometry.sample_latents(num, seed=seed, temperature=temperature, start=start)
         return [self.geometry.decode(z[k : k + 1], mirror=mirror, floor=floor)[0] for k in range(num)]
 
-    def generate_one(
-        self, k: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True
-    ) -> TexturedShape:
+    def generate_one(self, k: int, seed: int = 0, options: SamplingOptions = SamplingOptions()) -> TexturedShape:
         """Textured shape k of `seed`: SP-VAE draw (seed, k) -> geometry -> seed part's priors -> TextureVAE
-        decoder -> seed texture features -> the other parts' priors, with texture key fold_in(key(seed), k).
-        share_mirrored: the second part of each mirror pair takes its partner's texture (the paper samples
-        every part on its own: False)."""
-        return self.generate_batch([k], seed, temperature, share_mirrored)[0]
+        decoder -> seed texture features -> the other parts' priors, with texture key fold_in(key(seed), k)."""
+        return self.generate_batch([k], seed, options)[0]
 
     def generate_batch(
-        self, ks: list[int], seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True
+        self, ks: list[int], seed: int = 0, options: SamplingOptions = SamplingOptions()
     ) -> list[TexturedShape]:
         """Textured shapes ks of `seed`, their textures drawn together (every shape's seed part in one batch per
         level, then all their other parts): each equals `generate_one(k)`, whatever it is batched with."""
         textures = self._need_textures()
         samples, vectors, shared = [], [], []
         for k in ks:
-            sample = self.geometry.decode(self.geometry.sample_latents(1, seed=seed, temperature=temperature, start=k))
-            sample = sample[0]
+            z = self.geometry.sample_latents(1, seed=seed, temperature=options.geometry_temperature, start=k)
+            sample = self.geometry.decode(z)[0]
             geometry = geometry_vectors(
                 textures.config.prior_geometry, sample.exists, sample.part_latents, sample.features, sample.structure
             )
-            mirrored = mirror_sources(sample.shape.pairs, sample.shape.exists) if share_mirrored else {}
+            mirrored = mirror_sources(sample.shape.pairs, sample.shape.exists) if options.share_mirrored else {}
             samples.append(sample)
             vectors.append(geometry)
             shared.append(self._shared(mirrored, geometry))
         keys = [jax.random.fold_in(jax.random.key(seed), k) for k in ks]
-        drawn = textures.sample_shapes(vectors, keys, temperature, shared)
+        drawn = textures.sample_shapes(vectors, keys, options.temperature, shared)
         return [
             self._textured(
                 sample_name(seed, k),
@@ -148,12 +143,12 @@ class Run:
         ]
 
     def generate(
-        self, num: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True, batch: int = 1
+        self, num: int, seed: int = 0, options: SamplingOptions = SamplingOptions(), batch: int = 1
     ) -> list[TexturedShape]:
         """Textured shapes 0 .. num - 1 of `seed` (see `generate_one`), `batch` shapes drawn at a time."""
         out = []
         for start in range(0, num, batch):
-            out += self.generate_batch(list(range(start, min(num, start + batch))), seed, temperature, share_mirrored)
+            out += self.generate_batch(list(range(start, min(num, start + batch))), seed, options)
         return out
 
     # -- texturing a given shape ------------------------------------------------------------------
@@ -194,27 +189,26 @@ class Run:
         shape: BoxedInput,
         k: int,
         seed: int = 0,
-        temperature: float = 1.0,
-        share_mirrored: bool = True,
+        options: SamplingOptions = SamplingOptions(),
         guide: np.ndarray | None = None,
-        guidance: float = DEFAULT_GUIDANCE,
     ) -> TexturedShape:
         """Texture k of a given shape (texture key fold_in(key(seed), k)), on the shape's own boxes; guide: the
         part crops (n, S, S, 4) of a guide image for a run with image-guided priors (None: unguided), followed
-        with classifier-free guidance of strength `guidance` (0: plain conditional sampling)."""
+        with classifier-free guidance of strength `options.guidance` (0: plain conditional sampling)."""
         textures = self._need_textures()
         vectors = geometry_vectors(
             textures.config.prior_geometry, shape.exists, shape.latents, shape.features, shape.structure
         )
         pairs = symmetric_pairs(shape.structure, shape.exists)
-        shared = self._shared(mirror_sources(pairs, shape.exists) if share_mirrored else {}, vectors)
+        shared = self._shared(mirror_sources(pairs, shape.exists) if options.share_mirrored else {}, vectors)
         images = textures.image_inputs(guide) if textures.image_guided else None
         if guide is not None and images is None:
             raise TmnetError(
                 f"{self.workdir}: its priors are not image-guided; train a run with --set image_condition.enabled=true"
             )
         key = jax.random.fold_in(jax.random.key(seed), k)
-        drawn = textures.sample_shape(vectors, key, temperature, shared, images, guidance if guide is not None else 0.0)
+        guidance = options.guidance if guide is not None else 0.0
+        drawn = textures.sample_shape(vectors, key, options.temperature, shared, images, guidance)
         layout = StructureLayout(self.category.num_parts)
         structure = {
             self.category.parts[i]: {"center": shape.structure[i, layout.center].tolist()}
@@ -223,13 +217,13 @@ class Run:
         return self._textured(f"{shape.name}_{k}", shape.vertices, drawn, {"parts": structure}, shared)
 
     def texture(
-        self, shape_dir: str | Path, num: int, seed: int = 0, temperature: float = 1.0, share_mirrored: bool = True
+        self, shape_dir: str | Path, num: int, seed: int = 0, options: SamplingOptions = SamplingOptions()
     ) -> list[TexturedShape]:
         """`num` textures of the shape in a raw shape folder (see `boxed_input`, `texture_one`)."""
         if num < 1:
             raise ShapeError(f"--num must be at least 1, got {num}")
         shape = self.boxed_input(shape_dir)
-        return [self.texture_one(shape, k, seed, temperature, share_mirrored) for k in range(num)]
+        return [self.texture_one(shape, k, seed, options) for k in range(num)]
 
     # -- interpolation ----------------------------------------------------------------------------
     def interpolation(self, a: str | Path, b: str | Path) -> Interpolation:

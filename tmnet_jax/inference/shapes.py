@@ -1,4 +1,5 @@
-"""The in-memory results of inference: a textured shape, and a given shape in the box representation."""
+"""The in-memory results of inference: a textured shape, and a given shape in the box representation; the
+names of results and the record of a generated structure."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from tmnet_jax.geometry.mesh_io import Mesh
+from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.sampling.geometry import GeneratedGeometry
 
@@ -47,3 +49,29 @@ class BoxedInput:
     latents: np.ndarray
     registration_seconds: float
     meshes: dict[int, Mesh] = field(default_factory=dict, repr=False)
+
+
+def sample_name(seed: int, k: int) -> str:
+    """shape_<seed>_<k:04d>: generated shape k of a seed."""
+    return f"shape_{seed}_{k:04d}"
+
+
+def step_name(k: int) -> str:
+    """step_<k:02d>: step k of an interpolation."""
+    return f"step_{k:02d}"
+
+
+def structure_record(sample, part_names: tuple[str, ...]) -> dict[str, Any]:
+    """A GeneratedGeometry's decoded structure code as named JSON fields (present parts only) and the mirror pairs."""
+    layout = StructureLayout(len(part_names))
+    out = {}
+    for i in np.flatnonzero(sample.exists):
+        code = sample.structure[i]
+        out[part_names[i]] = {
+            "center": code[layout.center].tolist(),
+            "supports": [part_names[j] for j in np.flatnonzero(code[layout.supports] > 0.5)],
+            "supported_by": [part_names[j] for j in np.flatnonzero(code[layout.supported_by] > 0.5)],
+            "symmetric": bool(code[layout.symmetric] > 0.5),
+            "plane": code[layout.plane].tolist(),
+        }
+    return {"parts": out, "mirror_pairs": [[part_names[p.source], part_names[p.target]] for p in sample.shape.pairs]}

@@ -21,8 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from tmnet_jax.data.image_condition import VGG16_FEATURES, crops_to_rgb
 from tmnet_jax.errors import ShapeError
+from tmnet_jax.geometry.crops import VGG16_FEATURES, crops_to_rgb
 from tmnet_jax.models.pixelsnail import PixelSNAIL, token_nll
 
 

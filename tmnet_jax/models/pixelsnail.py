@@ -573,7 +573,7 @@ class CondTokens(nnx.Module):
 
 class PixelSNAIL(nnx.Module):
     """Conditional PixelSNAIL; `__call__` gives teacher-forced logits for whole maps,
-    `tmnet_jax.sampling.sample` draws maps."""
+    `tmnet_jax.sampling.prior.sample` draws maps."""
 
     def __init__(self, config: PixelSNAILConfig, rngs: nnx.Rngs):
         c = config

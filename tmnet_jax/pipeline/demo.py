@@ -217,11 +217,13 @@ def light_evaluation(workdir, dataset, shown: Shown, data: dict, guided_k: int =
     distance), how many textures of the held-out shape kept holes, the generated shapes' seed colour distance
     against the held-out data's, and the image-guided evaluation on the prepared held-out shapes (guided_k
     samples each)."""
+    from tmnet_jax.eval.config import EvalConfig
+    from tmnet_jax.eval.guided import evaluate_image_guided
     from tmnet_jax.geometry.holes import total_variation
-    from tmnet_jax.pipeline.guided_eval import evaluate_image_guided
-    from tmnet_jax.sampling.textures import TextureModel
+    from tmnet_jax.inference import load_run
 
-    textures = TextureModel.load(workdir)
+    run = load_run(workdir)
+    textures = run.textures
     seed = textures.plan.seed_name
     generated = shown.generated["holes"][seed]
     training = data["holes_training"]
@@ -248,9 +250,8 @@ def light_evaluation(workdir, dataset, shown: Shown, data: dict, guided_k: int =
         "shipped run's provenance.json (data_statistics), its full `tmnet eval` is provenance.json's eval",
     }
     if textures.image_guided:
-        report["image_guided"] = evaluate_image_guided(
-            textures, dataset, workdir, dataset.split("test"), guided_k, 0, progress=progress
-        )
+        config = EvalConfig(guided_k=guided_k)
+        report["image_guided"] = evaluate_image_guided(run, dataset, dataset.split("test"), config, progress=progress)
     return report
 
 
@@ -386,9 +387,10 @@ def train_demo(
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.data.prepare import PrepareConfig, prepare
     from tmnet_jax.data.synth import synthesize
+    from tmnet_jax.eval.config import EvalConfig
+    from tmnet_jax.eval.holes import most_holes
+    from tmnet_jax.eval.run import evaluate_run
     from tmnet_jax.geometry.baking import BakeConfig
-    from tmnet_jax.pipeline.evaluate import evaluate_run
-    from tmnet_jax.pipeline.holes_eval import most_holes
     from tmnet_jax.pipeline.plots import plot_run
     from tmnet_jax.pipeline.results import write_gallery, write_summary
     from tmnet_jax.pipeline.stages import StageContext, all_stages, run_stages
@@ -436,7 +438,9 @@ def train_demo(
                      progress=progress)  # fmt: skip
     seconds |= shown.seconds
     t1 = time.perf_counter()
-    report = evaluate_run(out / "run", dataset, out / "eval.json", views=views, size=size, progress=progress)
+    report = evaluate_run(
+        out / "run", dataset, EvalConfig(views=views, size=size), out / "eval.json", progress=progress
+    )
     seconds["evaluate"] = round(time.perf_counter() - t1, 1)
     seed_holes = shown.generated["holes"].get(seed, {"with_holes": 0, "of": 0})
     items = gallery_items(shown) + [plot_item(p.relative_to(out)) for p in plots]

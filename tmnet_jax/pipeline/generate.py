@@ -5,7 +5,7 @@ the same seed reproduces it) OUT/shape_<seed>_<k>/ is a textured result folder
 (`tmnet_jax.pipeline.results`); OUT/index.html is a gallery of every result,
 OUT/summary.json the settings, the geometry checks, per part how many shapes have
 holes ("holes", with their hole-count distribution), each shape's seed colour distance
-("seed_colour_distance", `generation_eval.seed_coherence`) and timings.
+("seed_colour_distance", `tmnet_jax.eval.generation.seed_coherence`) and timings.
 
 Geometry only: OUT/shape_<seed>_<k>/ is a geometry-only result folder,
 OUT/contact_sheet.png tiles the previews, OUT/summary.json holds the checks of
@@ -18,23 +18,23 @@ import time
 from pathlib import Path
 from typing import Any
 
+from tmnet_jax.eval.generation import seed_coherence
+from tmnet_jax.eval.geometry import novelty, sample_checks
 from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import contact_sheet
 from tmnet_jax.inference import load_run
-from tmnet_jax.pipeline.generation_eval import seed_coherence
-from tmnet_jax.pipeline.geometry_eval import novelty, sample_checks
+from tmnet_jax.inference.shapes import sample_name, structure_record
 from tmnet_jax.pipeline.labels import caption
 from tmnet_jax.pipeline.results import (
     gallery_item,
     holes_summary,
-    sample_name,
-    structure_record,
     write_gallery,
     write_geometry,
     write_summary,
     write_textured,
 )
 from tmnet_jax.progress import Progress
+from tmnet_jax.sampling.options import SamplingOptions
 
 
 def generate_geometry(
@@ -94,11 +94,10 @@ def generate(
     out: str | Path,
     *,
     seed: int = 0,
-    temperature: float = 1.0,
+    options: SamplingOptions = SamplingOptions(),
     vgg16: str | Path | None = None,
     views: int = 12,
     size: int = 256,
-    share_mirrored: bool = True,
     batch: int = DEFAULT_BATCH_SHAPES,
     progress: bool = True,
 ) -> dict[str, Any]:
@@ -112,7 +111,7 @@ def generate(
     bar = Progress(num, label="generate", enabled=progress)
     for start in range(0, num, batch):
         t0 = time.perf_counter()
-        results = run.generate_batch(list(range(start, min(num, start + batch))), seed, temperature, share_mirrored)
+        results = run.generate_batch(list(range(start, min(num, start + batch))), seed, options)
         for result in results:
             write_textured(out / result.name, result, views, size)
             samples.append(result.geometry)
@@ -123,12 +122,13 @@ def generate(
         seconds += [(time.perf_counter() - t0) / len(results)] * len(results)
         bar.update(len(results))
     bar.close()
-    write_gallery(out, f"tmnet generate: {num} shapes from {workdir} (seed {seed}, temperature {temperature})", items)
+    title = f"tmnet generate: {num} shapes from {workdir} (seed {seed}, temperature {options.temperature})"
+    write_gallery(out, title, items)
     summary = {
         "workdir": str(workdir),
         "num": num,
         "seed": seed,
-        "temperature": temperature,
+        "sampling": options.record(),
         "shapes": [sample_name(seed, k) for k in range(num)],
         "checks": sample_checks(samples, run.part_names),
         "holes": holes_summary(transparent),

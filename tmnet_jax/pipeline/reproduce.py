@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.eval.config import EvalConfig
 from tmnet_jax.fileio import FolderLock, atomic_write_bytes, atomic_write_json
 from tmnet_jax.pipeline.paper import PAPER
 from tmnet_jax.resume import fingerprint
@@ -57,30 +58,47 @@ WEIGHT_FILES = {"lpips": "lpips.npz", "fid": "fid_inception.npz"}  # expected na
 @dataclass(frozen=True)
 class Scale:
     """config: a packaged config name (None: the data set's category's, the paper's sizes); overrides: applied
-    to it; views, size, generated, diversity_shapes, diversity_k, study_textures: the evaluation's sizes;
-    table5_l: the atlas resolutions of table-5; guided_shapes, guided_k: fig-16's held-out shapes and samples
-    per shape (guided and unguided each); guided_overrides: fig-16's run's own changes."""
+    to it; evaluation: the evaluation's settings (its views, size, generated shapes, diversity shapes and
+    textures, fig-16's held-out shapes and samples per shape); study_textures: textures per shape of table-4's
+    study kit; table5_l: the atlas resolutions of table-5; guided_overrides: fig-16's run's own changes."""
 
     name: str
     config: str | None
     overrides: tuple[str, ...]
-    views: int
-    size: int
-    generated: int
-    diversity_shapes: int
-    diversity_k: int
+    evaluation: EvalConfig
     study_textures: int
     table5_l: tuple[int, ...]
-    guided_shapes: int = 8
-    guided_k: int = 4
     guided_overrides: tuple[str, ...] = ()
 
 
 SCALES = {
-    "paper": Scale("paper", None, (), 12, 256, 1000, 100, 5, 1, (64, 128, 256, 512), 100, 4),
+    "paper": Scale(
+        "paper",
+        None,
+        (),
+        EvalConfig(
+            views=12,
+            size=256,
+            generated=1000,
+            diversity_shapes=100,
+            diversity_k=5,
+            diversity_size=256,
+            guided_shapes=100,
+            guided_k=4,
+            seed=0,
+        ),
+        study_textures=1,
+        table5_l=(64, 128, 256, 512),
+    ),  # fmt: skip
     # the image-guided top priors see every part once per guide view and once without: twice the steps
     "cpu": Scale(
-        "cpu", "tiny", CPU_OVERRIDES, 12, 128, 16, 4, 3, 1, (32, 64, 128), 8, 4, ("prior_top_train.steps=300",)
+        "cpu",
+        "tiny",
+        CPU_OVERRIDES,
+        EvalConfig(views=12, size=128, generated=16, diversity_shapes=4, diversity_k=3, guided_shapes=8, guided_k=4),
+        study_textures=1,
+        table5_l=(32, 64, 128),
+        guided_overrides=("prior_top_train.steps=300",),
     ),
 }
 
@@ -282,58 +300,49 @@ class Reproduction:
         return result
 
     def measure(self, variant: Variant) -> dict[str, Any]:
+        from tmnet_jax.eval import run as E
+        from tmnet_jax.eval.guided import evaluate_image_guided
+        from tmnet_jax.eval.render_compare import RenderProtocol
+        from tmnet_jax.inference import load_run
         from tmnet_jax.models.fid_inception import load_fid_inception
         from tmnet_jax.models.lpips import load_lpips
-        from tmnet_jax.pipeline import evaluate as E
-        from tmnet_jax.pipeline.render_compare import RenderProtocol
-        from tmnet_jax.sampling.geometry import GeometryModel
-        from tmnet_jax.sampling.textures import TextureModel
 
-        run, data, s = self.run_dir(variant), self.data_at(variant.l), self.scale
-        protocol = RenderProtocol(s.views, s.size)
+        folder, data, config = self.run_dir(variant), self.data_at(variant.l), self.scale.evaluation
+        protocol = RenderProtocol(config.views, config.size)
         lpips = load_lpips(self.weight("lpips")) if self.weight("lpips") else None
-        geometry = GeometryModel.load(run)
         test = data.split("test")
         self.say(f"evaluating {variant.name}")
         if self.table in ("table-2", "table-5"):
-            from tmnet_jax.runs.restore import load_texture_vaes
-
-            auto = E.autoencoding(
-                geometry, load_texture_vaes(run)[0], data, run, test, protocol, None, lpips, self.progress
-            )
+            auto = E.autoencoding(load_run(folder, priors=False), data, test, protocol, None, lpips, self.progress)
             return {k: auto[k] for k in ("shapes", "ssim_alpha", "ssim_color", "lpips", "protocol")}
-        textures = TextureModel.load(run)
+        run = load_run(folder)
         if self.table == "fig-16":
             sheet = self.workdir / self.table / f"{variant.name}.png"
-            report = E.evaluate_image_guided(
-                textures, data, run, test[: s.guided_shapes], s.guided_k, 0, progress=self.progress, sheet=sheet
-            )
+            names = test[: config.guided_shapes]
+            report = evaluate_image_guided(run, data, names, config, progress=self.progress, sheet=sheet)
             return report | {"previews": sheet.name}
         if self.table == "table-4":
-            div = E.texturing_diversity(
-                textures, geometry, data, run, test[: s.diversity_shapes], s.diversity_k, 0, s.views, s.size,
-                self.progress, lpips,
-            )  # fmt: skip
-            self.write_study_kit(run, data, test)
+            div = E.texturing_diversity(run, data, test[: config.diversity_shapes], config, lpips, self.progress)
+            self.write_study_kit(folder, data, test)
             return {k: div[k] for k in ("shapes", "textures_per_shape", "lpips", "one_minus_ssim", "protocol")} | {
                 "study": str(self.workdir / self.table / "study" / "index.html")
             }
         inception = load_fid_inception(self.weight("fid")) if self.weight("fid") else None
         reference_of, source = E.reference_shapes(data)
-        shapes = E.generate_textured(run, geometry, textures, s.generated, 0, self.progress)
-        scores = E.generation(shapes, textures, data, 0, protocol, reference_of, source, inception, None, self.progress)
+        shapes = E.generate_textured(run, config, self.progress)
+        scores = E.generation(shapes, run, data, config, reference_of, source, inception, self.progress)
         out = {"fid": scores["fid"], "kid": scores["kid"]}
         if self.table == "table-3":
             return out
         sheet = self.workdir / self.table / f"{variant.name}.png"
-        write_previews(shapes, sheet, s.size)
-        return out | self.ablation_metrics(run, data, shapes, textures) | {"previews": sheet.name}
+        write_previews(shapes, sheet, config.size)
+        return out | self.ablation_metrics(folder, data, shapes, run.textures) | {"previews": sheet.name}
 
     def ablation_metrics(self, run: Path, data: Dataset, shapes, textures) -> dict[str, Any]:
         """fig-19 / fig-21: colour coherence of generated shapes with their seed part (against the data's own), and
         the held-out NLL of the priors (bits per token, from the stages' eval.json)."""
-        from tmnet_jax.pipeline.generation_eval import data_coherence, seed_coherence
-        from tmnet_jax.pipeline.geometry_eval import describe
+        from tmnet_jax.eval.generation import data_coherence, seed_coherence
+        from tmnet_jax.eval.geometry import describe
         from tmnet_jax.runs.layout import RunLayout, prior_stage
 
         plan = textures.plan
@@ -367,13 +376,15 @@ class Reproduction:
             if not link.exists():
                 link.symlink_to((raw / name).resolve(), target_is_directory=True)
             if not any(fake.glob(f"{name}_*")):
-                texture_shape(run, raw / name, self.scale.study_textures, fake / name, views=1, size=self.scale.size,
-                              progress=False)  # fmt: skip
+                size = self.scale.evaluation.size
+                texture_shape(
+                    run, raw / name, self.scale.study_textures, fake / name, views=1, size=size, progress=False
+                )
         flat = base / "study_generated"
         flat.mkdir(exist_ok=True)
         for result in sorted(fake.glob("*/*/preview.png")):
             atomic_write_bytes(flat / f"{result.parent.name}.png", result.read_bytes())
-        write_study(real, flat, base / "study", size=self.scale.size)
+        write_study(real, flat, base / "study", size=self.scale.evaluation.size)
 
 
 class _Clock:
@@ -393,10 +404,10 @@ def _cpu_seconds() -> float:
 
 def write_previews(shapes, path: Path, size: int) -> None:
     """One contact sheet of the preview view of every generated shape (the figures' pictures)."""
+    from tmnet_jax.eval.generation import render_shape
+    from tmnet_jax.eval.render_compare import RenderProtocol
     from tmnet_jax.geometry.png import save_png
     from tmnet_jax.geometry.render import contact_sheet
-    from tmnet_jax.pipeline.generation_eval import render_shape
-    from tmnet_jax.pipeline.render_compare import RenderProtocol
     from tmnet_jax.pipeline.results import PREVIEW_VIEW
 
     protocol = RenderProtocol(views=12, size=size)

@@ -31,39 +31,12 @@ from tmnet_jax.geometry.holes import count_distribution
 from tmnet_jax.geometry.mesh_io import Mesh, save_mesh
 from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import contact_sheet, render, render_views, unit_cube_normalization, view_cameras
-from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.pipeline.labels import caption, label_color
 from tmnet_jax.pipeline.viewer import install_assets, write_viewer
 
 PREVIEW_VIEW = 1
 SUMMARY = "summary.json"
-
-
-def sample_name(seed: int, k: int) -> str:
-    """shape_<seed>_<k:04d>: generated shape k of a seed."""
-    return f"shape_{seed}_{k:04d}"
-
-
-def step_name(k: int) -> str:
-    """step_<k:02d>: step k of an interpolation."""
-    return f"step_{k:02d}"
-
-
-def structure_record(sample, part_names: tuple[str, ...]) -> dict[str, Any]:
-    """A GeneratedGeometry's decoded structure code as named JSON fields (present parts only) and the mirror pairs."""
-    layout = StructureLayout(len(part_names))
-    out = {}
-    for i in np.flatnonzero(sample.exists):
-        code = sample.structure[i]
-        out[part_names[i]] = {
-            "center": code[layout.center].tolist(),
-            "supports": [part_names[j] for j in np.flatnonzero(code[layout.supports] > 0.5)],
-            "supported_by": [part_names[j] for j in np.flatnonzero(code[layout.supported_by] > 0.5)],
-            "symmetric": bool(code[layout.symmetric] > 0.5),
-            "plane": code[layout.plane].tolist(),
-        }
-    return {"parts": out, "mirror_pairs": [[part_names[p.source], part_names[p.target]] for p in sample.shape.pairs]}
 
 
 def write_textured(folder: str | Path, result, views: int = 12, size: int = 256) -> list[np.ndarray]:

@@ -24,9 +24,9 @@ from typing import Any, Callable
 
 from tmnet_jax.data.dataset import Dataset, DatasetError
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.eval.geometry import evaluate_reconstruction
+from tmnet_jax.eval.stages import evaluate_part_vaes, evaluate_prior, evaluate_sp_vae, evaluate_texture_vae
 from tmnet_jax.fileio import FolderLock
-from tmnet_jax.pipeline.geometry_eval import evaluate_reconstruction
-from tmnet_jax.pipeline.stage_eval import evaluate_part_vaes, evaluate_prior, evaluate_sp_vae, evaluate_texture_vae
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.layout import PART_VAE, SP_VAE, TEXTURE_VAE, RunLayout, prior_stage
 from tmnet_jax.runs.priors import PriorPlan

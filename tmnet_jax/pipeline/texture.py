@@ -19,7 +19,6 @@ gallery card; summary.json gives each result's masked SSIM to the image in that 
 
 from __future__ import annotations
 
-import itertools
 import time
 from pathlib import Path
 from typing import Any
@@ -27,8 +26,9 @@ from typing import Any
 import numpy as np
 
 from tmnet_jax.errors import ShapeError
+from tmnet_jax.eval.diversity import pairwise_diversity
+from tmnet_jax.eval.render_compare import render_lpips
 from tmnet_jax.geometry.image_metrics import masked_ssim
-from tmnet_jax.geometry.metrics import render_ssim
 from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.inference import load_run
@@ -39,29 +39,9 @@ from tmnet_jax.pipeline.guided import (
     render_in_guide_view,
     write_guide,
 )
-from tmnet_jax.pipeline.render_compare import render_lpips
 from tmnet_jax.pipeline.results import gallery_item, holes_summary, write_gallery, write_summary, write_textured
 from tmnet_jax.progress import Progress
-from tmnet_jax.sampling.textures import DEFAULT_GUIDANCE
-
-
-def pairwise_diversity(renders: list[list[np.ndarray]]) -> float:
-    """Mean over pairs of results and over views of 1 - SSIM; renders[k][v] is result k's view v."""
-    pairs = list(itertools.combinations(range(len(renders)), 2))
-    if not pairs:
-        return 0.0
-    return float(
-        np.mean([1.0 - render_ssim(renders[a][v], renders[b][v]) for a, b in pairs for v in range(len(renders[a]))])
-    )
-
-
-def pairwise_lpips(renders: list[list[np.ndarray]], model) -> float:
-    """Mean over pairs of results and over views of the LPIPS distance (`tmnet_jax.models.lpips.LPIPS`);
-    renders[k][v] is result k's view v, (H, W, 3) uint8 with H, W >= 16."""
-    pairs = list(itertools.combinations(range(len(renders)), 2))
-    if not pairs:
-        return 0.0
-    return float(np.mean([render_lpips(model, renders[a], renders[b]).mean() for a, b in pairs]))
+from tmnet_jax.sampling.options import SamplingOptions
 
 
 def texture_shape(
@@ -71,22 +51,19 @@ def texture_shape(
     out: str | Path,
     *,
     seed: int = 0,
-    temperature: float = 1.0,
+    options: SamplingOptions = SamplingOptions(),
     vgg16: str | Path | None = None,
     views: int = 12,
     size: int = 256,
-    share_mirrored: bool = True,
     image: str | Path | None = None,
     camera: str | Path | None = None,
     best: bool = False,
     lpips=None,
-    guidance: float = DEFAULT_GUIDANCE,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Sample `num` textures for the shape in `shape_dir` into `out` (see the module docstring); returns the summary.
-    share_mirrored: the second part of each mirror pair (from the shape's structure codes) takes its partner's
-    texture, as in `generate`. image, camera, best, lpips: the guide image (see the module docstring), followed
-    with classifier-free guidance of strength `guidance`; every input is checked before anything is written."""
+    image, camera, best, lpips: the guide image (see the module docstring), followed with classifier-free guidance
+    of strength `options.guidance`; every input is checked before anything is written."""
     if num < 1:
         raise ShapeError(f"--num must be at least 1, got {num}")
     if image is None and (camera is not None or best):
@@ -109,7 +86,7 @@ def texture_shape(
     for k in range(num):
         t1 = time.perf_counter()
         crops = None if guide is None else guide.crops
-        result = run.texture_one(shape, k, seed, temperature, share_mirrored, crops, guidance)
+        result = run.texture_one(shape, k, seed, options, crops)
         renders.append(write_textured(out / result.name, result, views, size))
         transparent.append(result.record)
         names.append(result.name)
@@ -136,7 +113,7 @@ def texture_shape(
         "shape": str(shape_dir),
         "num": num,
         "seed": seed,
-        "temperature": temperature,
+        "sampling": options.record(),
         "results": names,
         "parts": [run.part_names[i] for i in np.flatnonzero(shape.exists)],
         "registration_seconds": shape.registration_seconds,
@@ -145,7 +122,7 @@ def texture_shape(
         "holes": holes_summary(transparent),
     }
     if guide is not None:
-        summary["guide"] = guide.record() | {"guidance": guidance}
+        summary["guide"] = guide.record() | {"guidance": options.guidance}
         summary["guide_similarity"] = {names[k]: {m: v for m, v in scores[k].items() if m != "text"} for k in order}
         summary["ranked"] = [names[k] for k in order] if best else None
     write_summary(out, summary)

@@ -19,7 +19,6 @@ import numpy as np
 from tmnet_jax.data.conditions import GEOMETRY_CONDITIONS, part_geometry, prior_condition
 from tmnet_jax.data.dataset import Dataset, DatasetError
 from tmnet_jax.data.image_condition import (
-    VGG16_FEATURES,
     ImageConditionConfig,
     blank_crops,
     part_crops,
@@ -27,6 +26,7 @@ from tmnet_jax.data.image_condition import (
 )
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import NPZ_LOCK, read_json
+from tmnet_jax.geometry.crops import VGG16_FEATURES
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.encoded import read_encoded_shape, read_index
 from tmnet_jax.runs.layout import RunLayout

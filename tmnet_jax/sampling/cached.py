@@ -377,7 +377,8 @@ def teacher_forced_logits(model: PixelSNAIL, codes, cond=None):
 
 
 def sample_cached(model: PixelSNAIL, cond, key, temperature, batch: int):
-    """Draw (batch, H, W) int32 maps (key: one, or one per row); call inside jit (see `tmnet_jax.sampling.sample`)."""
+    """Draw (batch, H, W) int32 maps (key: one, or one per row); call inside jit (see
+    `tmnet_jax.sampling.prior.sample`)."""
     c = model.config
     half = c.kernel_size // 2
     w, feats = freeze(model), condition(model, cond)

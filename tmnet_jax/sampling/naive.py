@@ -11,7 +11,8 @@ from tmnet_jax.sampling.draws import draw, row_keys
 
 
 def sample_naive(model: PixelSNAIL, cond, key, temperature, batch: int):
-    """Draw (batch, H, W) int32 maps (key: one, or one per row); call inside jit (see `tmnet_jax.sampling.sample`)."""
+    """Draw (batch, H, W) int32 maps (key: one, or one per row); call inside jit (see
+    `tmnet_jax.sampling.prior.sample`)."""
     c = model.config
     keys = row_keys(key, batch)
 

@@ -57,11 +57,6 @@ from tmnet_jax.runs.restore import load_prior, load_texture_vaes
 from tmnet_jax.runs.sources import blank_image
 from tmnet_jax.sampling.phase import add_time, draw_phase
 
-# classifier-free guidance of the guide image (`tmnet texture --guidance`): off by default, the paper's plain
-# conditional sampling. It brought the fig-16 run's samples closer to the guide (Lab EMD 25.6 -> 23.5 at 2) and
-# the demo's run further away (28.5 -> 30.3), docs/image-guided.md
-DEFAULT_GUIDANCE = 0.0
-
 
 @dataclass
 class TextureModel:

@@ -19,7 +19,6 @@ from typing import Any
 
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.data.image_condition import (
-    VGG16_FEATURES,
     guide_cameras,
     part_crops,
     read_guides,
@@ -29,6 +28,7 @@ from tmnet_jax.data.image_condition import (
 from tmnet_jax.data.references import reference_parts
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import atomic_write_json
+from tmnet_jax.geometry.crops import VGG16_FEATURES
 from tmnet_jax.models.image_prior import vgg16_image_features
 from tmnet_jax.progress import Progress
 from tmnet_jax.runs.config import ConfigError, RunConfig

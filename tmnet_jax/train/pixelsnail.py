@@ -9,7 +9,7 @@ top map (whole atlases: a middle prior on the top map, the bottom on the middle 
 (`jax.shard_map`, mean gradient, per-device dropout keys); the grid, codebook
 size and condition size of the config are resolved from the encoded maps and
 written to RUN/<stage>/config.json. The held-out evaluation (NLL in bits per
-token against a unigram baseline) is `tmnet_jax.pipeline.stage_eval.evaluate_prior`.
+token against a unigram baseline) is `tmnet_jax.eval.stages.evaluate_prior`.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Reads the part latents the PartVAE stage wrote (RUN/part_vae/latents.npz), the
 structure codes of the data set's training shapes, computes the per-part
 standardisation statistics on the training split (saved in the model as
 `Statistic` variables) and trains with the shared loop (data-parallel step
-under `jax.shard_map`). Its held-out evaluation is `tmnet_jax.pipeline.stage_eval`.
+under `jax.shard_map`). Its held-out evaluation is `tmnet_jax.eval.stages`.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ divided by the device count; losses with `lax.pmean`), and the EMA codebook stat
 sums) are summed (`lax.psum`) before the closed-form EMA update, so N devices
 compute what one device computes on the whole batch (up to float summation
 order). Dead codes are re-seeded from encoder outputs of the whole batch.
-Its held-out evaluation is `tmnet_jax.pipeline.stage_eval.evaluate_texture_vae`.
+Its held-out evaluation is `tmnet_jax.eval.stages.evaluate_texture_vae`.
 """
 
 from __future__ import annotations

@@ -14,12 +14,12 @@
 - novelty (Fig 11): each generated shape's nearest training shape by Chamfer distance on
   1,024 surface points and by 6-view SSIM;
 - holes: the hole counts of generated seed parts against the training ones', and the share of
-  re-texturings of held-out holey shapes that keep holes (`tmnet_jax.pipeline.holes_eval`);
+  re-texturings of held-out holey shapes that keep holes (`tmnet_jax.eval.holes`);
 - part_consistency (Fig 21): the seed colour distance of generated shapes against the held-out
   shapes'; kid.texture_vae_kid_held_out: KID on TextureVAE features of generated and of
   training parts, each against the held-out parts;
 - image_guided (Fig 16, runs with image-guided priors): guided against unguided texturing of held-out shapes
-  in the view of a render of their ground truth (`tmnet_jax.pipeline.guided_eval`).
+  in the view of a render of their ground truth (`tmnet_jax.eval.guided`).
 
 Returns (and writes to the JSON path) one dict holding every metric, each with its protocol.
 """
@@ -36,12 +36,9 @@ import numpy as np
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.data.references import reference_parts
 from tmnet_jax.errors import TmnetError
-from tmnet_jax.fileio import atomic_write_json
-from tmnet_jax.geometry.render import render_views, unit_cube_normalization
-from tmnet_jax.models.fid_inception import load_fid_inception
-from tmnet_jax.models.lpips import load_lpips
-from tmnet_jax.models.texture_vaes import TextureVAEs
-from tmnet_jax.pipeline.generation_eval import (
+from tmnet_jax.eval.config import EvalConfig
+from tmnet_jax.eval.diversity import pairwise_diversity, pairwise_lpips
+from tmnet_jax.eval.generation import (
     NOT_COMPARABLE,
     data_coherence,
     distances,
@@ -53,18 +50,23 @@ from tmnet_jax.pipeline.generation_eval import (
     training_boxes,
     training_patches,
 )
-from tmnet_jax.pipeline.geometry_eval import describe, novelty
-from tmnet_jax.pipeline.guided_eval import evaluate_image_guided, run_latents, shape_vectors
-from tmnet_jax.pipeline.holes_eval import generated_holes, textured_holes
-from tmnet_jax.pipeline.render_compare import RenderProtocol, compare_to_reference, summarise
-from tmnet_jax.pipeline.stage_eval import evaluate_prior, evaluate_texture_vae
-from tmnet_jax.pipeline.texture import pairwise_diversity, pairwise_lpips
+from tmnet_jax.eval.geometry import describe, novelty
+from tmnet_jax.eval.guided import evaluate_image_guided, run_latents, shape_vectors
+from tmnet_jax.eval.holes import generated_holes, textured_holes
+from tmnet_jax.eval.render_compare import RenderProtocol, compare_to_reference, summarise
+from tmnet_jax.eval.stages import evaluate_prior, evaluate_texture_vae
+from tmnet_jax.fileio import atomic_write_json
+from tmnet_jax.geometry.render import render_views, unit_cube_normalization
+from tmnet_jax.inference.run import Run, load_run
+from tmnet_jax.inference.shapes import TexturedShape
+from tmnet_jax.models.fid_inception import load_fid_inception
+from tmnet_jax.models.lpips import load_lpips
 from tmnet_jax.progress import Progress
 from tmnet_jax.runs.layout import RunLayout, prior_stage
 from tmnet_jax.runs.restore import load_prior
 from tmnet_jax.runs.sources import prior_sources
-from tmnet_jax.sampling.geometry import GeometryModel
-from tmnet_jax.sampling.textures import DEFAULT_GUIDANCE, TextureModel, geometry_vectors, textured_parts
+from tmnet_jax.sampling.options import SamplingOptions
+from tmnet_jax.sampling.textures import geometry_vectors, textured_parts
 
 LPIPS_MISSING = "no LPIPS weights: pass --lpips WEIGHTS.npz (VGG16 + LPIPS v0.1 heads, see docs/evaluation.md)"
 FID_MISSING = (
@@ -81,19 +83,19 @@ def reference_shapes(dataset: Dataset, reference: str | Path | None = None):
 
 
 def autoencoding(
-    geometry: GeometryModel,
-    texture_vaes: TextureVAEs,
+    run: Run,
     dataset: Dataset,
-    workdir,
     names: list[str],
     protocol: RenderProtocol,
     reference: str | Path | None = None,
     lpips=None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Table 2: each test shape through the PartVAEs, the SP-VAE posterior mean and the TextureVAE, against its
-    ground-truth mesh (`reference_shapes`) by `compare_to_reference` (alpha and colour SSIM, LPIPS)."""
-    latents = RunLayout(workdir).read_part_latents()
+    """Table 2: each test shape through the PartVAEs, the SP-VAE posterior mean and the TextureVAE (a run with
+    or without priors), against its ground-truth mesh (`reference_shapes`) by `compare_to_reference` (alpha and
+    colour SSIM, LPIPS)."""
+    geometry, texture_vaes = run.geometry, run.texture_vaes
+    latents = RunLayout(run.workdir).read_part_latents()
     reference_of, source = reference_shapes(dataset, reference)
     rows = []
     bar = Progress(len(names), label="autoencode", enabled=progress)
@@ -117,21 +119,14 @@ def autoencoding(
 
 
 def texturing_diversity(
-    textures: TextureModel,
-    geometry: GeometryModel,
-    dataset: Dataset,
-    workdir,
-    names: list[str],
-    k: int = 4,
-    seed: int = 0,
-    views: int = 12,
-    size: int = 128,
-    progress: bool = True,
-    lpips=None,
+    run: Run, dataset: Dataset, names: list[str], config: EvalConfig, lpips=None, progress: bool = True
 ) -> dict[str, Any]:
-    """Mean pairwise 1 - SSIM of k textures sampled for each shape's own boxes and geometry, and with an
-    LPIPS model (`tmnet_jax.models.lpips.load_lpips`) their mean pairwise LPIPS (Table 4's measure)."""
-    latents = RunLayout(workdir).read_part_latents()
+    """Mean pairwise 1 - SSIM of config.diversity_k textures sampled for each shape's own boxes and geometry,
+    rendered at `config.diversity_render_size`, and with an LPIPS model (`tmnet_jax.models.lpips.load_lpips`)
+    their mean pairwise LPIPS (Table 4's measure)."""
+    textures, k, seed = run.textures, config.diversity_k, config.seed
+    views, size = config.views, config.diversity_render_size
+    latents = RunLayout(run.workdir).read_part_latents()
     kind = textures.config.prior_geometry
     values, perceptual = [], []
     bar = Progress(len(names), label="diversity", enabled=progress)
@@ -142,7 +137,8 @@ def texturing_diversity(
         vectors = geometry_vectors(kind, exists, latents[name], features, g["structure"])
         renders = []
         for j in range(k):
-            drawn = textures.sample_shape(vectors, jax.random.fold_in(jax.random.key(seed), j))
+            key = jax.random.fold_in(jax.random.key(seed), j)
+            drawn = textures.sample_shape(vectors, key, config.sampling.temperature)
             meshes = list(textured_parts(g["vertices"], drawn, dataset.category, dataset.l).values())
             norm = unit_cube_normalization(np.concatenate([m.vertices for m in meshes]))
             renders.append(render_views(meshes, views=views, size=size, normalization=norm))
@@ -171,56 +167,59 @@ def prepared_parts(dataset: Dataset, name: str) -> tuple[np.ndarray, np.ndarray]
     return training_patches(dataset, name), np.flatnonzero(dataset.geometry(name)["exists"])
 
 
-def seed_sampler(textures: TextureModel, dataset: Dataset, workdir):
+def seed_sampler(run: Run, dataset: Dataset, options: SamplingOptions):
     """(name, keys) -> the seed-part patches (len(keys), 6, l, l, C) in [-1, 1] sampled (unguided) for a
     prepared shape's own geometry, one per key (only the seed part's priors run)."""
-    latents = run_latents(textures, workdir)
+    textures = run.textures
+    latents = run_latents(textures, run.workdir)
     seed = textures.plan.seed
 
     def sample(name: str, keys: list) -> np.ndarray:
         vector = shape_vectors(textures, dataset, latents, name)[seed]
-        drawn = textures.sample_shapes([{seed: vector}] * len(keys), keys)
+        drawn = textures.sample_shapes([{seed: vector}] * len(keys), keys, options.temperature)
         return np.stack([d[seed]["patches"] for d in drawn])
 
     return sample
 
 
-def generate_textured(workdir, geometry: GeometryModel, textures: TextureModel, count: int, seed: int, progress=True):
-    """`count` textured shapes of `seed` (`inference.Run.generate_one`, draws k = 0, 1, ...). A draw without the
-    run's seed part (possible when the seed part is not in every shape, e.g. `seed_part=seat`) cannot be textured
-    and is passed over, up to 4 x count draws in all."""
-    from tmnet_jax.inference.run import Run
-
-    run = Run(workdir, geometry, textures)
+def generate_textured(run: Run, config: EvalConfig, progress: bool = True) -> list[TexturedShape]:
+    """config.generated textured shapes of config.seed (`inference.Run.generate_one`, draws k = 0, 1, ...,
+    under config.sampling). A draw without the run's seed part (possible when the seed part is not in every
+    shape, e.g. `seed_part=seat`) cannot be textured and is passed over, up to 4 x count draws in all."""
+    geometry, textures, count, seed = run.geometry, run._need_textures(), config.generated, config.seed
+    options = config.sampling
     bar = Progress(count, label="generate", enabled=progress)
     shapes, seed_part = [], textures.plan.seed
     for k in range(4 * count):
         if len(shapes) == count:
             break
-        sample = geometry.decode(geometry.sample_latents(1, seed=seed, start=k))[0]
-        if not sample.exists[seed_part]:
+        z = geometry.sample_latents(1, seed=seed, temperature=options.geometry_temperature, start=k)
+        if not geometry.decode(z)[0].exists[seed_part]:
             continue
-        shapes.append(run.generate_one(k, seed))
+        shapes.append(run.generate_one(k, seed, options))
         bar.update(1)
     bar.close()
     if not shapes:
-        raise TmnetError(f"{workdir}: none of {4 * count} generated shapes has the seed part {textures.plan.seed_name}")
+        raise TmnetError(
+            f"{run.workdir}: none of {4 * count} generated shapes has the seed part {textures.plan.seed_name}"
+        )
     return shapes
 
 
 def generation(
-    shapes: list,
-    textures: TextureModel,
+    shapes: list[TexturedShape],
+    run: Run,
     dataset: Dataset,
-    seed: int,
-    protocol: RenderProtocol,
+    config: EvalConfig,
     reference_of,
     source: str,
     inception=None,
-    fid_reference: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Table 3 and novelty of generated textured shapes (`generate_textured`): {"fid", "kid", "novelty"}."""
+    """Table 3, novelty, part consistency and holes of generated textured shapes (`generate_textured`):
+    {"fid", "kid", "novelty", "part_consistency", "holes"}; reference_of, source: `reference_shapes`."""
+    textures, seed, fid_reference = run.textures, config.seed, config.fid_reference
+    protocol = RenderProtocol(config.views, config.size)
     count = len(shapes)
     train = dataset.split("train")
     if fid_reference is not None and fid_reference < len(train):
@@ -285,32 +284,19 @@ def part_consistency(generated: list[float], data: list[float]) -> dict[str, Any
 def evaluate_run(
     workdir: str | Path,
     dataset: Dataset,
+    config: EvalConfig = EvalConfig(),
     json_path: str | Path | None = None,
     *,
-    views: int = 12,
-    size: int = 256,
-    max_shapes: int | None = None,
-    diversity_shapes: int = 4,
-    diversity_k: int = 4,
-    generated: int = 32,
-    fid_reference: int | None = None,
-    guided_shapes: int = 8,
-    guided_k: int = 4,
-    guidance: float = DEFAULT_GUIDANCE,
-    holes_k: int = 4,
-    seed: int = 0,
-    vgg16=None,
+    vgg16: str | Path | None = None,
     lpips: str | Path | None = None,
     fid_weights: str | Path | None = None,
     reference: str | Path | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Every metric of the module docstring on the data set's test split; written to json_path when given.
-    lpips, fid_weights: local weight files (`tmnet_jax.models.lpips`, `tmnet_jax.models.fid_inception`);
-    reference: the raw folder of ground-truth shapes (default: the one the manifest records); guided_shapes,
-    guided_k, guidance: held-out shapes, samples per shape and classifier-free guidance strength of the
-    image-guided evaluation (runs with image-guided priors); holes_k: textures per held-out holey shape of
-    the holes report."""
+    """Every metric of the module docstring on the data set's test split under `config`; written to json_path
+    when given. vgg16: the run's VGG16 weights (image-guided runs encoded with them); lpips, fid_weights: local
+    weight files (`tmnet_jax.models.lpips`, `tmnet_jax.models.fid_inception`); reference: the raw folder of
+    ground-truth shapes (default: the one the manifest records)."""
     t0 = time.perf_counter()
     if not dataset.split("train") or not dataset.split("test"):
         raise TmnetError(
@@ -321,63 +307,46 @@ def evaluate_run(
     lpips_model = load_lpips(lpips) if lpips is not None else None
     inception = load_fid_inception(fid_weights) if fid_weights is not None else None
     reference_of, source = reference_shapes(dataset, reference)
-    geometry = GeometryModel.load(workdir)
-    textures = TextureModel.load(workdir, vgg16=vgg16)
-    protocol = RenderProtocol(views, size)
-    test = dataset.split("test")[: max_shapes or None]
-    report: dict[str, Any] = {"workdir": str(workdir), "data": str(dataset.root), "split": "test", "views": views}
-    report["autoencoding"] = autoencoding(
-        geometry, textures.texture_vaes, dataset, workdir, test, protocol, reference, lpips_model, progress
-    )
+    run = load_run(workdir, vgg16=vgg16)
+    textures = run._need_textures()
+    protocol = RenderProtocol(config.views, config.size)
+    test = dataset.split("test")[: config.max_shapes or None]
+    report: dict[str, Any] = {"workdir": str(workdir), "data": str(dataset.root), "split": "test"}
+    report |= {"views": config.views, "settings": config.record()}
+    report["autoencoding"] = autoencoding(run, dataset, test, protocol, reference, lpips_model, progress)
     report["texture"] = evaluate_texture_vae(textures.texture_vaes, dataset, "test")
-    priors = {}
-    layout = RunLayout(workdir)
-    for level, part in (k for k in textures.plan.order() if k in textures.priors):  # per-part priors may be missing
-        if layout.export_path.exists():  # an exported run has no encoded maps: its stages' own held-out NLL
-            recorded = layout.read_eval(prior_stage(level, part))
-            priors[f"{level}_{part}"] = None if recorded is None else recorded | {"from": "the run's eval.json"}
-            continue
-        model, config, _ = load_prior(workdir, level, part)
-        _, train, held_out = prior_sources(workdir, dataset, level, part, config=config)
-        priors[f"{level}_{part}"] = evaluate_prior(model, train, held_out) if held_out is not None else None
-    report["priors"] = priors
+    report["priors"] = prior_nll(run, dataset)
     report["diversity"] = texturing_diversity(
-        textures,
-        geometry,
-        dataset,
-        workdir,
-        test[:diversity_shapes],
-        diversity_k,
-        seed,
-        views,
-        min(size, 128),
-        progress,
-        lpips_model,
+        run, dataset, test[: config.diversity_shapes], config, lpips_model, progress
     )
     if textures.image_guided:
-        report["image_guided"] = evaluate_image_guided(
-            textures, dataset, workdir, test[:guided_shapes], guided_k, seed, reference, progress, guidance=guidance
-        )
-    shapes = generate_textured(workdir, geometry, textures, generated, seed, progress)
-    report |= generation(
-        shapes,
-        textures,
-        dataset,
-        seed,
-        protocol,
-        reference_of,
-        source,
-        inception,
-        fid_reference,
-        progress,
-    )
+        guided = test[: config.guided_shapes]
+        report["image_guided"] = evaluate_image_guided(run, dataset, guided, config, reference, progress)
+    shapes = generate_textured(run, config, progress)
+    report |= generation(shapes, run, dataset, config, reference_of, source, inception, progress)
+    sampler = seed_sampler(run, dataset, config.sampling)
     report["holes"]["textured"] = textured_holes(
-        seed_sampler(textures, dataset, workdir), dataset, test, textures.plan.seed, holes_k, seed, progress
+        sampler, dataset, test, textures.plan.seed, config.holes_k, config.seed, progress
     )
     report["seconds"] = time.perf_counter() - t0
     if json_path is not None:
         atomic_write_json(json_path, report)
     return report
+
+
+def prior_nll(run: Run, dataset: Dataset) -> dict[str, Any]:
+    """Held-out NLL of every trained prior (`evaluate_prior`), keyed "<level>_<key>"; an exported run, which has no
+    encoded maps, gives its stages' own recorded numbers instead."""
+    textures, layout, priors = run.textures, RunLayout(run.workdir), {}
+    for level, part in (k for k in textures.plan.order() if k in textures.priors):  # per-part priors may be missing
+        if layout.export_path.exists():
+            recorded = layout.read_eval(prior_stage(level, part))
+            priors[f"{level}_{part}"] = None if recorded is None else recorded | {"from": "the run's eval.json"}
+            continue
+        model, prior_config, _ = load_prior(run.workdir, level, part)
+        _, train, held_out = prior_sources(run.workdir, dataset, level, part, config=prior_config)
+        priors[f"{level}_{part}"] = evaluate_prior(model, train, held_out) if held_out is not None else None
+    return priors
 
 
 def report_line(r: dict) -> str:

@@ -22,14 +22,14 @@ from flax import nnx
 from tmnet_jax.data.augment import different_shapes
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.data.references import textured_boxes
+from tmnet_jax.eval.geometry import describe
+from tmnet_jax.eval.render_compare import RenderProtocol
 from tmnet_jax.geometry.box import atlas_to_patches, texels_to_unit
 from tmnet_jax.geometry.distributions import frechet_distance, kernel_inception_distance
 from tmnet_jax.geometry.metrics import render_ssim
 from tmnet_jax.geometry.render import render_views, unit_cube_normalization
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.models.texture_vaes import TextureVAEs
-from tmnet_jax.pipeline.geometry_eval import describe
-from tmnet_jax.pipeline.render_compare import RenderProtocol
 from tmnet_jax.progress import Progress
 
 NOVELTY_VIEWS = 6

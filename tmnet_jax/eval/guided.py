@@ -23,14 +23,17 @@ import numpy as np
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.data.image_condition import guide_cameras, part_crops, render_guides
 from tmnet_jax.data.references import reference_parts
+from tmnet_jax.eval.config import EvalConfig
 from tmnet_jax.geometry.cameras import estimate_camera, silhouette_iou, view_angle_error
 from tmnet_jax.geometry.image_metrics import dominant_lab, lab_histogram_emd, masked_ssim
 from tmnet_jax.geometry.png import save_png
 from tmnet_jax.geometry.render import Camera, Scene, contact_sheet
 from tmnet_jax.geometry.textured import TexturedMesh
+from tmnet_jax.inference.run import Run
 from tmnet_jax.progress import Progress
 from tmnet_jax.runs.layout import RunLayout
-from tmnet_jax.sampling.textures import DEFAULT_GUIDANCE, TextureModel, geometry_vectors, textured_parts
+from tmnet_jax.sampling.options import SamplingOptions
+from tmnet_jax.sampling.textures import TextureModel, geometry_vectors, textured_parts
 
 EVAL_STREAM = 7919  # offsets the guide cameras' stream from the training renders' (same shape names)
 
@@ -89,11 +92,11 @@ def texture_against_guide(
     normalization,
     k: int,
     seed: int,
-    guidance: float = 0.0,
+    options: SamplingOptions = SamplingOptions(),
 ) -> dict[str, list]:
     """k guided and k unguided textures of prepared shape `name`, each rendered from `camera` (frame:
-    `normalization`) and scored against the guide (image, part ids, crops); latents: `run_latents`; guidance:
-    the guided samples' classifier-free guidance strength: {"guided": [...], "unguided": [...],
+    `normalization`) and scored against the guide (image, part ids, crops); latents: `run_latents`; options: the
+    temperature of both and the guided samples' classifier-free guidance strength: {"guided": [...], "unguided": [...],
     "renders": {"guided": [...], "unguided": [...]}}."""
     image, ids, crops = guide
     foreground = ids >= 0
@@ -103,7 +106,8 @@ def texture_against_guide(
     for mode, inputs in (("guided", textures.image_inputs(crops)), ("unguided", None)):
         for j in range(k):
             key = jax.random.fold_in(jax.random.key(seed), j)
-            drawn = textures.sample_shape(vectors, key, images=inputs, guidance=guidance)
+            guidance = options.guidance if inputs is not None else 0.0
+            drawn = textures.sample_shape(vectors, key, options.temperature, images=inputs, guidance=guidance)
             meshes = list(textured_parts(vertices, drawn, dataset.category, dataset.l).values())
             view = Scene(meshes, normalization).render(camera, image.shape[:2])
             out[mode].append(score(image, foreground, view))
@@ -116,25 +120,24 @@ def _mean(rows: list[dict[str, float]]) -> dict[str, float]:
 
 
 def evaluate_image_guided(
-    textures: TextureModel,
+    run: Run,
     dataset: Dataset,
-    workdir,
     names: list[str],
-    k: int = 4,
-    seed: int = 0,
+    config: EvalConfig = EvalConfig(),
     reference=None,
     progress: bool = True,
     sheet: Path | None = None,
     sheet_shapes: int = 4,
-    guidance: float = DEFAULT_GUIDANCE,
 ) -> dict[str, Any]:
     """The module docstring's report over the held-out shapes `names`: {"guided": {masked_ssim, histogram_emd},
     "unguided": {...}, "shapes", "samples", "guidance", "relative": guided vs unguided, "camera": {known_iou,
     estimated_iou, angle_error_deg (means), "seconds"}, "per_shape", "protocol"}. sheet: a PNG of the first
     sheet_shapes shapes, a row each: the guide, the k guided results, the k unguided ones (all in the guide's
-    view). guidance: the guided samples' classifier-free guidance strength (0: plain conditional sampling)."""
+    view). config: k = config.guided_k samples per shape, config.seed, config.sampling (its guidance: the guided
+    samples' classifier-free guidance strength, 0: plain conditional sampling)."""
+    textures, k, seed = run._need_textures(), config.guided_k, config.seed
     reference_of, source = reference_parts(dataset, reference)
-    latents = run_latents(textures, workdir)
+    latents = run_latents(textures, run.workdir)
     rows, guided, unguided, cameras, tiles = [], [], [], [], []
     bar = Progress(len(names), label="image-guided", enabled=progress)
     for name in names:
@@ -154,7 +157,7 @@ def evaluate_image_guided(
             }
         )
         result = texture_against_guide(
-            textures, dataset, latents, name, guide, camera, plain.normalization, k, seed, guidance
+            textures, dataset, latents, name, guide, camera, plain.normalization, k, seed, config.sampling
         )
         guided += result["guided"]
         unguided += result["unguided"]
@@ -184,7 +187,8 @@ def evaluate_image_guided(
         },
         "shapes": len(names),
         "samples": k,
-        "guidance": guidance,
+        "guidance": config.sampling.guidance,
+        "temperature": config.sampling.temperature,
         "camera": {m: float(np.mean([c[m] for c in cameras])) for m in cameras[0]} if cameras else None,
         "per_shape": rows,
         "protocol": {

@@ -17,8 +17,8 @@ from typing import Any
 
 from tmnet_jax.data.shapes import is_shape, load_shape_meshes, shape_name, shapes_in
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.eval.render_compare import PAPER_PROTOCOL, RenderProtocol, compare_to_reference, summarise
 from tmnet_jax.fileio import atomic_write_json
-from tmnet_jax.pipeline.render_compare import PAPER_PROTOCOL, RenderProtocol, compare_to_reference, summarise
 from tmnet_jax.progress import Progress
 
 
