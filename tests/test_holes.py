@@ -13,6 +13,7 @@ from tmnet_jax.geometry.holes import (
     hole_count,
     patch_alpha,
     total_variation,
+    total_variation_floor,
     transparent_components,
 )
 from tmnet_jax.geometry.image_metrics import dominant_lab
@@ -72,6 +73,18 @@ def test_count_distribution_and_total_variation_closed_form():
     assert total_variation(p, q) == pytest.approx(0.5 * (0.5 + 0.25 + 0.75))
     assert total_variation(p, p) == 0.0
     assert total_variation({"0": 1.0}, {"1": 1.0}) == 1.0
+
+
+def test_total_variation_floor_is_the_sampling_noise_of_n_draws():
+    # one draw from two equal outcomes is always half off; many draws approach the distribution itself
+    assert total_variation_floor([0, 1], 1, draws=50) == {"median": 0.5, "p90": 0.5, "n": 1, "draws": 50}
+    # n = 2 from {0, 1}: both the same (probability 1/2, TVD 0.5) or one each (TVD 0)
+    two = total_variation_floor([0, 1], 2, draws=2000)
+    assert two["p90"] == 0.5 and two["median"] in (0.0, 0.25, 0.5)
+    floors = [total_variation_floor([0, 0, 1, 2, 3, 3], n, seed=1)["median"] for n in (4, 32, 512)]
+    assert floors[0] > floors[1] > floors[2] > 0.0
+    assert total_variation_floor([0, 3], 8, seed=3) == total_variation_floor([0, 3], 8, seed=3)
+    assert total_variation_floor([], 8)["median"] == 0.0
 
 
 def test_dominant_lab_is_the_majority_colour():

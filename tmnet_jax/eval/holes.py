@@ -19,7 +19,13 @@ import numpy as np
 
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.geometry.box import atlas_to_patches, transparent_fraction
-from tmnet_jax.geometry.holes import HOLE_PATCH, count_distribution, hole_count, total_variation
+from tmnet_jax.geometry.holes import (
+    HOLE_PATCH,
+    count_distribution,
+    hole_count,
+    total_variation,
+    total_variation_floor,
+)
 from tmnet_jax.progress import Progress
 
 
@@ -45,7 +51,8 @@ def most_holes(dataset: Dataset, names: list[str], part: int) -> str:
 def generated_holes(generated: list[dict[int, np.ndarray]], dataset: Dataset, part: int) -> dict[str, Any]:
     """Hole counts of generated seed parts against the training split's. generated: per generated shape, part
     index -> patches (6, l, l, C) in [-1, 1] (shapes without the part are left out). Returns {"part", "patch",
-    "generated": `count_distribution`, "training": ..., "total_variation"}."""
+    "generated": `count_distribution`, "training": ..., "total_variation", "total_variation_floor": what as many
+    draws from the training distribution itself would show (`total_variation_floor`)}."""
     ours = [hole_count(g[part]) for g in generated if part in g]
     data = [c for n in dataset.split("train") if (c := data_hole_count(dataset, n, part)) is not None]
     a, b = count_distribution(ours), count_distribution(data)
@@ -55,6 +62,7 @@ def generated_holes(generated: list[dict[int, np.ndarray]], dataset: Dataset, pa
         "generated": a,
         "training": b,
         "total_variation": total_variation(a["counts"], b["counts"]),
+        "total_variation_floor": total_variation_floor(data, len(ours)),
     }
 
 

@@ -378,7 +378,8 @@ def holes_line(r: dict) -> str:
     fmt = lambda v, spec: "n/a" if v is None else format(v, spec)  # noqa: E731
     return (
         f"holey {h['part']}s: {h['generated']['holey_fraction']:.0%} generated vs "
-        f"{h['training']['holey_fraction']:.0%} training (TVD {h['total_variation']:.2f}), kept by "
+        f"{h['training']['holey_fraction']:.0%} training (TVD {h['total_variation']:.2f}, chance floor "
+        f"{h['total_variation_floor']['median']:.2f}), kept by "
         f"{fmt(h['textured']['keep_fraction'], '.0%')} of re-texturings; seed colour distance "
         f"{fmt(c['median_ratio'], '.2f')}x the data's"
     )

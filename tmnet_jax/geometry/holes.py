@@ -68,3 +68,17 @@ def count_distribution(counts: list[int]) -> dict[str, object]:
 def total_variation(p: dict[str, float], q: dict[str, float]) -> float:
     """Total variation distance, one half of the L1 distance, between two distributions {outcome: share}."""
     return 0.5 * float(sum(abs(p.get(k, 0.0) - q.get(k, 0.0)) for k in set(p) | set(q)))
+
+
+def total_variation_floor(reference: list[int], n: int, draws: int = 1000, seed: int = 0) -> dict[str, float]:
+    """The total variation distance a model that draws exactly the reference's distribution would show by chance
+    with n samples: the TVD between n counts drawn with replacement from `reference` and `reference`'s own
+    distribution, over `draws` seeded draws: {"median", "p90", "n", "draws"}. A measured distance near the
+    median is as close as n samples can show."""
+    if not reference or n < 1:
+        return {"median": 0.0, "p90": 0.0, "n": n, "draws": 0}
+    rng = np.random.default_rng(seed)
+    target = count_distribution(reference)["counts"]
+    pool = np.asarray(reference)
+    tvd = [total_variation(count_distribution(rng.choice(pool, n).tolist())["counts"], target) for _ in range(draws)]
+    return {"median": float(np.median(tvd)), "p90": float(np.quantile(tvd, 0.9)), "n": n, "draws": draws}
