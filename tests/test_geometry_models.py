@@ -19,7 +19,7 @@ from tmnet_jax.cli import main
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import read_npz
 from tmnet_jax.geometry.box import template_box
-from tmnet_jax.geometry.categories import part_groups
+from tmnet_jax.geometry.categories import get_category, part_groups
 from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.models.part_vae import MeshConv, PartVAE, PartVAEConfig, gaussian_kl, neighbourhood
 from tmnet_jax.models.sp_vae import SPVAE, SPVAEConfig, shape_statistics, sp_vae_losses
@@ -204,6 +204,28 @@ def test_unknown_group_and_missing_latents_are_clear_errors(prepared_tables, geo
         from tmnet_jax.sampling.geometry import GeometryModel
 
         GeometryModel.load(tmp_path / "empty")
+
+
+@pytest.mark.slow
+def test_decoded_shapes_always_hold_the_configured_seed_part(geometry_run):
+    """The seed part is forced into every decoded shape, whichever part the run's seed_part names (its texture
+    conditions the others): here a code whose every part is switched off."""
+    from dataclasses import replace
+
+    from tmnet_jax.models.sp_vae import decode_shapes
+    from tmnet_jax.sampling.geometry import GeometryModel
+
+    run, _ = geometry_run
+    model = GeometryModel.load(run)
+    code = decode_shapes(model.sp_vae, model.sample_latents(1, seed=3))
+    layout = StructureLayout(code.structure.shape[1])
+    structure = np.array(code.structure)
+    structure[:, :, layout.exists] = 0.0
+    off = replace(code, structure=structure)
+    for seed_part in ("surface", "left_leg1"):
+        seeded = GeometryModel(model.part_vaes, model.sp_vae, replace(model.config, seed_part=seed_part))
+        shape = seeded.decode_code(off, 0)
+        assert [get_category("table").parts[i] for i in np.flatnonzero(shape.exists)] == [seed_part]
 
 
 def _generate(run: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:

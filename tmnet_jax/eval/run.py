@@ -182,27 +182,20 @@ def seed_sampler(run: Run, dataset: Dataset, options: SamplingOptions):
     return sample
 
 
+GENERATION_BATCH = 8  # shapes drawn together (the results do not depend on it)
+
+
 def generate_textured(run: Run, config: EvalConfig, progress: bool = True) -> list[TexturedShape]:
-    """config.generated textured shapes of config.seed (`inference.Run.generate_one`, draws k = 0, 1, ...,
-    under config.sampling). A draw without the run's seed part (possible when the seed part is not in every
-    shape, e.g. `seed_part=seat`) cannot be textured and is passed over, up to 4 x count draws in all."""
-    geometry, textures, count, seed = run.geometry, run._need_textures(), config.generated, config.seed
-    options = config.sampling
+    """Textured shapes 0 .. config.generated - 1 of config.seed under config.sampling (`inference.Run.generate`;
+    every decoded shape holds the run's seed part)."""
+    count, seed = config.generated, config.seed
     bar = Progress(count, label="generate", enabled=progress)
-    shapes, seed_part = [], textures.plan.seed
-    for k in range(4 * count):
-        if len(shapes) == count:
-            break
-        z = geometry.sample_latents(1, seed=seed, temperature=options.geometry_temperature, start=k)
-        if not geometry.decode(z)[0].exists[seed_part]:
-            continue
-        shapes.append(run.generate_one(k, seed, options))
-        bar.update(1)
+    shapes = []
+    for start in range(0, count, GENERATION_BATCH):
+        batch = run.generate_batch(list(range(start, min(count, start + GENERATION_BATCH))), seed, config.sampling)
+        shapes += batch
+        bar.update(len(batch))
     bar.close()
-    if not shapes:
-        raise TmnetError(
-            f"{run.workdir}: none of {4 * count} generated shapes has the seed part {textures.plan.seed_name}"
-        )
     return shapes
 
 

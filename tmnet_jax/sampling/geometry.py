@@ -32,6 +32,7 @@ from tmnet_jax.geometry.structure import StructureLayout
 from tmnet_jax.models.part_vaes import PartVAEs
 from tmnet_jax.models.sp_vae import SPVAE, ShapeCode, decode_shapes, encode_shapes
 from tmnet_jax.runs.config import RunConfig
+from tmnet_jax.runs.priors import PriorPlan
 from tmnet_jax.runs.restore import load_part_vaes, load_sp_vae
 
 
@@ -98,7 +99,8 @@ class GeometryModel:
         modelled = np.zeros(category.num_parts, bool)
         modelled[list(self.part_vaes.part_group)] = True
         exists = (structure[:, layout.exists] > 0.5) & modelled
-        exists[0] = True  # the seed part: the other parts' textures are conditioned on it
+        seed = PriorPlan.of(self.config).seed
+        exists[seed] |= modelled[seed]  # the seed part: the other parts' textures are conditioned on it
         structure[:, layout.exists] = exists
         structure[~exists] = 0.0
         latents = np.where(exists[:, None], code.latents[index], 0.0).astype(np.float32)
