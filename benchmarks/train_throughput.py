@@ -132,12 +132,12 @@ def _cpu_threads() -> int:
 @dataclasses.dataclass(frozen=True)
 class Bench:
     """One stage's step at one config: our batch and the same batch in the reference's form, the model (fresh, or
-    from the reference's state dict), and what the shared loop's Stage gives the step."""
+    from the reference's state dict), and what the shared loop's StageTraining gives the step."""
 
     data: dict[str, np.ndarray]
     reference_batch: dict[str, np.ndarray]
     init_model: Callable[[dict[str, np.ndarray] | None], Any]
-    stage: Any  # tmnet_jax.train.loop.Stage: make_step, optimizer, train
+    stage: Any  # tmnet_jax.train.loop.StageTraining: make_step, optimizer, train
     items: int
     item: str
 
@@ -151,7 +151,7 @@ def _rngs():
 def part_vae_bench(config, batch: int, rng) -> Bench:
     from tmnet_jax.models.convert.geometry import AUTHORS_PART_VAE, convert_geovae
     from tmnet_jax.runs.restore import build_part_vae
-    from tmnet_jax.train.part_vae import part_stage
+    from tmnet_jax.train.part_vae import part_vae_training
 
     n = build_part_vae(config, _rngs()).num_vertices
     features = rng.uniform(-0.95, 0.95, (batch, n, 9)).astype(np.float32)
@@ -161,7 +161,9 @@ def part_vae_bench(config, batch: int, rng) -> Bench:
             return build_part_vae(config, _rngs())
         return convert_geovae(state, AUTHORS_PART_VAE, config.category)
 
-    return Bench({"features": features}, {"features": features}, init, part_stage(config, "bench"), batch, "part")
+    return Bench(
+        {"features": features}, {"features": features}, init, part_vae_training(config, "bench"), batch, "part"
+    )
 
 
 def sp_vae_bench(config, batch: int, rng) -> Bench:
@@ -170,7 +172,7 @@ def sp_vae_bench(config, batch: int, rng) -> Bench:
     from tmnet_jax.models.convert.geometry import AUTHORS_SP_VAE, convert_spvae
     from tmnet_jax.models.sp_vae import shape_statistics
     from tmnet_jax.runs.restore import build_sp_vae
-    from tmnet_jax.train.sp_vae import sp_stage
+    from tmnet_jax.train.sp_vae import sp_vae_training
 
     n, d = get_category(config.category).num_parts, config.part_vae.latent
     layout = StructureLayout(n).binary_mask()
@@ -186,14 +188,14 @@ def sp_vae_bench(config, batch: int, rng) -> Bench:
         return convert_spvae(state, AUTHORS_SP_VAE, num_parts=n, part_latent=d)
 
     data = {"latents": latents, "structure": structure}
-    return Bench(data, {"inputs": inputs}, init, sp_stage(config, stats), batch, "shape")
+    return Bench(data, {"inputs": inputs}, init, sp_vae_training(config, stats), batch, "shape")
 
 
 def texture_vae_bench(config, batch: int, rng) -> Bench:
     from tmnet_jax.models.convert.vqvae import convert_vqvae
-    from tmnet_jax.train.texture_vae import texture_stage
+    from tmnet_jax.train.texture_vae import texture_vae_training
 
-    stage = texture_stage(config)
+    stage = texture_vae_training(config)
     c = config.texture_vae.channels
     patches = rng.uniform(-1, 1, (batch, 6, config.l, config.l, c)).astype(np.float32)
     if c == 4:
@@ -212,7 +214,7 @@ def prior_bench(config, batch: int, rng, level: str, image: bool = False) -> Ben
     from tmnet_jax.models.convert.pixelsnail import convert_pixelsnail
     from tmnet_jax.runs.restore import prior_config
     from tmnet_jax.runs.sources import blank_image
-    from tmnet_jax.train.pixelsnail import make_prior_step, prior_stage
+    from tmnet_jax.train.pixelsnail import make_prior_step, prior_training
 
     if image:
         guide = dataclasses.replace(config.image_condition, enabled=True)
@@ -232,7 +234,7 @@ def prior_bench(config, batch: int, rng, level: str, image: bool = False) -> Ben
         crops[..., 3] = mask
         data["image"] = crops
     stage = dataclasses.replace(
-        prior_stage(config, level, "seed"), make_step=partial(make_prior_step, keys=tuple(data))
+        prior_training(config, level, "seed"), make_step=partial(make_prior_step, keys=tuple(data))
     )
 
     def init(state):

@@ -15,7 +15,7 @@ from tmnet_jax.runs.checkpoints import Checkpoints
 from tmnet_jax.runs.config import ConfigError, OptimizerConfig, RunConfig, StageConfig
 from tmnet_jax.runs.layout import RunLayout
 from tmnet_jax.runs.metrics import read_metrics
-from tmnet_jax.train.loop import Stage, held_out_batches, run_stage
+from tmnet_jax.train.loop import StageTraining, held_out_batches, run_stage
 from tmnet_jax.train.mesh import data_mesh, replicated
 from tmnet_jax.train.optim import make_optimizer
 from tmnet_jax.train.state import TrainState, create_train_state
@@ -54,8 +54,8 @@ def held_out_loss(graphdef):
     return lambda params, extra, batch: _loss(model_of(graphdef, params, extra), batch["x"], batch["y"])
 
 
-def linear_stage(train: StageConfig) -> Stage:
-    return Stage(
+def linear_stage(train: StageConfig) -> StageTraining:
+    return StageTraining(
         name="linear",
         train=train,
         optimizer=OptimizerConfig(learning_rate=0.05),

@@ -269,7 +269,9 @@ def test_eval_reports_every_metric(prepared_tables, full_run, tmp_path):
     report = json.loads(out.read_text())
     auto = report["autoencoding"]
     assert auto["shapes"] == len(prepared_tables.split("test"))
-    assert 0 < auto["ssim_alpha"] <= 1 and 0 < auto["ssim_color"] <= 1 and auto["lpips"] > 0
+    for metric in ("ssim_alpha", "ssim_color", "lpips"):  # the means of the per-shape rows
+        assert auto[metric] == pytest.approx(np.mean([r[metric] for r in auto["per_shape"]]))
+    assert auto["lpips"] > 0
     assert auto["protocol"]["views"] == 2 and auto["protocol"]["reference"].startswith("ground truth: ")
     assert {"psnr", "alpha_accuracy", "perplexity_top"} <= set(report["texture"])
     assert set(report["priors"]) == {"top_seed", "top_others", "bottom_seed", "bottom_others"}
@@ -278,7 +280,8 @@ def test_eval_reports_every_metric(prepared_tables, full_run, tmp_path):
     assert np.isfinite(report["kid"]["value"]) and report["kid"]["stderr"] >= 0
     assert report["fid"]["texture_vae_fd"] > 0 and "not comparable" in report["fid"]["texture_vae_note"]
     div = report["diversity"]
-    assert div["textures_per_shape"] == 2 and div["lpips"] > 0 and 0 <= div["one_minus_ssim"] <= 2
+    assert div["textures_per_shape"] == 2 and div["lpips"] > 0 and div["one_minus_ssim"] > 0  # two textures differ
+    assert div["one_minus_ssim"] == pytest.approx(np.mean(list(div["per_shape"].values())))
     assert set(div["lpips_per_shape"]) == set(div["per_shape"])
     assert report["novelty"]["chamfer"]["nearest_training"]["count"] == 2
     nearest = report["novelty"]["ssim"]

@@ -359,9 +359,13 @@ def test_image_guided_evaluation_reports_guided_and_unguided(prepared_tables, gu
         load_run(run), prepared_tables, names, EvalConfig(guided_k=2), progress=False, sheet=tmp_path / "sheet.png"
     )
     assert report["shapes"] == 1 and report["samples"] == 2 and report["guidance"] == 0.0
-    for mode in ("guided", "unguided"):
-        assert 0.0 < report[mode]["masked_ssim"] <= 1.0 and report[mode]["histogram_emd"] >= 0.0
-        assert report[mode]["dominant_distance"] >= 0.0
+    assert report["guided"] != report["unguided"]  # the guide changes the draws
+    assert (
+        report["per_shape"][0]["guided"] == report["guided"]
+        and report["per_shape"][0]["unguided"] == report["unguided"]
+    )
+    g, u = report["guided"], report["unguided"]
+    assert report["relative"]["histogram_emd_reduction"] == pytest.approx(1 - g["histogram_emd"] / u["histogram_emd"])
     assert report["dominant_colour"]["pairs"] == 2 and report["dominant_colour"]["guided_nearer"] in (0.0, 0.5, 1.0)
     camera = report["camera"]
     assert camera["known_iou"] > 0.9 and camera["estimated_iou"] > 0.8 and camera["angle_error_deg"] >= 0.0

@@ -103,7 +103,8 @@ def test_pixelsnail_logits_match_the_reference(name):
     model = convert_pixelsnail(state, PRIORS[name], case["source"], name)
     cond = io.get("cond")
     logits = model(jnp.asarray(io["codes"]), None if cond is None else jnp.asarray(cond))
-    print(name, "logits", _close(logits, io["logits"], f"{name} logits"))
+    rel = _close(logits, io["logits"], f"{name} logits")
+    print(name, "logits", rel)
     ref = io["logits"]
     top2 = np.sort(ref, axis=-1)[..., -2:]
     decided = (top2[..., 1] - top2[..., 0]) > RTOL * np.abs(ref).max()
@@ -123,7 +124,8 @@ def test_cached_sampler_conditionals_match_the_reference(name):
     model = convert_pixelsnail(state, PRIORS[name], case["source"], name)
     cond = io.get("cond")
     logits = teacher_forced_logits(model, jnp.asarray(io["codes"]), None if cond is None else jnp.asarray(cond))
-    print(name, "cached-sampler logits", _close(logits, io["logits"], f"{name} cached-sampler logits"))
+    rel = _close(logits, io["logits"], f"{name} cached-sampler logits")
+    print(name, "cached-sampler logits", rel)
 
 
 @pytest.mark.parametrize("name", sorted(VQVAES))
@@ -131,15 +133,19 @@ def test_vqvae_matches_the_reference(name):
     case, state, io = _case(name)
     model = convert_vqvae(state, VQVAES[name], case["source"], name)
     enc = model.encode(jnp.asarray(pixels_to_images(io["pixels"])))
-    print(name, "z_e top", _close(enc.z_e_top, io["z_e_top"], f"{name} top z_e"))
+    rel = _close(enc.z_e_top, io["z_e_top"], f"{name} top z_e")
+    print(name, "z_e top", rel)
     scale = float(np.abs(io["z_e_top"]).max()) ** 2
     _same_indices(enc.top, io["top"], io["top_margins"], scale, f"{name} top indices")
-    if np.array_equal(enc.top, io["top"]):  # the bottom level sees the top's codes
-        print(name, "z_e bottom", _close(enc.z_e_bottom, io["z_e_bottom"], f"{name} bottom z_e"))
-        scale = float(np.abs(io["z_e_bottom"]).max()) ** 2
-        _same_indices(enc.bottom, io["bottom"], io["bottom_margins"], scale, f"{name} bottom indices")
+    # the bottom level sees the top's codes: the fixtures hold no top tie, so the bottom is always checked
+    assert np.array_equal(enc.top, io["top"]), f"{name}: top indices differ (a near tie), the bottom cannot be compared"
+    rel = _close(enc.z_e_bottom, io["z_e_bottom"], f"{name} bottom z_e")
+    print(name, "z_e bottom", rel)
+    scale = float(np.abs(io["z_e_bottom"]).max()) ** 2
+    _same_indices(enc.bottom, io["bottom"], io["bottom_margins"], scale, f"{name} bottom indices")
     decoded = model.decode_codes(jnp.asarray(io["top"]), jnp.asarray(io["bottom"]))
-    print(name, "decode", _close(decoded, io["decoded_codes"], f"{name} decoded codes"))
+    rel = _close(decoded, io["decoded_codes"], f"{name} decoded codes")
+    print(name, "decode", rel)
     q_t, q_b = model.quant_t.lookup(jnp.asarray(io["top"])), model.quant_b.lookup(jnp.asarray(io["bottom"]))
     _close(model.decode(q_t, q_b), io["decoded"], f"{name} decoded")
 
@@ -225,7 +231,8 @@ def test_pixelsnail_presets_match_the_reference(name):
     assert param_count(model) == case["parameters"]
     cond = io.get("cond")
     logits = model(jnp.asarray(io["codes"]), None if cond is None else jnp.asarray(cond))
-    print(name, compare_logit_summaries(logits, io))
+    diffs = compare_logit_summaries(logits, io)
+    print(name, diffs)
 
 
 @pytest.mark.slow
@@ -234,7 +241,8 @@ def test_cached_sampler_on_rosinality_top_weights_matches_the_reference():
     reference forward pass's, on converted weights at rosinality's full top-prior size."""
     case, state, io = preset_case("preset_rosinality_top")
     model = convert_pixelsnail(state, PRESET_PRIORS["preset_rosinality_top"], case["source"])
-    print(compare_logit_summaries(teacher_forced_logits(model, jnp.asarray(io["codes"])), io))
+    diffs = compare_logit_summaries(teacher_forced_logits(model, jnp.asarray(io["codes"])), io)
+    print(diffs)
 
 
 @pytest.mark.slow

@@ -143,14 +143,22 @@ def test_a_killed_reproduce_resumes_without_redoing_finished_stages(prepared_tab
     finished = subprocess.run(args, env=env, capture_output=True, text=True)
     assert finished.returncode == 0, finished.stderr[-2000:]
     report = json.loads((work / "table-2.json").read_text())
-    assert 0 < report["rows"][0]["metrics"]["ssim_alpha"] <= 1
+    # the row is the evaluation of the run the resumed job finished
+    from tmnet_jax.eval.render_compare import RenderProtocol
+    from tmnet_jax.eval.run import autoencoding
+    from tmnet_jax.inference import load_run
+
+    run = load_run(work / "runs" / "tm-net", priors=False)
+    again = autoencoding(run, prepared_tables, prepared_tables.split("test"), RenderProtocol(2, 32), progress=False)
+    assert report["rows"][0]["metrics"]["ssim_alpha"] == pytest.approx(again["ssim_alpha"], abs=1e-6)
     assert (work / "runs" / "tm-net" / "part_vae" / "surface" / "metrics.jsonl").read_text() == part_vae
 
 
 def test_fig_16_trains_image_guided_priors_on_the_shared_stages(prepared_tables, work):
     from dataclasses import replace
 
-    report = reproduce("fig-16", prepared_tables.root, work, scale=replace(MICRO, guided_k=2), progress=False)
+    scale = replace(MICRO, evaluation=replace(MICRO.evaluation, guided_k=2))
+    report = reproduce("fig-16", prepared_tables.root, work, scale=scale, progress=False)
     (row,) = report["rows"]
     m = row["metrics"]
     assert m["shapes"] == len(prepared_tables.split("test")) and m["samples"] == 2

@@ -8,6 +8,7 @@ import pytest
 from flax import nnx
 
 from tmnet_jax.data.image_condition import COLOUR_STATISTICS
+from tmnet_jax.errors import ShapeError
 from tmnet_jax.models.image_prior import ImageEncoder, ImagePrior
 from tmnet_jax.models.pixelsnail import PixelSNAIL, preset_config
 from tmnet_jax.models.texture_vae import TextureVAE, TextureVAEConfig
@@ -106,9 +107,9 @@ def test_image_guided_phase_with_guidance(models):
 def test_bad_phase_inputs(models):
     top, bottom, guided_top, vaes = models
     cond = np.zeros((2, COND), np.float32)
-    with pytest.raises(Exception, match="rows"):
+    with pytest.raises(ShapeError, match="rows"):
         draw_phase([top, bottom], vaes.decoders([0, 0, 0]), cond, groups_of([2]), 1.0)
-    with pytest.raises(Exception, match="blank"):
+    with pytest.raises(ShapeError, match="blank"):
         draw_phase(
             [guided_top, bottom], vaes.decoders([0, 0]), cond, groups_of([2]), 1.0, np.zeros((2, 16, 16, 4)), None, 1.0
         )

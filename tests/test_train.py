@@ -32,7 +32,7 @@ from tmnet_jax.train.encode import encode_dataset
 from tmnet_jax.train.loop import TrainingDiverged, run_stage
 from tmnet_jax.train.mesh import data_mesh
 from tmnet_jax.train.optim import learning_rate_schedule, make_optimizer
-from tmnet_jax.train.texture_vae import texture_stage, train_texture_vae
+from tmnet_jax.train.texture_vae import texture_vae_training, train_texture_vae
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -205,7 +205,12 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(prepared_tables, tmp_
         TrainingDiverged, match=rf"non-finite loss .* at step {bad_step};.*last good checkpoint \(step (\d+)\)"
     ) as info:
         run_stage(
-            texture_stage(config), config, _Poisoned(clean, bad_index), tmp_path, mesh=data_mesh(1), progress=False
+            texture_vae_training(config),
+            config,
+            _Poisoned(clean, bad_index),
+            tmp_path,
+            mesh=data_mesh(1),
+            progress=False,
         )
     import re
 

@@ -9,7 +9,7 @@ every `checkpoint_every` steps and at the end, and stops with `TrainingDiverged`
 at the first non-finite loss or gradient, leaving the last good checkpoint.
 A stage whose last checkpoint is at its final step is not trained again.
 
-With `eval_every` the stage's held-out loss (`Stage.held_out_loss` on the test
+With `eval_every` the stage's held-out loss (`StageTraining.held_out_loss` on the test
 split's examples, in fixed batches) is logged as held_out_loss; the stage then
 ends with the parameters of its best evaluation, saved as the checkpoint of its
 final step, and with `patience` it stops after that many evaluations without a
@@ -54,7 +54,7 @@ class TrainingDiverged(TmnetError):
 
 
 @dataclass(frozen=True)
-class Stage:
+class StageTraining:
     """What a model contributes to the shared loop.
 
     name: the stage folder (texture_vae, part_vae, ...). train / optimizer: its configs.
@@ -91,7 +91,7 @@ def held_out_batches(source: Source, batch_size: int) -> list[tuple[dict[str, np
 class _HeldOut:
     """The held-out evaluation of a stage: the mean loss over the test examples, and the best state so far."""
 
-    def __init__(self, stage: Stage, graphdef, source: Source, batch_size: int, mesh):
+    def __init__(self, stage: StageTraining, graphdef, source: Source, batch_size: int, mesh):
         self.batches = [(jax.device_put(b, replicated(mesh)), n) for b, n in held_out_batches(source, batch_size)]
         self.loss_fn = jax.jit(stage.held_out_loss(graphdef), compiler_options=stage.compiler_options or None)
         self.best_loss, self.best_step, self.best_state, self.waited = math.inf, None, None, 0
@@ -110,7 +110,7 @@ class _HeldOut:
 
 
 def run_stage(
-    stage: Stage,
+    stage: StageTraining,
     config: RunConfig,
     source: Source,
     workdir: str | Path,

@@ -33,7 +33,7 @@ from tmnet_jax.progress import Progress
 from tmnet_jax.runs.config import ConfigError, RunConfig, check_dataset
 from tmnet_jax.runs.layout import RunLayout, group_stage
 from tmnet_jax.runs.restore import build_part_vae, load_part_vaes
-from tmnet_jax.train.loop import Stage, run_stage
+from tmnet_jax.train.loop import StageTraining, run_stage
 from tmnet_jax.train.mesh import DATA_AXIS
 from tmnet_jax.train.state import TrainState
 from tmnet_jax.train.steps import data_parallel_step, finish_step
@@ -75,9 +75,9 @@ def mean_features(source: PartFeatureSource) -> np.ndarray:
     return np.mean([source[i]["features"] for i in range(len(source))], axis=0)
 
 
-def part_stage(config: RunConfig, group: str, mean: np.ndarray | None = None) -> Stage:
+def part_vae_training(config: RunConfig, group: str, mean: np.ndarray | None = None) -> StageTraining:
     """The shared loop's description of one group's PartVAE (decoder starting at `mean` features)."""
-    return Stage(
+    return StageTraining(
         name=group_stage(group),
         train=config.part_vae_train,
         optimizer=config.part_vae_optimizer,
@@ -119,7 +119,7 @@ def train_part_vaes(
             skipped.append(group)
             continue
         summaries[group] = run_stage(
-            part_stage(config, group, mean_features(source)),
+            part_vae_training(config, group, mean_features(source)),
             config,
             source,
             workdir,

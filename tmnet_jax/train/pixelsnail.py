@@ -28,10 +28,10 @@ from tmnet_jax.models.conv import conv_compiler_options
 from tmnet_jax.models.image_prior import prior_nll
 from tmnet_jax.models.pure import model_of
 from tmnet_jax.runs.config import ConfigError, RunConfig
-from tmnet_jax.runs.layout import prior_stage as stage_name
+from tmnet_jax.runs.layout import prior_stage
 from tmnet_jax.runs.restore import build_prior, image_guided, prior_config, resolve_prior
 from tmnet_jax.runs.sources import prior_sources
-from tmnet_jax.train.loop import Stage, run_stage
+from tmnet_jax.train.loop import StageTraining, run_stage
 from tmnet_jax.train.mesh import DATA_AXIS
 from tmnet_jax.train.state import TrainState
 from tmnet_jax.train.steps import data_parallel_step, device_mean_gradient, optimizer_update
@@ -72,7 +72,7 @@ def prior_held_out_loss(graphdef: nnx.GraphDef):
     return loss
 
 
-def prior_stage(config: RunConfig, level: str, part: str) -> Stage:
+def prior_training(config: RunConfig, level: str, part: str) -> StageTraining:
     """The shared loop's description of one prior stage (config already resolved)."""
     prior = prior_config(config, level)
     if prior.cond_kind == "quantized_vector":
@@ -80,8 +80,8 @@ def prior_stage(config: RunConfig, level: str, part: str) -> Stage:
             f"prior_{level}.cond_kind: 'quantized_vector' (the authors' top prior) runs imported weights (tmnet "
             "import-checkpoint) but is not trained here; train with cond_kind 'vector'"
         )
-    return Stage(
-        name=stage_name(level, part),
+    return StageTraining(
+        name=prior_stage(level, part),
         train=config.prior_top_train if level == "top" else config.prior_bottom_train,
         optimizer=config.prior_optimizer,
         init_model=lambda rngs: build_prior(config, level, rngs),
@@ -113,5 +113,5 @@ def train_prior(
         cond_dim += config.image_condition.image_dim
     config = resolve_prior(config, index, level, cond_dim)
     return run_stage(
-        prior_stage(config, level, part), config, train, workdir, mesh=mesh, progress=progress, held_out=test
+        prior_training(config, level, part), config, train, workdir, mesh=mesh, progress=progress, held_out=test
     )

@@ -24,7 +24,7 @@ from tmnet_jax.models.sp_vae import shape_statistics, sp_vae_losses
 from tmnet_jax.runs.config import ConfigError, RunConfig, check_dataset
 from tmnet_jax.runs.layout import SP_VAE, RunLayout
 from tmnet_jax.runs.restore import build_sp_vae
-from tmnet_jax.train.loop import Stage, run_stage
+from tmnet_jax.train.loop import StageTraining, run_stage
 from tmnet_jax.train.mesh import DATA_AXIS
 from tmnet_jax.train.state import TrainState
 from tmnet_jax.train.steps import data_parallel_step, finish_step
@@ -67,14 +67,14 @@ def sp_vae_held_out_loss(graphdef: nnx.GraphDef):
     return loss
 
 
-def sp_stage(config: RunConfig, stats: dict[str, np.ndarray]) -> Stage:
+def sp_vae_training(config: RunConfig, stats: dict[str, np.ndarray]) -> StageTraining:
     """The shared loop's description of the SP-VAE stage."""
     if config.sp_vae.batchnorm:
         raise ConfigError(
             "sp_vae.batchnorm: the authors' SP-VAE (BatchNorm) runs imported weights (tmnet import-checkpoint) but "
             "is not trained here; train with batchnorm false"
         )
-    return Stage(
+    return StageTraining(
         name=SP_VAE,
         train=config.sp_vae_train,
         optimizer=config.sp_vae_optimizer,
@@ -111,7 +111,7 @@ def train_sp_vae(config: RunConfig, dataset: Dataset, workdir: str | Path, *, me
         )
     held_out = structure_source(dataset, workdir, "test") if dataset.split("test") else None
     return run_stage(
-        sp_stage(config, training_statistics(source)),
+        sp_vae_training(config, training_statistics(source)),
         config,
         source,
         workdir,

@@ -27,7 +27,7 @@ from tmnet_jax.models.texture_vae import LevelStats, apply_codebook_updates, per
 from tmnet_jax.runs.config import RunConfig, check_dataset
 from tmnet_jax.runs.layout import TEXTURE_VAE, RunLayout, texture_vae_stage
 from tmnet_jax.runs.restore import build_texture_vae
-from tmnet_jax.train.loop import Stage, run_stage
+from tmnet_jax.train.loop import StageTraining, run_stage
 from tmnet_jax.train.mesh import DATA_AXIS
 from tmnet_jax.train.state import TrainState
 from tmnet_jax.train.steps import data_parallel_step, device_mean_gradient, optimizer_update
@@ -87,9 +87,9 @@ def _reused_step(make_step):
     return make
 
 
-def texture_stage(config: RunConfig, part: str | None = None, make_step=make_texture_step) -> Stage:
+def texture_vae_training(config: RunConfig, part: str | None = None, make_step=make_texture_step) -> StageTraining:
     """The shared loop's description of the TextureVAE of every part (part None) or of one part."""
-    return Stage(
+    return StageTraining(
         name=texture_vae_stage(part),
         train=config.texture_train,
         optimizer=config.texture_optimizer,
@@ -115,7 +115,7 @@ def train_texture_vae(
     check_dataset(config, dataset)
     if config.texture_vaes == "shared":
         return run_stage(
-            texture_stage(config),
+            texture_vae_training(config),
             config,
             TexturePatchSource(dataset, "train"),
             workdir,
@@ -133,7 +133,7 @@ def train_texture_vae(
             skipped[part] = "no training shape has this part"
             continue
         summaries[part] = run_stage(
-            texture_stage(config, part, make_step),
+            texture_vae_training(config, part, make_step),
             config,
             source,
             workdir,

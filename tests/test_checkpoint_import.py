@@ -118,11 +118,11 @@ def test_an_existing_checkpoint_is_not_overwritten_and_training_refuses_an_impor
 
     from tmnet_jax.runs.config import ConfigError, load_config, override
     from tmnet_jax.train.loop import run_stage
-    from tmnet_jax.train.pixelsnail import prior_stage
+    from tmnet_jax.train.pixelsnail import prior_training
 
     config = override(load_config("rosinality"), SMALL_TOP)
     with pytest.raises(ConfigError, match="imported from a reference checkpoint"):
-        run_stage(prior_stage(config, "top", "seed"), config, [], run)
+        run_stage(prior_training(config, "top", "seed"), config, [], run)
 
 
 def test_the_geometry_vaes_import(tmp_path):
