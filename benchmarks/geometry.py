@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from tmnet_jax.data.builtin import slatted_armchair
+from tmnet_jax.data.procedural.builtin import slatted_armchair
 from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.acap import acap_features, reconstruct_vertices
 from tmnet_jax.geometry.box import template_box

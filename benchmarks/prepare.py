@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from tmnet_jax.data.prepare import PrepareConfig, prepare
-from tmnet_jax.data.synth import synthesize
+from tmnet_jax.data.procedural.synth import synthesize
 
 
 def main() -> None:

@@ -15,7 +15,7 @@ import json
 import re
 from pathlib import Path
 
-from tmnet_jax.data.sh3f import extract_models
+from tmnet_jax.data.importers.sh3f import extract_models
 from tmnet_jax.eval.fidelity import RepresentationConfig, evaluate_representation
 
 DEFAULT_DIRS = [

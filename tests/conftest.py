@@ -76,7 +76,7 @@ def prepared_tables(tmp_path_factory):
     """A prepared data set of 6 procedural tables at l = 32 (fast settings)."""
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.data.prepare import PrepareConfig, prepare
-    from tmnet_jax.data.synth import synthesize
+    from tmnet_jax.data.procedural.synth import synthesize
     from tmnet_jax.geometry.baking import BakeConfig
     from tmnet_jax.geometry.registration import RegistrationConfig
 

@@ -15,7 +15,7 @@ import trimesh
 from tmnet_jax.cli import main
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.data.prepare import PrepareConfig, prepare
-from tmnet_jax.data.synth import synthesize
+from tmnet_jax.data.procedural.synth import synthesize
 from tmnet_jax.geometry.baking import BakeConfig
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.png import read_png_exact

@@ -19,7 +19,7 @@ from cli_run import run_cli
 
 from tmnet_jax.data.dataset import Dataset, DatasetError
 from tmnet_jax.data.prepare import PrepareConfig, prepare
-from tmnet_jax.data.synth import synthesize
+from tmnet_jax.data.procedural.synth import synthesize
 from tmnet_jax.fileio import FolderBusyError, FolderLock, atomic_write_bytes, atomic_write_json
 from tmnet_jax.geometry.baking import BakeConfig
 from tmnet_jax.geometry.registration import RegistrationConfig
@@ -122,7 +122,7 @@ def test_a_run_refuses_another_dataset(raw, prepared_tables, micro_config_file, 
 
 
 def test_import_tmnet_refuses_another_patch_size_and_rewrites_damage(prepared_tables, tmp_path):
-    from tmnet_jax.data.tmnet_layout import export_tmnet, import_tmnet
+    from tmnet_jax.data.importers.tmnet_layout import export_tmnet, import_tmnet
     from tmnet_jax.geometry.box import template_box
 
     order = np.arange(2168)[::-1].copy()

@@ -21,11 +21,11 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from tmnet_jax.data.builtin import simple_chair
+from tmnet_jax.data.procedural.builtin import simple_chair
 from tmnet_jax.data.dataset import Dataset
-from tmnet_jax.data.sh3f import CATALOG, ArchiveError, ArchiveLimits, extract_models, parse_properties, read_catalog
-from tmnet_jax.data.sh3f_import import import_sh3f
-from tmnet_jax.data.tmnet_layout import LayoutError, _load_mat, import_shape, read_features, vertex_map
+from tmnet_jax.data.importers.sh3f import CATALOG, ArchiveError, ArchiveLimits, extract_models, parse_properties, read_catalog
+from tmnet_jax.data.importers.sh3f_import import import_sh3f
+from tmnet_jax.data.importers.tmnet_layout import LayoutError, _load_mat, import_shape, read_features, vertex_map
 from tmnet_jax.errors import InvalidMeshError, TmnetError
 from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.box import template_box

@@ -168,7 +168,7 @@ def test_a_command_given_the_folder_above_a_run_names_the_run(run_parent, tmp_pa
 def test_a_shape_of_another_category_or_atlas_size_is_named(run_parent, prepared_tables, tmp_path, capsys):
     """A chair given to a table run says it is a chair; a data set prepared at another l than the run says so
     (instead of writing atlases of the data set's size from the run's TextureVAE)."""
-    from tmnet_jax.data.synth import synthesize
+    from tmnet_jax.data.procedural.synth import synthesize
 
     run = run_parent / "run"
     (chair,) = synthesize("chair", 1, 0, tmp_path / "raw", indices=[3])

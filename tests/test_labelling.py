@@ -1,4 +1,4 @@
-"""Segmentation and naming of one-piece furniture (data/labelling.py, geometry/segmentation.py) on meshes built
+"""Segmentation and naming of one-piece furniture (data/importers/labelling.py, geometry/segmentation.py) on meshes built
 here as welded voxel surfaces: a chair whose seat, back and legs are one connected piece, a table whose top and
 legs are one piece, and a leg frame joined by stretchers."""
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from furniture import one_piece_chair, one_piece_table, voxel_mesh
 
-from tmnet_jax.data.labelling import LabelError, label_parts
+from tmnet_jax.data.importers.labelling import LabelError, label_parts
 from tmnet_jax.geometry.parts import face_components
 from tmnet_jax.geometry.segmentation import face_frames, split_by_labels
 from tmnet_jax.geometry.textured import TexturedMesh

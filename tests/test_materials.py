@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 
-from tmnet_jax.data import materials as M
+from tmnet_jax.data.procedural import materials as M
 
 KINDS = tuple(M.MATERIALS)
 CHAIR_ROLES = {"back": "back", "seat": "seat", "hand_1": "arm", "hand_2": "arm"} | {

@@ -11,7 +11,7 @@ from browser import dump_dom
 from furniture import one_piece_chair
 
 from tmnet_jax.cli import data_import
-from tmnet_jax.data import mesh_import
+from tmnet_jax.data.importers import mesh_import
 from tmnet_jax.data.shapes import load_textured_shape
 from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.export import export_glb, export_obj

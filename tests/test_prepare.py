@@ -12,7 +12,7 @@ import pytest
 
 from tmnet_jax.data.dataset import Dataset, DatasetError
 from tmnet_jax.data.prepare import PrepareConfig, prepare, split_of
-from tmnet_jax.data.synth import synthesize
+from tmnet_jax.data.procedural.synth import synthesize
 from tmnet_jax.geometry.acap import FeatureNormalizer
 from tmnet_jax.geometry.baking import BakeConfig
 from tmnet_jax.geometry.registration import RegistrationConfig

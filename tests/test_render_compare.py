@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tmnet_jax.cli import main
-from tmnet_jax.data.uv_primitives import box
+from tmnet_jax.data.procedural.uv_primitives import box
 from tmnet_jax.eval.render_compare import RenderProtocol, compare_to_reference
 from tmnet_jax.geometry.export import export_obj
 from tmnet_jax.geometry.textured import Material, TexturedMesh, alpha_only

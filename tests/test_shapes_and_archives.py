@@ -8,7 +8,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from tmnet_jax.data.sh3f import ArchiveError, extract_models, parse_properties, read_catalog, safe_member_path
+from tmnet_jax.data.importers.sh3f import ArchiveError, extract_models, parse_properties, read_catalog, safe_member_path
 from tmnet_jax.data.shapes import load_textured_shape, shapes_in
 from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.export import export_obj

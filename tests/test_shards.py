@@ -16,7 +16,7 @@ from cli_run import run_cli
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.data.merge import MergeError, merge
 from tmnet_jax.data.prepare import PrepareConfig, prepare, raw_shapes, shard_of
-from tmnet_jax.data.synth import synthesize
+from tmnet_jax.data.procedural.synth import synthesize
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.geometry.baking import BakeConfig
 from tmnet_jax.geometry.registration import RegistrationConfig

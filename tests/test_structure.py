@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from tmnet_jax.data.builtin import round_table, simple_chair, slatted_armchair
+from tmnet_jax.data.procedural.builtin import round_table, simple_chair, slatted_armchair
 from tmnet_jax.errors import UnknownPartError
 from tmnet_jax.geometry.categories import CATEGORIES, get_category
 from tmnet_jax.geometry.structure import StructureLayout, structure_codes

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from tmnet_jax.data.synth_car import STYLES, car_shape
+from tmnet_jax.data.procedural.cars import STYLES, car_shape
 from tmnet_jax.geometry.categories import get_category
 
 WHEELS = ("left_front_wheel", "right_front_wheel", "left_back_wheel", "right_back_wheel")

@@ -8,7 +8,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from tmnet_jax.data.synth_plane import STYLES, PlaneParams, plane_shape
+from tmnet_jax.data.procedural.planes import STYLES, PlaneParams, plane_shape
 from tmnet_jax.geometry.categories import get_category
 
 SIZE = 32  # small textures keep the tests fast; geometry does not depend on the size

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tmnet_jax.data.sh3f import ArchiveError, ArchiveLimits, ExtractionBudget, extract_folder, extract_models
+from tmnet_jax.data.importers.sh3f import ArchiveError, ArchiveLimits, ExtractionBudget, extract_folder, extract_models
 from tmnet_jax.geometry.textured_io import TextureWarning, load_textured
 
 QUAD_OBJ = (
@@ -261,7 +261,7 @@ def test_a_library_texture_does_not_replace_a_file_of_the_model(tmp_path):
 
 
 def test_an_mtl_too_big_to_check_is_refused_before_anything_is_written(tmp_path, monkeypatch):
-    import tmnet_jax.data.sh3f as sh3f
+    import tmnet_jax.data.importers.sh3f as sh3f
 
     monkeypatch.setattr(sh3f, "MAX_MTL_SCAN_BYTES", 64)
     library = _library(tmp_path / "lib.sh3f", "../common/" + "w" * 80 + ".png")

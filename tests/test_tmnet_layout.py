@@ -5,7 +5,7 @@ import pytest
 import scipy.io
 
 from tmnet_jax.data.dataset import Dataset
-from tmnet_jax.data.tmnet_layout import LayoutError, export_tmnet, import_tmnet, read_features, vertex_map
+from tmnet_jax.data.importers.tmnet_layout import LayoutError, export_tmnet, import_tmnet, read_features, vertex_map
 from tmnet_jax.geometry.box import template_box
 
 

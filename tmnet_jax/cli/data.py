@@ -11,7 +11,7 @@ from tmnet_jax.cli.common import COUNT, FRACTION, PATCH, QUIET, REGISTRATION, SE
 
 
 def _synth(args: argparse.Namespace) -> int:
-    from tmnet_jax.data.synth import synthesize
+    from tmnet_jax.data.procedural.synth import synthesize
     from tmnet_jax.progress import Progress
 
     bar = Progress(args.num, f"synth {args.category}", enabled=not args.quiet)
@@ -90,7 +90,7 @@ def _merge(args: argparse.Namespace) -> int:
 
 
 def _import_tmnet(args: argparse.Namespace) -> int:
-    from tmnet_jax.data.tmnet_layout import import_tmnet, read_template_vertices
+    from tmnet_jax.data.importers.tmnet_layout import import_tmnet, read_template_vertices
     from tmnet_jax.geometry.categories import get_category
 
     get_category(args.category)

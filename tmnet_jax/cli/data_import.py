@@ -8,13 +8,13 @@ from pathlib import Path
 
 from tmnet_jax.cli.common import bounded
 
-# The same names as tmnet_jax.data.mesh_import.UP_AXES / FRONT_AXES (not imported here: the parser loads no NumPy).
+# The same names as tmnet_jax.data.importers.mesh_import.UP_AXES / FRONT_AXES (not imported here: the parser loads no NumPy).
 UP_AXES = ("y", "z", "-z", "x", "-x", "-y")
 FRONT_AXES = ("+z", "-z", "+x", "-x", "+y", "-y")
 
 
 def _corrections(args: argparse.Namespace):
-    from tmnet_jax.data.mesh_import import read_corrections
+    from tmnet_jax.data.importers.mesh_import import read_corrections
 
     return read_corrections(args.labels_from, args.category) if args.labels_from else None
 
@@ -25,7 +25,7 @@ def _summary(args: argparse.Namespace, total: int) -> None:
 
 
 def _import_mesh(args: argparse.Namespace) -> int:
-    from tmnet_jax.data.mesh_import import import_meshes, mesh_inputs
+    from tmnet_jax.data.importers.mesh_import import import_meshes, mesh_inputs
     from tmnet_jax.progress import Progress
 
     corrections = _corrections(args)  # a bad labels file stops before any work
@@ -50,8 +50,8 @@ def _import_mesh(args: argparse.Namespace) -> int:
 
 
 def _import_sh3f(args: argparse.Namespace) -> int:
-    from tmnet_jax.data.sh3f import ArchiveLimits, MiB
-    from tmnet_jax.data.sh3f_import import import_sh3f
+    from tmnet_jax.data.importers.sh3f import ArchiveLimits, MiB
+    from tmnet_jax.data.importers.sh3f_import import import_sh3f
     from tmnet_jax.errors import TmnetError
 
     limits = ArchiveLimits(

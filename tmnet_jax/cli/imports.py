@@ -16,7 +16,7 @@ def cmd_import(args: argparse.Namespace) -> int:
     config = override(load_config(args.config), args.set or [])
     order = None
     if args.template:
-        from tmnet_jax.data.tmnet_layout import read_template_vertices, vertex_map
+        from tmnet_jax.data.importers.tmnet_layout import read_template_vertices, vertex_map
         from tmnet_jax.geometry.box import template_box
 
         order = vertex_map(read_template_vertices(args.template), template_box(config.category))

@@ -149,7 +149,7 @@ def _within(path: Path, folder: Path) -> bool:
 def _obj_mtls(obj_path: Path) -> tuple[list[tuple[str, Path]], list[str]]:
     """([(name as written, file)] of the MTL files an OBJ names (`mtllib`) inside its folder, [why each other one is
     not read: missing, or outside the folder]). As in trimesh, an MTL outside is not read: a model's own files stay
-    in its folder, so the references of a model extracted from an archive (see data/sh3f.py) never reach the
+    in its folder, so the references of a model extracted from an archive (see data/importers/sh3f.py) never reach the
     user's other files."""
     try:
         lines = obj_path.read_text(errors="replace").splitlines()

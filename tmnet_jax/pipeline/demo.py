@@ -271,7 +271,7 @@ def run_demo(
     OUT/summary.json). run: a shipped run's name or a run folder with the same provenance.json fields."""
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.data.prepare import PrepareConfig, prepare
-    from tmnet_jax.data.synth import synthesize
+    from tmnet_jax.data.procedural.synth import synthesize
     from tmnet_jax.fileio import atomic_write_json
     from tmnet_jax.geometry.baking import BakeConfig
     from tmnet_jax.pipeline.results import write_gallery, write_summary
@@ -386,7 +386,7 @@ def train_demo(
     category is a TmnetError)."""
     from tmnet_jax.data.dataset import Dataset
     from tmnet_jax.data.prepare import PrepareConfig, prepare
-    from tmnet_jax.data.synth import synthesize
+    from tmnet_jax.data.procedural.synth import synthesize
     from tmnet_jax.eval.config import EvalConfig
     from tmnet_jax.eval.holes import most_holes
     from tmnet_jax.eval.run import evaluate_run

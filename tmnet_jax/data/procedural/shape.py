@@ -1,6 +1,6 @@
 """What a procedural shape builder returns: the geometry, textures and record of one shape.
 
-One builder per category (`synth.py` for chairs and tables, `synth_car.py`, `synth_plane.py`); each is
+One builder per category (`synth.py` for chairs and tables, `cars.py`, `planes.py`); each is
 deterministic for its seed words. `synth.make_shape` turns a `ProceduralShape` into textured parts.
 """
 
@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tmnet_jax.data.uv_primitives import MeshUV
+from tmnet_jax.data.procedural.uv_primitives import MeshUV
 
 
 @dataclass(frozen=True)

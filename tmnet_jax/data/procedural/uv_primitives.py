@@ -10,15 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from tmnet_jax.data.procedural.meshing import grid_faces
+
 MeshUV = tuple[np.ndarray, np.ndarray, np.ndarray]
-
-
-def _grid_faces(rows: int, cols: int, offset: int, flip: bool) -> np.ndarray:
-    idx = np.arange(rows * cols).reshape(rows, cols) + offset
-    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
-    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    tris = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])
-    return tris[:, ::-1] if flip else tris
 
 
 def box(extents, center=(0.0, 0.0, 0.0), tile: float = 0.3, cell: float = 0.03) -> MeshUV:
@@ -39,7 +33,7 @@ def box(extents, center=(0.0, 0.0, 0.0), tile: float = 0.3, cell: float = 0.03) 
             # the grid winds counter-clockwise around a1 x a2; flip it where that points inwards
             outward_if_unflipped = np.cross(np.eye(3)[a1], np.eye(3)[a2])[axis] * sign > 0
             vertices.append(v + c)
-            faces.append(_grid_faces(n2, n1, offset, flip=not outward_if_unflipped))
+            faces.append(grid_faces(n2, n1, offset, flip=not outward_if_unflipped))
             along_u, along_v = (g1, g2) if ext[a2] >= ext[a1] else (g2, g1)
             uvs.append(np.stack([along_u.ravel(), along_v.ravel()], 1) / tile)
             offset += g1.size
@@ -65,7 +59,7 @@ def tapered_cylinder(
     side = np.stack([rr * np.sin(aa), yy, rr * np.cos(aa)], -1).reshape(-1, 3)
     mean_r = 0.5 * (radius_bottom + radius_top)
     side_uv = np.stack([aa.ravel() * mean_r, yy.ravel()], 1) / tile
-    faces = [_grid_faces(rings + 1, sections + 1, 0, flip=False)]
+    faces = [grid_faces(rings + 1, sections + 1, 0, flip=False)]
     vertices, uvs = [side], [side_uv]
     offset = len(side)
     for y, r, up in ((-0.5 * height, radius_bottom, False), (0.5 * height, radius_top, True)):

@@ -19,12 +19,12 @@ from typing import Callable
 
 import numpy as np
 
-from tmnet_jax.data import uv_primitives as U
-from tmnet_jax.data.procedural import ProceduralShape
+from tmnet_jax.data.procedural import uv_primitives as U
+from tmnet_jax.data.procedural.meshing import RGB, grid_faces, to_rgba
+from tmnet_jax.data.procedural.shape import ProceduralShape
 
 STYLES: tuple[str, ...] = ("sedan", "hatchback", "suv", "van", "coupe")
 RIM_PATTERNS: tuple[str, ...] = ("spokes", "split", "holes", "mesh", "steel")
-RGB = tuple[float, float, float]
 
 _PAINTS: tuple[RGB, ...] = (
     (0.92, 0.92, 0.90),  # white
@@ -205,13 +205,6 @@ def _contrast(rng: np.random.Generator, paint: RGB) -> RGB:
 # ----------------------------------------------------------------------------- the cube-surface machinery
 
 
-def _grid_faces(rows: int, cols: int, offset: int, flip: bool) -> np.ndarray:
-    idx = np.arange(rows * cols).reshape(rows, cols) + offset
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    tris = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])
-    return tris[:, ::-1] if flip else tris
-
-
 def _face_points(face: int, s: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Unit-cube points (..., 3) of face `face` at parameters s, t in [-1, 1] along its two other axes."""
     axis, sign = _FACES[face]
@@ -236,7 +229,7 @@ def _cube_mesh(counts, mapping: Callable[[np.ndarray], np.ndarray], layout, size
         s, t = np.meshgrid(np.linspace(-1, 1, counts[a1]), np.linspace(-1, 1, counts[a2]))
         vertices.append(mapping(_face_points(face, s, t).reshape(-1, 3)))
         outward = np.cross(np.eye(3)[a1], np.eye(3)[a2])[axis] * sign > 0
-        faces.append(_grid_faces(counts[a2], counts[a1], offset, flip=not outward))
+        faces.append(grid_faces(counts[a2], counts[a1], offset, flip=not outward))
         u0, u1, v0, v1 = _uv_rect(layout, face, size)
         along_u, along_v = (t, s) if layout[face][1] else (s, t)
         uvs.append(
@@ -262,13 +255,7 @@ def _paint_cube(mapping, layout, paint: Callable, size: int) -> np.ndarray:
         s, t = (pv, pu) if swap else (pu, pv)
         world = mapping(_face_points(face, s, t).reshape(-1, 3)).reshape(s.shape + (3,))
         image[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1] = paint(face, s, t, world)
-    return _rgba(image)
-
-
-def _rgba(rgb: np.ndarray) -> np.ndarray:
-    out = np.full(rgb.shape[:2] + (4,), 255, np.uint8)
-    out[..., :3] = np.rint(np.clip(rgb, 0.0, 1.0) * 255.0)
-    return out
+    return to_rgba(image)
 
 
 def _round_square(a: np.ndarray, b: np.ndarray, exponent: float) -> tuple[np.ndarray, np.ndarray]:
@@ -463,7 +450,7 @@ def _revolve(profile_x: np.ndarray, profile_r: np.ndarray, sections: int, flip: 
     aa, xx = np.meshgrid(angles, profile_x)
     rr = np.broadcast_to(profile_r[:, None], aa.shape)
     v = np.stack([xx, rr * np.cos(aa), rr * np.sin(aa)], -1).reshape(-1, 3)
-    return v, _grid_faces(len(profile_x), sections + 1, 0, flip)
+    return v, grid_faces(len(profile_x), sections + 1, 0, flip)
 
 
 def _disc(x: float, radius: float, rings: int, sections: int, outward_plus: bool):
@@ -557,7 +544,7 @@ def _wheel_texture(p: CarParams, size: int) -> np.ndarray:
             np.hypot(rho * np.cos(ang) - 0.6 * hub * np.cos(a), rho * np.sin(ang) - 0.6 * hub * np.sin(a)) < 0.025
         )
         image[nut] = 0.3 * metal + 0.2
-    return _rgba(image)
+    return to_rgba(image)
 
 
 def _mirror(p: CarParams, body: _Body, side: float, size: int) -> tuple[U.MeshUV, np.ndarray]:

@@ -18,10 +18,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from tmnet_jax.data.procedural import ProceduralShape
-from tmnet_jax.data.uv_primitives import MeshUV
-
-RGB = tuple[float, float, float]
+from tmnet_jax.data.procedural.meshing import RGB, grid_faces, to_rgba
+from tmnet_jax.data.procedural.shape import ProceduralShape
+from tmnet_jax.data.procedural.uv_primitives import MeshUV
 
 STYLES = ("airliner", "jet", "prop", "delta")
 _STYLE_P = (0.4, 0.2, 0.25, 0.15)
@@ -302,13 +301,6 @@ def _plane_params(rng: np.random.Generator) -> PlaneParams:
 # ----------------------------------------------------------------------------- lofts
 
 
-def _grid_faces(rows: int, cols: int) -> np.ndarray:
-    idx = np.arange(rows * cols).reshape(rows, cols)
-    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
-    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    return np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])
-
-
 def _signed_volume(v: np.ndarray, f: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6.0)
 
@@ -323,7 +315,7 @@ def _loft(rings: np.ndarray, u: np.ndarray, start: np.ndarray, end: np.ndarray) 
     closed = np.concatenate([rings, rings[:, :1]], 1)  # (n, m + 1, 3)
     vs = np.arange(m + 1) / m
     uv = np.stack(np.broadcast_arrays(u[:, None], vs[None, :]), -1).reshape(-1, 2)
-    faces = [_grid_faces(n, m + 1)]
+    faces = [grid_faces(n, m + 1)]
     k = np.arange(m)
     p0, p1 = n * (m + 1), n * (m + 1) + m
     faces.append(np.stack([p0 + k, k + 1, k], 1))  # shares ring 0's edges backwards
@@ -488,12 +480,6 @@ def _texels(size: int) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
-def _rgba(img: np.ndarray) -> np.ndarray:
-    out = np.full(img.shape[:2] + (4,), 255, np.uint8)
-    out[..., :3] = np.round(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8)
-    return out
-
-
 def _text_mask(a: np.ndarray, b: np.ndarray, text: str, height: float) -> np.ndarray:
     """Where block-glyph `text` inks, at text coordinates a (along the line) and b (down from the top), metres."""
     cell = height / 5.0
@@ -558,7 +544,7 @@ def _body_texture(b: _Body, p: PlaneParams, size: int) -> np.ndarray:
     top = -0.02 * r if p.style != "delta" else 0.0
     ink = _text_mask(a, top - y, p.registration, height) & (np.abs(side) > 0.5)
     img[ink] = _DARK if p.cheatline == "none" or p.style == "delta" else p.second
-    return _rgba(img)
+    return to_rgba(img)
 
 
 def _surface_texture(w: _Surface, p: PlaneParams, size: int, kind: str) -> np.ndarray:
@@ -584,7 +570,7 @@ def _surface_texture(w: _Surface, p: PlaneParams, size: int, kind: str) -> np.nd
         img[u > 0.9] = p.accent
         if kind == "wing":
             img[(x < 0.06) & (u <= 0.9)] = _METAL  # leading edge
-    return _rgba(img)
+    return to_rgba(img)
 
 
 def _chord_position(v: np.ndarray) -> np.ndarray:
@@ -600,7 +586,7 @@ def _engine_texture(p: PlaneParams, lip_u: float, size: int) -> np.ndarray:
     img[(u >= lip_u) & (u < lip_u + 0.06)] = _METAL
     img[(u > lip_u + 0.25) & (u < lip_u + 0.33)] = p.accent
     img[u > 0.88] = (0.3, 0.3, 0.32)
-    return _rgba(img)
+    return to_rgba(img)
 
 
 def _gear_texture(wheel: float, top: float, size: int) -> np.ndarray:
@@ -608,7 +594,7 @@ def _gear_texture(wheel: float, top: float, size: int) -> np.ndarray:
     img = np.empty((size, size, 3))
     img[:] = (0.7, 0.71, 0.73)
     img[u * top < 1.85 * wheel] = (0.1, 0.1, 0.11)
-    return _rgba(img)
+    return to_rgba(img)
 
 
 # ----------------------------------------------------------------------------- assembly

@@ -29,15 +29,15 @@ from pathlib import Path
 
 import numpy as np
 
-from tmnet_jax.data.labelling import (
+from tmnet_jax.data.importers.labelling import (
     LabelError,
     Labelling,
     describe_pieces,
     label_parts,
     name_remaining,
 )
+from tmnet_jax.data.importers.review import REVIEW_DIR, render_review_image, write_review_page
 from tmnet_jax.data.raw import MESH_SUFFIXES
-from tmnet_jax.data.review import REVIEW_DIR, render_review_image, write_review_page
 from tmnet_jax.data.shapes import load_textured_shape
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.fileio import FolderLock, atomic_folder, atomic_write_json, file_digest

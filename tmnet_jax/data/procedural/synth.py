@@ -1,5 +1,5 @@
-"""The procedural textured data sets (the embedded default): chairs and tables here, cars in `synth_car.py`,
-planes in `synth_plane.py`.
+"""The procedural textured data sets (the embedded default): chairs and tables here, cars in `cars.py`,
+planes in `planes.py`.
 
 `synthesize(category, num, seed, out)` writes one raw shape folder per shape:
 OUT/<category>_<k:05d>/<part>.obj + .mtl + texture PNG, and shape.json (seed,
@@ -9,7 +9,7 @@ Chairs: seat, four legs (round or square, straight or tapered), a back that is
 solid, slatted or has cut-out holes, straight or curved, upright or tilted,
 and optional arms on posts. Tables: a rectangular or round surface on four to
 eight legs. Proportions vary continuously. Textures come from
-`tmnet_jax.data.materials`: one style and palette per shape, a material per
+`tmnet_jax.data.procedural.materials`: one style and palette per shape, a material per
 part role, so geometry and texture correlate (an upholstered chair has fabric
 on seat and back) and the parts of a shape are compatible.
 
@@ -28,9 +28,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from tmnet_jax.data import uv_primitives as U
-from tmnet_jax.data.materials import shape_textures
-from tmnet_jax.data.procedural import ProceduralShape
+from tmnet_jax.data.procedural import uv_primitives as U
+from tmnet_jax.data.procedural.materials import shape_textures
+from tmnet_jax.data.procedural.shape import ProceduralShape
 from tmnet_jax.fileio import FolderLock, atomic_folder, atomic_write_json, file_digest
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.export import export_obj
@@ -246,11 +246,11 @@ def furniture_shape(category: str, seed: int, index: int, texture_size: int = 25
 def _builder(category: str) -> Callable[[int, int, int], ProceduralShape]:
     """The procedural builder of a category: (seed, index, texture_size) -> ProceduralShape."""
     if category == "car":
-        from tmnet_jax.data.synth_car import car_shape
+        from tmnet_jax.data.procedural.cars import car_shape
 
         return car_shape
     if category == "plane":
-        from tmnet_jax.data.synth_plane import plane_shape
+        from tmnet_jax.data.procedural.planes import plane_shape
 
         return plane_shape
     return lambda seed, index, size: furniture_shape(category, seed, index, size)

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tmnet_jax.data.mesh_import import label_model_file, skip_marked, write_shape
-from tmnet_jax.data.review import write_review_page
-from tmnet_jax.data.sh3f import (
+from tmnet_jax.data.importers.mesh_import import label_model_file, skip_marked, write_shape
+from tmnet_jax.data.importers.review import write_review_page
+from tmnet_jax.data.importers.sh3f import (
     DEFAULT_LIMITS,
     ArchiveError,
     ArchiveLimits,

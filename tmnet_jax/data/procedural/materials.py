@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-RGB = tuple[float, float, float]
+from tmnet_jax.data.procedural.meshing import RGB, to_rgba
 
 STYLES: tuple[str, ...] = ("wooden", "upholstered", "modern", "kids")
 ROLES: tuple[str, ...] = ("back", "seat", "leg", "arm", "surface", "table_leg")
@@ -199,13 +199,6 @@ def _lerp(a: RGB, b: RGB, t: np.ndarray) -> np.ndarray:
     return np.asarray(a) * (1.0 - t) + np.asarray(b) * t
 
 
-def _rgba(rgb: np.ndarray) -> np.ndarray:
-    """(H, W, 3) float in [0, 1] -> (H, W, 4) uint8 RGBA, alpha 255."""
-    out = np.full(rgb.shape[:2] + (4,), 255, np.uint8)
-    out[..., :3] = np.rint(np.clip(rgb, 0.0, 1.0) * 255.0)
-    return out
-
-
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
@@ -255,7 +248,7 @@ def wood_grain(rng: np.random.Generator, palette: Palette, size: int = 256) -> n
     streaks = _smooth_noise(rng, size, cycles_x=size / 12.0, cycles_y=1.5)
     t = np.clip(0.75 * late + 0.06 * fibres + 0.06 * streaks + 0.08, 0.0, 1.0)
     rgb = _lerp(palette.wood, palette.wood_dark, t)
-    return _rgba(rgb)
+    return to_rgba(rgb)
 
 
 def fabric_weave(rng: np.random.Generator, palette: Palette, size: int = 256) -> np.ndarray:
@@ -283,7 +276,7 @@ def fabric_weave(rng: np.random.Generator, palette: Palette, size: int = 256) ->
     color = np.where(warp_on_top[..., None], warp_color[i][None, :, :], weft_color[i][:, None, :])
     fuzz = 0.03 * _smooth_noise(rng, size, size / 4.0, size / 4.0)
     rgb = color * (0.55 + 0.45 * shade + fuzz)[..., None]
-    return _rgba(rgb)
+    return to_rgba(rgb)
 
 
 def painted_metal(rng: np.random.Generator, palette: Palette, size: int = 256) -> np.ndarray:
@@ -297,7 +290,7 @@ def painted_metal(rng: np.random.Generator, palette: Palette, size: int = 256) -
     unevenness = _smooth_noise(rng, size, 2.0, 2.0)
     grain = rng.standard_normal((size, size))
     v = 0.008 * streaks + 0.006 * unevenness + 0.006 * grain
-    return _rgba(np.asarray(palette.metal) + v[..., None])
+    return to_rgba(np.asarray(palette.metal) + v[..., None])
 
 
 def stripes(rng: np.random.Generator, palette: Palette, size: int = 256) -> np.ndarray:
@@ -314,7 +307,7 @@ def stripes(rng: np.random.Generator, palette: Palette, size: int = 256) -> np.n
     # The seam sits strictly inside band 0, away from any band edge.
     shift = rng.uniform(0.25, 0.75) * widths[0]
     band = _band_index(size, repeats, edges, shift)
-    line = _rgba(np.asarray(colors)[band][None, :, :])[0]  # (size, 4)
+    line = to_rgba(np.asarray(colors)[band][None, :, :])[0]  # (size, 4)
     vertical = rng.random() < 0.5
     return np.ascontiguousarray(np.broadcast_to(line[None, :, :] if vertical else line[:, None, :], (size, size, 4)))
 
@@ -336,7 +329,7 @@ def checks(rng: np.random.Generator, palette: Palette, size: int = 256) -> np.nd
     parity = (row[:, None] + col[None, :]) % 2
     a, b = (palette.base, palette.accent) if rng.random() < 0.5 else (palette.accent, palette.base)
     colors = np.asarray([a, _contrasting(a, b)])
-    return _rgba(colors[parity])
+    return to_rgba(colors[parity])
 
 
 def noise(rng: np.random.Generator, palette: Palette, size: int = 256) -> np.ndarray:
@@ -349,7 +342,7 @@ def noise(rng: np.random.Generator, palette: Palette, size: int = 256) -> np.nda
     rgb = _lerp(palette.base, _contrasting(palette.base, palette.accent, 0.15), t)
     speckle = _smooth_noise(rng, size, size / 6.0, size / 6.0) > rng.uniform(2.3, 3.0)
     rgb[speckle] = 0.5 * rgb[speckle] + 0.5 * np.asarray(palette.dark)
-    return _rgba(rgb)
+    return to_rgba(rgb)
 
 
 MaterialFn = Callable[[np.random.Generator, Palette, int], np.ndarray]
