@@ -3,7 +3,8 @@
 
     python3 run.py demo [ARGS...]   create .venv if needed, install, run `tmnet demo ARGS`
     python3 run.py test [ARGS...]   create .venv if needed, install, run `pytest ARGS`
-    python3 run.py lint             create .venv if needed, install, run `ruff check` and `ruff format --check`
+    python3 run.py lint             create .venv if needed, install, run `ruff check`, `ruff format --check`
+                                    and `mypy` on tmnet_jax/{models,runs,inference,sampling}
 
 The virtual environment lives in `.venv/` next to this file (override with the
 TMNET_VENV environment variable). It is re-installed whenever pyproject.toml or requirements.lock
@@ -28,6 +29,8 @@ VENV = Path(os.environ.get("TMNET_VENV", ROOT / ".venv"))
 STAMP = VENV / ".tmnet-installed"
 LOCK = ROOT / "requirements.lock"
 LOCK_DIGEST = "# pyproject-dependencies-sha256: "  # the lock's record of what it was compiled from
+# what `lint` type-checks (pyproject.toml's [tool.mypy] has the settings)
+MYPY_PACKAGES = ("tmnet_jax/models", "tmnet_jax/runs", "tmnet_jax/inference", "tmnet_jax/sampling")
 
 
 def _venv_bin(name: str) -> Path:
@@ -93,7 +96,8 @@ def main(argv: list[str]) -> int:
     elif command == "lint":
         ruff = str(_venv_bin("ruff"))
         checked = subprocess.run([ruff, "check", ".", *rest], cwd=ROOT).returncode
-        return checked or subprocess.run([ruff, "format", "--check", "."], cwd=ROOT).returncode
+        checked = checked or subprocess.run([ruff, "format", "--check", "."], cwd=ROOT).returncode
+        return checked or subprocess.run([str(_venv_bin("mypy")), *MYPY_PACKAGES], cwd=ROOT).returncode
     else:
         cmd = [str(_venv_bin("python")), "-m", "pytest", *rest]
     return subprocess.run(cmd, cwd=ROOT).returncode

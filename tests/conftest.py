@@ -33,6 +33,21 @@ from tmnet_jax.geometry.box import template_box  # noqa: E402
 from tmnet_jax.geometry.mesh_io import validate_mesh  # noqa: E402
 from tmnet_jax.geometry.registration import register_to_mesh  # noqa: E402
 
+# the unit tier (`-m unit`, under 90 s): these modules' fast tests build no data set, train nothing and spawn
+# nothing; the inner loop of a change runs them first
+UNIT_MODULES = {
+    "test_abstract_model", "test_assembly", "test_box", "test_cameras", "test_categories", "test_compile_cache",
+    "test_config", "test_distributions", "test_dropout", "test_holes", "test_image_metrics", "test_layers",
+    "test_lock", "test_materials", "test_mesh_io", "test_metrics", "test_program_cache", "test_progress",
+    "test_structure",
+}  # fmt: skip
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.module.__name__.rsplit(".", 1)[-1] in UNIT_MODULES and not item.get_closest_marker("slow"):
+            item.add_marker(pytest.mark.unit)
+
 
 def _place(mesh, scale, offset, rotation_deg=0.0):
     """Scale about the origin, rotate about y, then move: an off-axis, resized copy."""

@@ -10,9 +10,9 @@ from cli_run import run_cli
 from tmnet_jax.data.augment import AugmentConfig, augmented_parts, base_name, variant_of
 from tmnet_jax.data.dataset import Dataset
 from tmnet_jax.data.prepare import PrepareConfig, prepare, settings, split_of
+from tmnet_jax.data.procedural.synth import synthesize
 from tmnet_jax.data.raw import load_raw_textured
 from tmnet_jax.data.references import reference_parts
-from tmnet_jax.data.procedural.synth import synthesize
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.geometry.baking import BakeConfig
 from tmnet_jax.geometry.categories import mirror_part

@@ -106,15 +106,6 @@ def test_packaged_names_and_paths(tmp_path, monkeypatch):
         load_config(tmp_path / "missing.py")
 
 
-def test_config_files_written_for_the_old_module_still_load(tmp_path):
-    old = tmp_path / "old.py"
-    old.write_text(
-        "from tmnet_jax.train.config import RunConfig, StageConfig\n\n"
-        "def get_config():\n    return RunConfig(name='old', texture_train=StageConfig(steps=3))\n"
-    )
-    assert load_config(old).texture_train.steps == 3
-
-
 def test_every_validation_rule_is_documented():
     from tmnet_jax.runs.config import RULES
 

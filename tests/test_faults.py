@@ -226,12 +226,14 @@ def junk(tmp_path_factory) -> Path:
                 "category": "table",
                 "parts": ["surface"],
                 "l": 16,
+                "channels": 4,
                 "splits": {"train": ["../../etc"], "test": []},
                 "ranges": {"rot_min": 0, "rot_max": 1, "scale_min": 0, "scale_max": 1},
                 "template": {"vertices": 8},
             }
         ),
-        "nan": '{"format_version": 1, "category": "table", "parts": ["surface"], "l": 16, "splits": {"train": [], '
+        "nan": '{"format_version": 1, "category": "table", "parts": ["surface"], "l": 16, "channels": 4, "splits": '
+        '{"train": [], '
         '"test": []}, "ranges": {"rot_min": NaN, "rot_max": 1, "scale_min": 0, "scale_max": 1}, "template": '
         '{"vertices": 8}}',
         "binary": "\udcff",

@@ -14,7 +14,6 @@ import scipy.io
 import scipy.sparse
 
 from tmnet_jax.cli import main
-from tmnet_jax.data.procedural.builtin import simple_chair
 from tmnet_jax.data.importers.sh3f import (
     CATALOG,
     ArchiveError,
@@ -28,6 +27,7 @@ from tmnet_jax.data.importers.sh3f import (
 )
 from tmnet_jax.data.importers.sh3f_import import import_sh3f
 from tmnet_jax.data.importers.tmnet_layout import MAX_MAT_BYTES, LayoutError, export_tmnet, import_tmnet, read_features
+from tmnet_jax.data.procedural.builtin import simple_chair
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.geometry.box import template_box
 from tmnet_jax.geometry.export import export_obj

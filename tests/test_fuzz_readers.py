@@ -21,11 +21,18 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from tmnet_jax.data.procedural.builtin import simple_chair
 from tmnet_jax.data.dataset import Dataset
-from tmnet_jax.data.importers.sh3f import CATALOG, ArchiveError, ArchiveLimits, extract_models, parse_properties, read_catalog
+from tmnet_jax.data.importers.sh3f import (
+    CATALOG,
+    ArchiveError,
+    ArchiveLimits,
+    extract_models,
+    parse_properties,
+    read_catalog,
+)
 from tmnet_jax.data.importers.sh3f_import import import_sh3f
 from tmnet_jax.data.importers.tmnet_layout import LayoutError, _load_mat, import_shape, read_features, vertex_map
+from tmnet_jax.data.procedural.builtin import simple_chair
 from tmnet_jax.errors import InvalidMeshError, TmnetError
 from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.box import template_box
@@ -501,6 +508,7 @@ VALID_MANIFEST = {
     "seed_part": "surface",
     "template": {"grid": [20, 20, 20], "vertices": 2168, "triangles": 4332},
     "l": 16,
+    "channels": 4,
     "splits": {"train": ["a"], "test": []},
     "ranges": {"rot_min": -1.0, "rot_max": 1.0, "scale_min": 0.5, "scale_max": 2.0},
     "ranges_from": "train",

@@ -121,7 +121,7 @@ def fake_dataset(tmp_path, backs: dict[str, int | None], l: int = 64, test: tupl
                 patches[PATCH_NAMES.index("front"), ..., 3] = (slatted_alpha(l, gaps) * 255).astype(np.uint8)
             (folder / "atlas_back.png").write_bytes(encode_png(patches_to_atlas(patches)))
     train = [n for n in backs if n not in test]
-    return Dataset(tmp_path, {"parts": ["back", "seat"], "splits": {"train": train, "test": list(test)}})
+    return Dataset(tmp_path, {"parts": ["back", "seat"], "channels": 4, "splits": {"train": train, "test": list(test)}})
 
 
 def test_most_holes_picks_the_shape_with_most_transparent_texels(tmp_path):

@@ -1,6 +1,6 @@
-"""Segmentation and naming of one-piece furniture (data/importers/labelling.py, geometry/segmentation.py) on meshes built
-here as welded voxel surfaces: a chair whose seat, back and legs are one connected piece, a table whose top and
-legs are one piece, and a leg frame joined by stretchers."""
+"""Segmentation and naming of one-piece furniture (data/importers/labelling.py, geometry/segmentation.py) on
+meshes built here as welded voxel surfaces: a chair whose seat, back and legs are one connected piece, a table
+whose top and legs are one piece, and a leg frame joined by stretchers."""
 
 import numpy as np
 import pytest

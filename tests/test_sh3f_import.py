@@ -6,9 +6,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from tmnet_jax.data.procedural.builtin import round_table, slatted_armchair
 from tmnet_jax.data.importers.labelling import LabelError, Piece, label_chair
 from tmnet_jax.data.importers.sh3f_import import import_sh3f
+from tmnet_jax.data.procedural.builtin import round_table, slatted_armchair
 from tmnet_jax.data.shapes import load_textured_shape
 from tmnet_jax.geometry import primitives as P
 from tmnet_jax.geometry.export import export_obj

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from tmnet_jax.data.shapes import load_textured_shape
 from tmnet_jax.data.procedural.synth import make_shape, synthesize
+from tmnet_jax.data.shapes import load_textured_shape
 from tmnet_jax.errors import TmnetError
 from tmnet_jax.geometry.categories import get_category
 from tmnet_jax.geometry.mesh_io import validate_mesh

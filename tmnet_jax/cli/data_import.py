@@ -8,7 +8,8 @@ from pathlib import Path
 
 from tmnet_jax.cli.common import bounded
 
-# The same names as tmnet_jax.data.importers.mesh_import.UP_AXES / FRONT_AXES (not imported here: the parser loads no NumPy).
+# The same names as tmnet_jax.data.importers.mesh_import.UP_AXES / FRONT_AXES (not imported here: the parser
+# loads no NumPy).
 UP_AXES = ("y", "z", "-z", "x", "-x", "-y")
 FRONT_AXES = ("+z", "-z", "+x", "-x", "+y", "-y")
 

@@ -70,7 +70,7 @@ def manifest_problem(m: dict) -> str | None:
         return "parts is not a list of part names"
     if not isinstance(m.get("l"), int) or isinstance(m["l"], bool) or not 1 <= m["l"] <= 65536:
         return f"l is {m.get('l')!r}, not a patch size"
-    if m.get("channels", 4) not in (3, 4) or isinstance(m.get("channels"), bool):
+    if m.get("channels") not in (3, 4) or isinstance(m.get("channels"), bool):
         return f"channels is {m.get('channels')!r}, not 3 or 4"
     splits = m.get("splits")
     if not (isinstance(splits, dict) and {"train", "test"} <= set(splits)):
@@ -137,8 +137,8 @@ class Dataset:
 
     @property
     def channels(self) -> int:
-        """Texture channels of the atlases: 4 (RGBA) or 3 (RGB; data sets written before this was recorded: 4)."""
-        return int(self.manifest.get("channels", 4))
+        """Texture channels of the atlases: 4 (RGBA) or 3 (RGB)."""
+        return int(self.manifest["channels"])
 
     def split(self, name: str) -> list[str]:
         """Shape names of a split ("train" or "test")."""

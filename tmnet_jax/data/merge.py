@@ -209,7 +209,7 @@ def intact(folder: Path, recorded: dict) -> tuple[dict | None, str | None]:
     """(summary, None) for an intact shape folder written with the settings `recorded`, (None, why) otherwise:
     prepare's resume check (`damage`: settings, every file's sha256), and a summary that has the feature
     ranges the manifest needs and names only files of its own folder."""
-    summary, why = damage(folder, recorded, legacy=False)
+    summary, why = damage(folder, recorded)
     if summary is None:
         return None, why
     if not all(isinstance(summary.get(k), list) and len(summary[k]) == 2 for k in ("rot_range", "scale_range")):

@@ -220,10 +220,10 @@ def raw_shapes(raw: Path, shard: tuple[int, int] | None = None) -> list[Path]:
     return [p for p in found if in_shard(p.name, shard)]
 
 
-def damage(folder: Path, shape_settings: dict, legacy: bool = True) -> tuple[dict | None, str | None]:
+def damage(folder: Path, shape_settings: dict) -> tuple[dict | None, str | None]:
     """(summary, None) for an intact finished shape folder, (None, why it must be redone) otherwise: no or
-    unreadable summary.json, other settings, or a file missing or failing its recorded sha256. legacy: trust a
-    folder written before summaries recorded settings and checksums when its files are there."""
+    unreadable summary.json, one without checksums, other settings, or a file missing or failing its recorded
+    sha256."""
     path = folder / "summary.json"
     if not path.exists():
         return None, "unfinished"
@@ -233,8 +233,8 @@ def damage(folder: Path, shape_settings: dict, legacy: bool = True) -> tuple[dic
             raise ValueError("not an object")
     except (ValueError, UnicodeDecodeError) as exc:
         return None, f"{path} is damaged ({exc})"
-    if "files" not in summary:
-        return (summary, None) if legacy and (folder / "geometry.npz").exists() else (None, "written by an older tmnet")
+    if not isinstance(summary.get("files"), dict):
+        return None, f"{path} records no checksums"
     if summary.get("settings") != fingerprint(shape_settings):
         return None, "written with other settings"
     for name, digest in summary["files"].items():
@@ -246,7 +246,7 @@ def damage(folder: Path, shape_settings: dict, legacy: bool = True) -> tuple[dic
     return summary, None
 
 
-def finished_shapes(out: Path, shape_settings: dict, legacy: bool = True) -> tuple[dict[str, dict], dict[str, str]]:
+def finished_shapes(out: Path, shape_settings: dict) -> tuple[dict[str, dict], dict[str, str]]:
     """({name: summary} of the intact finished shapes of OUT/shapes, {name: why it is redone} of the damaged
     ones); see `damage`."""
     done, damaged = {}, {}
@@ -254,7 +254,7 @@ def finished_shapes(out: Path, shape_settings: dict, legacy: bool = True) -> tup
     for folder in sorted(shapes.iterdir()) if shapes.exists() else []:
         if folder.name.startswith(".") or not folder.is_dir():
             continue
-        summary, why = damage(folder, shape_settings, legacy)
+        summary, why = damage(folder, shape_settings)
         if summary is not None:
             done[folder.name] = summary
         elif why != "unfinished":
@@ -363,7 +363,7 @@ def prepare(
     with FolderLock(out, "data set"):
         check_resume(out, new_settings, redo, shard=shard)
         (out / "shapes").mkdir(parents=True, exist_ok=True)
-        done, damaged = finished_shapes(out, new_settings, legacy=not redo)
+        done, damaged = finished_shapes(out, new_settings)
         # a --redo from another shard leaves that shard's folders on disk, out of this manifest
         done = {name: summary for name, summary in done.items() if in_shard(name, shard)}
         jobs = shape_jobs(shapes, config)

@@ -71,6 +71,7 @@ class Interpolation:
         self.maps = [{p: _z_e(*self._graph(p), jnp.asarray(x)) for p, x in shape["patches"].items()} for shape in ends]
 
     def _graph(self, part: int):
+        assert self._textures is not None  # Run.interpolation checks that the run has its TextureVAEs
         return split_model(self._textures.of(part))
 
     @property
@@ -82,8 +83,8 @@ class Interpolation:
         """The blend at t in [0, 1] as result step_<k>."""
         sample = self.run.geometry.decode(((1 - t) * self.z[0] + t * self.z[1])[None])[0]
         maps, textures = self.maps, {}
-        for p in np.flatnonzero(sample.exists):
-            p = src = int(p)
+        for index in np.flatnonzero(sample.exists):
+            p = src = int(index)
             if p in maps[0] and p in maps[1]:
                 have = (maps[0][p], maps[1][p])
             elif p in maps[0] or p in maps[1]:
@@ -94,5 +95,6 @@ class Interpolation:
                 have = (maps[0][src], maps[1][src])
             blend = tuple((1 - t) * a + t * b for a, b in zip(*have))
             textures[p] = {"patches": np.asarray(_decode_z_e(*self._graph(src), blend))}
+        assert self.run.l is not None  # set with the run's TextureVAEs
         parts = textured_parts(sample.shape.vertices, textures, self.run.category.name, self.run.l)
         return TexturedShape(step_name(k), parts, structure_record(sample, self.run.part_names), textures, sample)

@@ -72,6 +72,7 @@ class Run:
         shared: dict[int, int],
         geometry: GeneratedGeometry | None = None,
     ) -> TexturedShape:
+        assert self.l is not None  # set with the run's textures
         parts = textured_parts(vertices, drawn, self.category.name, self.l)
         names = self.part_names
         record = record | {
@@ -85,6 +86,7 @@ class Run:
         """Which present parts take another's texture: mirror partners (target -> source) with the seed part always
         a source (in a pair that holds the seed part, the partner takes the seed's texture), and every part whose
         prior was not trained (a per-part prior without training data) takes the seed's."""
+        assert self.textures is not None  # called after _need_textures
         seed = self.textures.plan.seed
         out = {(s if t == seed else t): (t if t == seed else s) for t, s in shared.items()}
         out = {t: s for t, s in out.items() if self.textures.has_prior(s) or s == seed}
@@ -230,6 +232,7 @@ class Run:
         """The two ends of an interpolation: prepared shape folders (DATASET/shapes/<name>)."""
         if self.texture_vaes is None:
             raise TmnetError(f"{self.workdir}: no trained TextureVAE; run `tmnet train texture-vae`")
+        assert self.l is not None  # set with the TextureVAEs (load_run)
         return Interpolation(self, [read_prepared_shape(p, self.category.name, self.l, self.workdir) for p in (a, b)])
 
     def interpolate(self, a: str | Path, b: str | Path, steps: int) -> list[TexturedShape]:

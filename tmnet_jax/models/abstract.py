@@ -38,7 +38,8 @@ def host_counted_rngs(seed: int = 0) -> nnx.Rngs:
         count = getattr(stream, "count", None)
         if isinstance(stream, nnx.RngStream) and isinstance(count, nnx.RngCount):
             counter = np.zeros(np.shape(count.get_value()), np.uint32).view(_HostCount)
-            stream.count = nnx.RngCount(counter, tag=stream.tag)
+            # flax annotates the count as a jax.Array; a NumPy one is the point here (module docstring)
+            stream.count = nnx.RngCount(counter, tag=stream.tag)  # type: ignore[arg-type]
     return rngs
 
 

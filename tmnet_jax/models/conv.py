@@ -21,7 +21,7 @@ initialisation, so checkpoints and converted reference weights load unchanged. C
 from __future__ import annotations
 
 from functools import wraps
-from typing import Callable
+from typing import Any, Callable, cast
 
 import jax
 import jax.numpy as jnp
@@ -44,7 +44,7 @@ def conv_compiler_options() -> dict[str, str]:
 def conv_jit(fn: Callable, **jit_kwargs) -> Callable:
     """`jax.jit(fn, **jit_kwargs)` compiled with `conv_compiler_options()`, chosen at the first call (when the
     backend is known, not at import): for the TextureVAE's inference programs. `.lower(...)` as jax.jit's."""
-    jitted = []
+    jitted: list[Any] = []
 
     def get():
         if not jitted:
@@ -55,7 +55,7 @@ def conv_jit(fn: Callable, **jit_kwargs) -> Callable:
     def call(*args, **kwargs):
         return get()(*args, **kwargs)
 
-    call.lower = lambda *args, **kwargs: get().lower(*args, **kwargs)
+    cast(Any, call).lower = lambda *args, **kwargs: get().lower(*args, **kwargs)
     return call
 
 

@@ -201,7 +201,7 @@ def _conv_bns(model: FIDInception) -> dict[str, ConvBN]:
 def state_dict_shapes() -> dict[str, tuple[int, ...]]:
     """The floating-point state_dict entries the model reads (name -> PyTorch shape), without building it."""
     model = abstract_model(FIDInception)
-    shapes = {}
+    shapes: dict[str, tuple[int, ...]] = {}
     for prefix, layer in sorted(_conv_bns(model).items()):
         kh, kw, cin, cout = layer.conv.kernel.get_value().shape
         shapes[f"{prefix}.conv.weight"] = (cout, cin, kh, kw)
@@ -236,6 +236,7 @@ def load_fid_inception(path: str | Path) -> FIDInception:
         raise WeightsError(f"{path}: cannot read weights ({exc})") from None
     model = abstract_model(FIDInception)
     for prefix, layer in _conv_bns(model).items():
+        assert layer.bn.scale is not None and layer.bn.bias is not None  # built with use_scale and use_bias
         layer.conv.kernel.set_value(jnp.asarray(arrays[f"{prefix}.conv.weight"].transpose(2, 3, 1, 0)))
         layer.bn.scale.set_value(jnp.asarray(arrays[f"{prefix}.bn.weight"]))
         layer.bn.bias.set_value(jnp.asarray(arrays[f"{prefix}.bn.bias"]))

@@ -93,6 +93,7 @@ def load_lpips(path: str | Path) -> LPIPS:
     model.trunk.classifier = nnx.List([])  # never called
     conv_names = [k[: -len(".weight")] for k in weight_shapes() if k.startswith("features.") and k.endswith("weight")]
     for conv, name in zip(model.trunk.features, conv_names):
+        assert conv.bias is not None  # built with use_bias
         conv.kernel.set_value(jnp.asarray(arrays[f"{name}.weight"].transpose(2, 3, 1, 0)))  # OIHW -> HWIO
         conv.bias.set_value(jnp.asarray(arrays[f"{name}.bias"]))
     for k, head in enumerate(model.heads):

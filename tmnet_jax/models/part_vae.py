@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -130,7 +131,7 @@ class PartVAE(nnx.Module):
         mean = jnp.zeros((n, NUM_FEATURES)) if mean_features is None else jnp.asarray(mean_features, jnp.float32)
         self.vertex_bias = nnx.Param(jnp.arctanh(jnp.clip(mean, -0.99, 0.99)))
         widths = (NUM_FEATURES,) + tuple(config.channels)
-        conv = dict(kind=config.conv, rngs=rngs, self_weight=config.graph_self_weight)
+        conv: dict[str, Any] = dict(kind=config.conv, rngs=rngs, self_weight=config.graph_self_weight)
         self.encoder_convs = nnx.List([MeshConv(category, a, b, **conv) for a, b in zip(widths[:-1], widths[1:])])
         flat = n * widths[-1]
         self.to_mu = nnx.Linear(flat, config.latent, rngs=rngs)

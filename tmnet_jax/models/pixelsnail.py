@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -389,10 +390,12 @@ class GatedResBlock(nnx.Module):
         e = jax.nn.elu(x)
         h = self._conv(self.conv1, e)
         if aux is not None:
+            assert self.aux_conv is not None  # built with aux_ch
             h = h + self.aux_conv.point(jax.nn.elu(aux))
         h = self.dropout(jax.nn.elu(h), deterministic=deterministic, rngs=rngs)
         h = self._conv(self.conv2, h)
         if cond is not None:
+            assert self.cond_conv is not None  # built with cond_ch
             h = h + self.cond_conv.point(cond)
         return glu_residual(e if self.inplace_elu else x, h)
 
@@ -477,7 +480,7 @@ class PixelBlock(nnx.Module):
         # The in-place ELU of the first residual block overwrites this block's input.
         self.elu_key_input = c.torch_inplace_elu and c.n_res_block > 0
         if c.attention:
-            kw = dict(causal=False, dropout=c.dropout, rngs=rngs, inplace_elu=c.torch_inplace_elu)
+            kw: dict[str, Any] = dict(causal=False, dropout=c.dropout, rngs=rngs, inplace_elu=c.torch_inplace_elu)
             self.key_res = GatedResBlock(2 * ch + 2, ch, 1, **kw)
             self.query_res = GatedResBlock(ch + 2, ch, 1, **kw)
             self.attn = CausalAttention(ch + 2, 2 * ch + 2, ch // 2, c.n_head, c.dropout, rngs)
@@ -636,11 +639,14 @@ class PixelSNAIL(nnx.Module):
         if c.cond_kind == "none":
             return None
         if c.cond_kind == "vector":
+            assert self.cond_mlp is not None
             return self.cond_mlp(jnp.asarray(cond, jnp.float32))[:, None, None, :].astype(c.dtype)
         if c.cond_kind == "quantized_vector":
+            assert self.cond_tokens is not None
             onehot = jax.nn.one_hot(self.cond_tokens(jnp.asarray(cond, jnp.float32)), c.cond_codes, dtype=c.dtype)
         else:
             onehot = jax.nn.one_hot(cond, c.n_codes, dtype=c.dtype)
+        assert self.cond_net is not None  # built for the half-grid kinds, "top_map" and "quantized_vector"
         return self.cond_net(onehot, deterministic=deterministic, rngs=rngs)
 
     @staticmethod
@@ -684,8 +690,8 @@ class PixelSNAIL(nnx.Module):
         bg = jnp.broadcast_to(background(c.height, c.width)[:rows].astype(c.dtype), (batch, rows, c.width, 2))
         for block in self.blocks:
             out = block(out, bg, feats, deterministic=deterministic, rngs=rngs)
-        for block in self.out_res:
-            out = block(out, deterministic=deterministic, rngs=rngs)
+        for res_block in self.out_res:
+            out = res_block(out, deterministic=deterministic, rngs=rngs)
         return self.out.point(jax.nn.elu(out)).astype(jnp.float32)
 
 

@@ -8,20 +8,23 @@ functions see ordinary pytrees; `model_of` merges them back.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
 from flax import nnx
 
+M = TypeVar("M", bound=nnx.Module)
 
-def split_model(model: nnx.Module) -> tuple[nnx.GraphDef, dict, dict]:
+
+def split_model(model: M) -> tuple[nnx.GraphDef[M], dict, dict]:
     """(graphdef, params, extra) with params / extra as pure dicts of arrays."""
-    graphdef, params, extra = nnx.split(model, nnx.Param, ...)
+    graphdef, params, *others = nnx.split(model, nnx.Param, ...)
+    (extra,) = others
     return graphdef, nnx.to_pure_dict(params), nnx.to_pure_dict(extra)
 
 
-def model_of(graphdef: nnx.GraphDef, params, extra) -> nnx.Module:
+def model_of(graphdef: nnx.GraphDef[M], params, extra) -> M:
     """The module from its graphdef and pure-dict state."""
     return nnx.merge(graphdef, params, extra)
 

@@ -75,9 +75,9 @@ class ShapeCode:
     """A decoded shape, batched: exists (B, n) probability, structure (B, n, 2n+9) with binary
     entries as probabilities, latents (B, n, d) part latents in PartVAE units."""
 
-    exists: jax.Array
-    structure: jax.Array
-    latents: jax.Array
+    exists: jax.Array | np.ndarray
+    structure: jax.Array | np.ndarray
+    latents: jax.Array | np.ndarray
 
 
 jax.tree_util.register_dataclass(ShapeCode, data_fields=["exists", "structure", "latents"], meta_fields=[])

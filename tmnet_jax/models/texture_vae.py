@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from functools import partial
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -345,7 +346,9 @@ class TextureVAE(nnx.Module):
         c = config
         self.config = c
         top_width = c.hidden[-1]
-        res = dict(res_channels=c.res_channels, res_blocks=c.res_blocks, rngs=rngs, inplace_relu=c.torch_inplace_relu)
+        res: dict[str, Any] = dict(
+            res_channels=c.res_channels, res_blocks=c.res_blocks, rngs=rngs, inplace_relu=c.torch_inplace_relu
+        )
         self.enc_b = Encoder(c.channels, c.hidden, **res)
         self.enc_t = Encoder(top_width, c.top_widths, out=top_width, **res)
         self.pre_t = _conv(top_width, c.code_dim, 1, rngs)

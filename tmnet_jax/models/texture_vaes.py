@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -78,14 +79,14 @@ class TextureVAEs:
     def _by_model(self, run, inputs, part_ids) -> tuple[np.ndarray, ...]:
         """run(model, per-part input of its parts) -> a tuple of per-part arrays, for every model serving some of
         `part_ids`, put back into part order. inputs: an array (P, ...) or a tuple of them."""
-        out = None
+        out: tuple[np.ndarray, ...] | None = None
         for key, rows in self.groups(part_ids):
             mine = tuple(x[rows] for x in inputs) if isinstance(inputs, tuple) else inputs[rows]
             arrays = [np.asarray(x) for x in run(self.models[key], mine)]
             out = out or tuple(np.empty((len(part_ids),) + x.shape[1:], x.dtype) for x in arrays)
             for whole, x in zip(out, arrays):
                 whole[rows] = x
-        return out
+        return cast(tuple[np.ndarray, ...], out)  # None only for no parts at all (empty part_ids)
 
     def reconstruct(self, patches: np.ndarray, part_ids) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """patches (P, 6, l, l, C) in [-1, 1] of parts `part_ids` (P,), each through its own model ->

@@ -221,6 +221,7 @@ def load_vgg16(path: str | Path, config: VGG16Config = VGG16Config()) -> VGG16:
     names = list(torchvision_keys(config))
     conv_names = [n[: -len(".weight")] for n in names if n.startswith("features.") and n.endswith(".weight")]
     for conv, name in zip(model.features, conv_names):
+        assert conv.bias is not None  # built with use_bias
         conv.kernel.set_value(jnp.asarray(arrays[f"{name}.weight"].transpose(2, 3, 1, 0)))  # OIHW -> HWIO
         conv.bias.set_value(jnp.asarray(arrays[f"{name}.bias"]))
     for j, layer in enumerate(model.classifier):
@@ -228,6 +229,7 @@ def load_vgg16(path: str | Path, config: VGG16Config = VGG16Config()) -> VGG16:
         if j == 0:  # columns c*P*P + h*P + w -> h*P*C + w*C + c
             c, p = config.widths[-1][-1], config.pool
             w = w.reshape(w.shape[0], c, p, p).transpose(0, 2, 3, 1).reshape(w.shape[0], -1)
+        assert layer.bias is not None  # built with use_bias
         layer.kernel.set_value(jnp.asarray(w.T))
         layer.bias.set_value(jnp.asarray(arrays[f"classifier.{3 * j}.bias"]))
     return model

@@ -399,6 +399,7 @@ def load_config(name_or_path: str | Path) -> RunConfig:
     if path.suffix != ".py" or not path.is_file():
         raise ConfigError(f"{path}: not a config file (a Python file defining get_config())")
     spec = importlib.util.spec_from_file_location(f"tmnet_config_{path.stem}", path)
+    assert spec is not None and spec.loader is not None  # a .py file always has a source loader
     module = importlib.util.module_from_spec(spec)
     try:
         spec.loader.exec_module(module)

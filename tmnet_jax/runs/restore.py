@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Callable
+from typing import Callable, TypeVar
 
 import jax
 import numpy as np
@@ -32,6 +32,8 @@ from tmnet_jax.runs.checkpoints import Checkpoints
 from tmnet_jax.runs.config import RunConfig
 from tmnet_jax.runs.layout import SP_VAE, TEXTURE_VAE, RunLayout, group_stage, prior_stage, texture_vae_stage
 from tmnet_jax.runs.priors import PriorPlan
+
+M = TypeVar("M", bound=nnx.Module)
 
 
 def build_part_vae(config: RunConfig, rngs: nnx.Rngs, mean_features: np.ndarray | None = None) -> PartVAE:
@@ -101,10 +103,10 @@ def build_prior(config: RunConfig, level: str, rngs: nnx.Rngs) -> PixelSNAIL | I
 def load_stage_model(
     workdir: str | Path,
     stage: str,
-    build: Callable[[RunConfig, nnx.Rngs], nnx.Module],
+    build: Callable[[RunConfig, nnx.Rngs], M],
     step: int | None = None,
     hint: str = "train this stage first",
-) -> tuple[nnx.Module, RunConfig, int]:
+) -> tuple[M, RunConfig, int]:
     """(model, run config, checkpoint step) of RUN/<stage>: the resolved config.json, a model built
     abstractly by `build(config, rngs)` and the checkpoint's `model` item (newest, or `step`), on the first
     local device."""
@@ -126,7 +128,8 @@ def load_part_vaes(workdir: str | Path) -> PartVAEs:
     """Every trained group of RUN/part_vae/ (with groups.json and normalizer.json)."""
     layout = RunLayout(workdir)
     info = layout.read_groups()
-    models, config = {}, None
+    models: dict[str, PartVAE] = {}
+    config: RunConfig | None = None
     for group in info["trained"]:
         models[group], config, _ = load_stage_model(
             workdir,
@@ -136,6 +139,7 @@ def load_part_vaes(workdir: str | Path) -> PartVAEs:
         )
     if not models:
         raise TmnetError(f"{layout.groups_path.parent}: no trained PartVAE")
+    assert config is not None  # set with the first model
     parts = get_category(config.category).parts
     part_group = {parts.index(p): g for g, members in info["groups"].items() if g in models for p in members}
     return PartVAEs(config.category, models, part_group, layout.read_normalizer())
@@ -173,7 +177,8 @@ def load_texture_vaes(workdir: str | Path) -> tuple[TextureVAEs, RunConfig]:
         model, config, step = load_texture_vae(workdir)
         return TextureVAEs.shared(model, get_category(config.category).parts, step), config
     info = layout.read_texture_parts()
-    models, steps = {}, {}
+    models: dict[str, TextureVAE] = {}
+    steps: dict[str, int] = {}
     for part in info["trained"]:
         models[part], config, steps[part] = load_stage_model(
             workdir, texture_vae_stage(part), build_texture_vae, hint=hint

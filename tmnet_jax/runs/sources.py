@@ -56,10 +56,12 @@ class IndexMapSource:
     def __len__(self) -> int:
         return len(self.items)
 
-    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+    def __getitem__(self, index: int) -> dict[str, np.ndarray | np.generic]:
         name, k = self.items[index]
         data = read_encoded_shape(self.root, name)
-        maps = {level: data[level][k].astype(np.int32) for level in ("top", "middle", "bottom") if level in data}
+        maps: dict[str, np.ndarray | np.generic] = {
+            level: data[level][k].astype(np.int32) for level in ("top", "middle", "bottom") if level in data
+        }
         return maps | {"part": np.int32(data["parts"][k])}
 
 
@@ -218,6 +220,7 @@ class ImagePriorSource:
 
     def _read_shape_inputs(self, name: str) -> np.ndarray:
         guides = read_guides(self.root / f"{name}.npz")
+        assert guides is not None  # every shape's guide file was checked in __init__
         if self.image.features == "vgg16":
             return guides["vgg16"].astype(np.float32)
         return np.stack(
@@ -252,7 +255,7 @@ def prior_sources(
     part: str,
     encoded: str | Path | None = None,
     config: RunConfig | None = None,
-) -> tuple[dict, PriorSource, PriorSource | None]:
+) -> tuple[dict, PriorSource | ImagePriorSource, PriorSource | ImagePriorSource | None]:
     """(index, train source, test source or None) of one prior from RUN/encoded (or `encoded`) and, for
     "part_latent" conditions, RUN/part_vae/latents.npz; config: the run's (its prior_geometry and prior plan;
     default RunConfig's for the data set's category)."""
@@ -262,6 +265,8 @@ def prior_sources(
     encoded = Path(encoded) if encoded is not None else layout.encoded_dir
     index = read_index(encoded)
     order = config.prior_condition_order
+    train: PriorSource | ImagePriorSource  # the ImagePriorSource built over the PriorSource below when image-guided
+    test: PriorSource | ImagePriorSource | None
     train = PriorSource(
         encoded, dataset, index["splits"]["train"], level, part, geometry, layout.latents_path, plan, order
     )

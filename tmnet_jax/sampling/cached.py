@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from functools import partial
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -65,7 +66,7 @@ def freeze(model: PixelSNAIL) -> dict:
     config's compute dtype."""
     blocks = []
     for blk in model.blocks:
-        w = {"res": [_block_weights(r) for r in blk.res]}
+        w: dict[str, Any] = {"res": [_block_weights(r) for r in blk.res]}
         if blk.attention:
             w.update(
                 key=_block_weights(blk.key_res),
@@ -107,7 +108,8 @@ def init_cache(model: PixelSNAIL, batch: int) -> dict:
     k, pad = c.kernel_size, c.kernel_size // 2
     wp = c.width + 2 * pad
     zeros = partial(jnp.zeros, dtype=c.dtype)
-    above, rows, attn = [], [], []
+    above, rows = [], []
+    attn: list[tuple[jax.Array, ...]] = []
     for blk in model.blocks:
         above.append(
             [(zeros((batch, wp, k - 1, c.channel)), zeros((batch, wp, k - 1, c.res_channel))) for _ in blk.res]
@@ -175,7 +177,7 @@ def _above_conv(above, cw: dict, width: int, rows: int):
             out = jnp.transpose(sum(y[d, :, :, d : d + width] for d in range(k)), (1, 2, 0))
         else:
             y = (a @ cw["above"][(kr - rows) * ch :]).reshape(batch, wp, k, -1)
-            out = sum(y[:, d : d + width, d] for d in range(k))
+            out = cast(jax.Array, sum(y[:, d : d + width, d] for d in range(k)))
     return out if cw["b"] is None else out + cw["b"]
 
 
@@ -299,7 +301,8 @@ def step(model: PixelSNAIL, w: dict, pre, rows, attn, padded, i, j):
     chunk = _key_chunk(c.height * c.width, c.width)
     bi, bj = background_at(i, j, c.height, c.width)
     bg = jnp.broadcast_to(jnp.stack([bi, bj]).astype(c.dtype), (batch, 2))
-    new_rows, new_attn = [], []
+    new_rows: list[list] = []
+    new_attn: list[tuple] = []
     for blk, bw, bpre, brows, battn in zip(model.blocks, w["blocks"], pre, rows, attn):
         x = out
         block_rows = []
@@ -311,7 +314,8 @@ def step(model: PixelSNAIL, w: dict, pre, rows, attn, padded, i, j):
             x_key = jax.nn.elu(x) if blk.elu_key_input else x
             key = _point_block(bw["key"], jnp.concatenate([x_key, out, bg], -1), inplace_elu=c.torch_inplace_elu)
             query = _point_block(bw["query"], jnp.concatenate([out, bg], -1), inplace_elu=c.torch_inplace_elu)
-            a, keys, values = _attention(bw, *battn, query, key, p, c.n_head, chunk)
+            keys, values = battn
+            a, keys, values = _attention(bw, keys, values, query, key, p, c.n_head, chunk)
             new_attn.append((keys, values))
             out = _point_block(bw["out_res"], out, aux=a, inplace_elu=c.torch_inplace_elu)
         else:

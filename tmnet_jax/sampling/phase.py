@@ -21,8 +21,10 @@ benchmark's split of a whole shape); they draw the same maps and patches.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -48,7 +50,7 @@ class PhaseSpec:
     guided: bool
     first_level: int
     batch: int
-    decoders: tuple[tuple[object, tuple[int, ...]], ...]
+    decoders: tuple[tuple[nnx.GraphDef, tuple[int, ...]], ...]
 
 
 def _level_keys(rows: "RowKeys", level: int):
@@ -58,7 +60,8 @@ def _level_keys(rows: "RowKeys", level: int):
         key = jax.random.fold_in(key, level)
         return lax.select(single, key, jax.random.fold_in(key, index))
 
-    return jax.vmap(one)(jax.random.wrap_key_data(rows.data), rows.index, rows.single)
+    data = cast(jax.Array, rows.data)  # traced inside the program
+    return jax.vmap(one)(jax.random.wrap_key_data(data), rows.index, rows.single)
 
 
 @lru_cache(maxsize=1)
@@ -144,7 +147,7 @@ def _run(priors, decoders, batch: int, guided: bool, first_level: int, cond, map
 
 def draw_phase(
     priors: list[PixelSNAIL | ImagePrior],
-    decoders: list[tuple[nnx.Module, np.ndarray]],
+    decoders: Sequence[tuple[nnx.Module, np.ndarray]],
     cond: np.ndarray,
     groups: list[tuple[jax.Array, int]],
     temperature: float,

@@ -30,7 +30,7 @@ geometry, temperature), also when `sample_shapes` draws several shapes in one ba
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -204,8 +204,8 @@ class TextureModel:
         geometries: list[dict[int, np.ndarray]],
         keys: list,
         temperature: float = 1.0,
-        shared: list[Mapping[int, int] | None] | None = None,
-        images: list[np.ndarray | None] | None = None,
+        shared: Sequence[Mapping[int, int] | None] | None = None,
+        images: Sequence[np.ndarray | None] | None = None,
         guidance: float = 0.0,
         timings: dict[str, float] | None = None,
     ) -> list[dict[int, dict]]:
@@ -215,9 +215,9 @@ class TextureModel:
         `sample_shape`: a map depends only on its shape's key (`_draw`)."""
         plan, count = self.plan, len(geometries)
         seed = plan.seed
-        shared = [dict(s or {}) for s in (shared or [None] * count)]
+        shares = [dict(s or {}) for s in (shared or [None] * count)]
         images = list(images or [None] * count)
-        if not len(keys) == len(shared) == len(images) == count:
+        if not len(keys) == len(shares) == len(images) == count:
             raise TmnetError("sample_shapes needs one key, one shared mapping and one image input per shape")
         guided = [x is not None for x in images]
         if any(guided) and not all(guided):
@@ -225,7 +225,7 @@ class TextureModel:
         if not all(guided):
             images, guidance = [self.image_inputs(None)] * count, 0.0
         for k in range(count):
-            self._check_shape(geometries[k], shared[k])
+            self._check_shape(geometries[k], shares[k])
         order = self.config.prior_condition_order
 
         def rows(parts_of):  # the image inputs of every shape's listed parts, stacked
@@ -242,7 +242,7 @@ class TextureModel:
             {seed: {"patches": seed_patches[k]} | {lv: m[k] for lv, m in zip(self.levels, seed_maps)}}
             for k in range(count)
         ]
-        others = [sorted(p for p in g if p != seed and p not in shared[k]) for k, g in enumerate(geometries)]
+        others = [sorted(p for p in g if p != seed and p not in shares[k]) for k, g in enumerate(geometries)]
         features = None
         if any(others) and plan.seed_texture:
             start = time.perf_counter()
@@ -270,7 +270,7 @@ class TextureModel:
             for row, (k, p) in enumerate(flat):
                 out[k][p] = {"patches": patches[row]} | {lv: m[row] for lv, m in zip(self.levels, maps)}
         for k in range(count):
-            for target, source in shared[k].items():
+            for target, source in shares[k].items():
                 out[k][target] = out[k][source]
         return out
 
@@ -320,12 +320,14 @@ def geometry_vectors(
     from tmnet_jax.data.conditions import part_geometry
 
     n = len(exists)
-    out = {}
-    for p in np.flatnonzero(exists):
-        p = int(p)
+    out: dict[int, np.ndarray] = {}
+    for index in np.flatnonzero(exists):
+        p = int(index)
         if kind in ("part_latent", "latent"):
+            assert part_latents is not None  # given for these kinds
             out[p] = part_geometry(kind, p, n, latent=part_latents[p])
         else:
+            assert features is not None and structure is not None  # given for "descriptor"
             out[p] = part_geometry(kind, p, n, features=features[p], structure_row=structure[p])
     return out
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import optax
 
-from tmnet_jax.train.config import ConfigError, OptimizerConfig
+from tmnet_jax.runs.config import ConfigError, OptimizerConfig
 
 
 def learning_rate_schedule(config: OptimizerConfig, total_steps: int) -> optax.Schedule:

@@ -312,8 +312,8 @@ def _intact(folder: Path, category: str, seed: int, redo: bool) -> bool:
             "use the same --category and --seed to resume, --redo to rewrite the shapes, or another --out",
         )
     files = record.get("files")
-    if not isinstance(files, dict):  # written before shape.json recorded checksums
-        return all((folder / f"{part}.obj").exists() for part in record.get("parts", []))
+    if not isinstance(files, dict):  # no checksums: not a shape this version finished
+        return False
     return all((folder / name).is_file() and file_digest(folder / name) == digest for name, digest in files.items())
 
 

@@ -17,6 +17,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -24,6 +25,8 @@ import numpy as np
 from flax import nnx
 
 from tmnet_jax.errors import TmnetError
+
+M = TypeVar("M", bound=nnx.Module)
 
 # Wrappers around a state dict in the files the reference code writes: the authors' agents save
 # {"model_state_dict": ..., "optimizer_state_dict": ..., ...}, rosinality's PixelSNAIL script {"model": ...}.
@@ -103,7 +106,7 @@ def torch_shape(ours: tuple[int, ...], how: str) -> tuple[int, ...]:
 
 
 def _variable(model: nnx.Module, path: tuple[str | int, ...]) -> nnx.Variable:
-    obj = model
+    obj: Any = model
     for p in path:
         obj = obj[p] if isinstance(p, int) else getattr(obj, p)
     return obj
@@ -115,7 +118,7 @@ def _expected_shape(model: nnx.Module, entry: Entry, state: dict[str, np.ndarray
     return torch_shape(tuple(_variable(model, entry.path).shape), entry.how)
 
 
-def apply_entries(model: nnx.Module, entries: list[Entry], state: dict[str, np.ndarray], source: str) -> nnx.Module:
+def apply_entries(model: M, entries: list[Entry], state: dict[str, np.ndarray], source: str) -> M:
     """Set the model's variables from the state dict; ConversionError (naming `source`) listing every missing,
     unexpected or mis-shaped key, before anything is set. Every variable of the model must be covered."""
     problems = []
@@ -135,6 +138,7 @@ def apply_entries(model: nnx.Module, entries: list[Entry], state: dict[str, np.n
     for e in entries:
         variable = None if e.how == "ignore" else _variable(model, e.path)
         if e.how in _CONSTANT:
+            assert variable is not None  # constants are never "ignore" entries
             variable.set_value(jnp.full(variable.shape, _CONSTANT[e.how], jnp.float32))
         elif variable is not None:
             value = _to_ours(np.asarray(state[e.key], np.float32), e.how)
