@@ -124,16 +124,13 @@ def test_stage_layout_config_metrics_and_keep_last(prepared_tables, tmp_path):
         override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, mesh=data_mesh(2), progress=False
     )
     assert longer["resumed_from"] == 12 and longer["trained_steps"] == 2
-    # a config.json written before a field existed (prior_geometry, sp_vae_optimizer) still resumes at the defaults
+    # a config.json that lacks a field (another version wrote it) is not resumed as if it matched
     written = json.loads((stage / "config.json").read_text())
-    del written["prior_geometry"], written["sp_vae_optimizer"]
+    del written["sp_vae_optimizer"]
     (stage / "config.json").write_text(json.dumps(written))
-    assert (
-        train_texture_vae(override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, progress=False)[
-            "trained_steps"
-        ]
-        == 0
-    )
+    with pytest.raises(ConfigError, match="different config .*sp_vae_optimizer"):
+        train_texture_vae(override(config, ["texture_train.steps=14"]), prepared_tables, tmp_path, progress=False)
+    (stage / "config.json").write_text(json.dumps(written | {"sp_vae_optimizer": to_dict(config)["sp_vae_optimizer"]}))
     with pytest.raises(ConfigError, match="prior_geometry: 'part_latent' -> 'descriptor'"):
         train_texture_vae(
             override(config, ["texture_train.steps=14", "prior_geometry=descriptor"]),

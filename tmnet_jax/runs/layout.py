@@ -130,13 +130,6 @@ def dataset_record(dataset) -> dict[str, Any]:
     }
 
 
-def _with_defaults(old: Any, defaults: Any) -> Any:
-    """`old` with the keys it lacks taken from `defaults` (nested dicts)."""
-    if not (isinstance(old, dict) and isinstance(defaults, dict)):
-        return old
-    return {k: _with_defaults(old[k], defaults.get(k)) if k in old else defaults[k] for k in set(old) | set(defaults)}
-
-
 class RunLayout:
     """Paths and small files of one run folder (root: RUN)."""
 
@@ -218,8 +211,7 @@ class RunLayout:
         path = self.config_path(stage)
         new = to_dict(config)
         if path.exists():
-            # a field added to RunConfig after the stage was written reads back as its default
-            old = _with_defaults(json.loads(path.read_text()), to_dict(RunConfig()))
+            old = json.loads(path.read_text())
             ignore = _RESUMABLE_FIELDS | (set() if stage.startswith("pixelsnail_") else _PRIOR_ONLY_FIELDS)
             if stage.startswith((PART_VAE, SP_VAE)):
                 ignore |= _TEXTURE_FIELDS
