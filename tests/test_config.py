@@ -110,5 +110,10 @@ def test_every_validation_rule_is_documented():
     from tmnet_jax.runs.config import RULES
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "training.md").read_text()
-    missing = [f"{cls}.{f}" for cls, rules in RULES.items() for f, (d, _) in rules.items() if f"`{f}`: {d}" not in text]
+    missing = [
+        f"{cls.__name__}.{f}"
+        for cls, rules in RULES.items()
+        for f, (d, _) in rules.items()
+        if f"`{f}`: {d}" not in text
+    ]
     assert not missing, f"docs/training.md lacks the valid values of {missing}"

@@ -78,6 +78,13 @@ def sampling_options(args: argparse.Namespace):
     return SamplingOptions(**{n: getattr(args, n) for n in names if hasattr(args, n)})
 
 
+def render_options(args: argparse.Namespace):
+    """The `tmnet_jax.geometry.render.RenderOptions` of --views and --size."""
+    from tmnet_jax.geometry.render import RenderOptions
+
+    return RenderOptions(args.views, args.size)
+
+
 def run_folder(value: str) -> str:
     """argparse type of --workdir for commands that read a run: the path, or the packaged folder of a shipped
     run's name (demo-chair) when no such path exists."""

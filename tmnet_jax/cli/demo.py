@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tmnet_jax.cli.common import COUNT, RENDER, bounded, run_folder
+from tmnet_jax.cli.common import COUNT, RENDER, bounded, render_options, run_folder
 from tmnet_jax.errors import TmnetError
 
 
@@ -14,20 +14,19 @@ def _demo(args: argparse.Namespace) -> int:
                                 ("--shapes", args.shapes)) if v is not None]  # fmt: skip
         if given:
             raise TmnetError(f"{', '.join(given)}: options of `tmnet demo --train`; the shipped run is trained already")
-        from tmnet_jax.pipeline.demo import run_demo
+        from tmnet_jax.pipeline.demo import DemoCounts, run_demo
 
         summary = run_demo(
             args.out,
             run=args.run,
-            generate_num=args.generate,
-            views=args.views,
-            size=args.size,
+            counts=DemoCounts(generate=args.generate),
+            render=render_options(args),
             progress=not args.quiet,
         )
         minutes = summary["total_seconds"] / 60
         print(f"demo done in {minutes:.1f} min on the shipped run {summary['run']} ({_laps(summary)})")
     else:
-        from tmnet_jax.pipeline.demo import DEMO_OVERRIDES, train_demo
+        from tmnet_jax.pipeline.demo import DEMO_OVERRIDES, DemoCounts, train_demo
 
         summary = train_demo(
             args.out,
@@ -35,9 +34,8 @@ def _demo(args: argparse.Namespace) -> int:
             config_path=args.config,
             overrides=DEMO_OVERRIDES + tuple(args.set or ()),
             num_shapes=args.shapes or 40,
-            generate_num=args.generate,
-            views=args.views,
-            size=args.size,
+            counts=DemoCounts(generate=args.generate),
+            render=render_options(args),
             progress=not args.quiet,
         )
         print(

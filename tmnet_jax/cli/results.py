@@ -18,6 +18,7 @@ from tmnet_jax.cli.common import (
     TEMPERATURES,
     VGG16,
     bounded,
+    render_options,
     run_folder,
     sampling_options,
     weights_file,
@@ -35,8 +36,7 @@ def _generate(args: argparse.Namespace) -> int:
             seed=args.seed,
             options=sampling_options(args),
             vgg16=args.vgg16,
-            views=args.views,
-            size=args.size,
+            render=render_options(args),
             batch=args.batch_shapes,
             progress=not args.quiet,
         )
@@ -80,6 +80,7 @@ def _generate(args: argparse.Namespace) -> int:
 
 
 def _texture(args: argparse.Namespace) -> int:
+    from tmnet_jax.pipeline.guided import GuideOptions
     from tmnet_jax.pipeline.texture import texture_shape
 
     lpips = weights_file(args.lpips, "--lpips", "LPIPS v0.1 (VGG16 trunk + linear heads)")
@@ -95,12 +96,8 @@ def _texture(args: argparse.Namespace) -> int:
         seed=args.seed,
         options=sampling_options(args),
         vgg16=args.vgg16,
-        views=args.views,
-        size=args.size,
-        image=args.image,
-        camera=args.camera,
-        best=args.best,
-        lpips=lpips,
+        render=render_options(args),
+        guide_options=GuideOptions(args.image, args.camera, args.best, lpips),
         progress=not args.quiet,
     )
     if "guide" in summary:
@@ -123,7 +120,7 @@ def _interpolate(args: argparse.Namespace) -> int:
     from tmnet_jax.pipeline.interpolate import interpolate_shapes
 
     summary = interpolate_shapes(
-        args.workdir, args.a, args.b, args.steps, args.out, views=args.views, size=args.size, progress=not args.quiet
+        args.workdir, args.a, args.b, args.steps, args.out, render=render_options(args), progress=not args.quiet
     )
     print(
         f"{args.steps} steps from {Path(args.a).name} to {Path(args.b).name} in {args.out}/ (strip.png, index.html); "

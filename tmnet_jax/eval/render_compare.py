@@ -20,18 +20,16 @@ from typing import Any, Sequence
 import numpy as np
 
 from tmnet_jax.geometry.metrics import render_ssim
-from tmnet_jax.geometry.render import render_views, unit_cube_normalization
+from tmnet_jax.geometry.render import RenderOptions, render_views, unit_cube_normalization
 from tmnet_jax.geometry.textured import TexturedMesh, alpha_only
 
 LIGHTING = "white background, camera-relative key + fill lights and ambient (tmnet_jax.geometry.render)"
 
 
 @dataclass(frozen=True)
-class RenderProtocol:
-    """views: viewpoints around the shape (12 in the paper, 20 degrees elevation); size: pixels per side."""
-
-    views: int = 12
-    size: int = 256
+class RenderProtocol(RenderOptions):
+    """The evaluation's renders: views around the shape (12 in the paper, 20 degrees elevation), pixels per side,
+    under one lighting (LIGHTING)."""
 
     def record(self, **extra) -> dict[str, Any]:
         """What a report stores about the protocol."""

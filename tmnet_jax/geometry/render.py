@@ -327,6 +327,19 @@ def render(
     return Scene(meshes, normalization).render(camera, size, max_layers)
 
 
+@dataclass(frozen=True)
+class RenderOptions:
+    """How result renders are made: views around the shape (`view_cameras`) and pixels per side."""
+
+    views: int = 12
+    size: int = 256
+
+    def __post_init__(self):
+        if int(self.views) < 1:
+            raise ShapeError(f"views must be at least 1, got {self.views}")
+        _image_size(self.size)
+
+
 def render_views(
     meshes: Sequence[TexturedMesh],
     views: int = 12,

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from tmnet_jax.errors import TmnetError
+from tmnet_jax.geometry.render import RenderOptions
 
 # The tiny config's stages, shortened so that the whole demo takes under 30 minutes on 2 CPU cores.
 DEMO_OVERRIDES = (
@@ -104,6 +105,16 @@ def plot_item(png: Path) -> dict:
     }
 
 
+@dataclass(frozen=True)
+class DemoCounts:
+    """How many results the demo makes: generated shapes, textures of the held-out shape (unguided and guided
+    each), interpolation steps."""
+
+    generate: int = 8
+    texture: int = 4
+    steps: int = 5
+
+
 @dataclass
 class Shown:
     """What the demo made from a run: each job's summary (generated, textured, guided (None without image-guided
@@ -127,16 +138,14 @@ def show_run(
     guide_shape: str | None,
     ends: tuple[str, str],
     *,
-    generate_num: int,
-    texture_num: int,
-    steps: int,
-    views: int,
-    size: int,
+    counts: DemoCounts,
+    render: RenderOptions,
     progress: bool,
 ) -> Shown:
     """Generate, texture held_out (a raw folder under OUT/raw), texture it guided by a render of guide_shape (when
     given) and interpolate the prepared shapes `ends`, each into its OUT folder."""
     from tmnet_jax.pipeline.generate import generate
+    from tmnet_jax.pipeline.guided import GuideOptions
     from tmnet_jax.pipeline.interpolate import interpolate_shapes
     from tmnet_jax.pipeline.texture import texture_shape
 
@@ -146,21 +155,22 @@ def show_run(
     def lap(name: str) -> None:
         seconds[name] = round(time.perf_counter() - t0 - sum(seconds.values()), 1)
 
-    render = {"views": views, "size": size, "progress": progress}
-    generated = generate(workdir, generate_num, out / "generated", **render)
+    shown = {"render": render, "progress": progress}
+    generated = generate(workdir, counts.generate, out / "generated", **shown)
     lap("generate")
-    textured = texture_shape(workdir, out / "raw" / held_out, texture_num, out / "textured", **render)
+    textured = texture_shape(workdir, out / "raw" / held_out, counts.texture, out / "textured", **shown)
     lap("texture")
     guided = None
     if guide_shape is not None:
         guide = guide_render(dataset, guide_shape, out / "guide.png")
+        request = GuideOptions(image=guide, best=True)
         guided = texture_shape(
-            workdir, out / "raw" / held_out, texture_num, out / "guided", image=guide, best=True, **render
+            workdir, out / "raw" / held_out, counts.texture, out / "guided", guide_options=request, **shown
         )
     lap("guided")
     a, b = ends
     interpolated = interpolate_shapes(
-        workdir, dataset.shape_dir(a), dataset.shape_dir(b), steps, out / "interpolated", **render
+        workdir, dataset.shape_dir(a), dataset.shape_dir(b), counts.steps, out / "interpolated", **shown
     )
     lap("interpolate")
     return Shown(generated, textured, guided, interpolated, held_out, guide_shape, ends, seconds)
@@ -259,11 +269,8 @@ def run_demo(
     out_dir: str | Path,
     *,
     run: str | Path = SHIPPED_DEMO,
-    generate_num: int = 8,
-    texture_num: int = 4,
-    steps: int = 5,
-    views: int = 12,
-    size: int = 256,
+    counts: DemoCounts = DemoCounts(),
+    render: RenderOptions = RenderOptions(),
     workers: int = 2,
     progress: bool = True,
 ) -> dict[str, Any]:
@@ -306,8 +313,7 @@ def run_demo(
     seconds = {"data": round(time.perf_counter() - t0, 1)}
     guide = show["guide"] if RunLayout(workdir).read_stage_config(IMAGE_STAGE).image_condition.enabled else None
     shown = show_run(out, workdir, dataset, show["textured"], guide, tuple(show["interpolate"]),
-                     generate_num=generate_num, texture_num=texture_num, steps=steps, views=views, size=size,
-                     progress=progress)  # fmt: skip
+                     counts=counts, render=render, progress=progress)  # fmt: skip
     seconds |= shown.seconds
     t1 = time.perf_counter()
     report = light_evaluation(workdir, dataset, shown, provenance["data_statistics"], progress=progress)
@@ -374,11 +380,8 @@ def train_demo(
     overrides: tuple[str, ...] = DEMO_OVERRIDES,
     num_shapes: int = 40,
     workers: int = 2,
-    generate_num: int = 8,
-    texture_num: int = 4,
-    steps: int = 5,
-    views: int = 12,
-    size: int = 256,
+    counts: DemoCounts = DemoCounts(),
+    render: RenderOptions = RenderOptions(),
     progress: bool = True,
 ) -> dict[str, Any]:
     """The demo from scratch (see the module docstring) under out_dir; returns the summary (also
@@ -434,12 +437,11 @@ def train_demo(
     # another held-out shape (a training one only when the test split has a single shape)
     guide_shape = next((n for n in test if n != held_out), train[0]) if config.image_condition.enabled else None
     shown = show_run(out, out / "run", dataset, held_out, guide_shape, (train[0], train[-1]),
-                     generate_num=generate_num, texture_num=texture_num, steps=steps, views=views, size=size,
-                     progress=progress)  # fmt: skip
+                     counts=counts, render=render, progress=progress)  # fmt: skip
     seconds |= shown.seconds
     t1 = time.perf_counter()
     report = evaluate_run(
-        out / "run", dataset, EvalConfig(views=views, size=size), out / "eval.json", progress=progress
+        out / "run", dataset, EvalConfig(views=render.views, size=render.size), out / "eval.json", progress=progress
     )
     seconds["evaluate"] = round(time.perf_counter() - t1, 1)
     seed_holes = shown.generated["holes"].get(seed, {"with_holes": 0, "of": 0})

@@ -21,7 +21,7 @@ from typing import Any
 from tmnet_jax.eval.generation import seed_coherence
 from tmnet_jax.eval.geometry import novelty, sample_checks
 from tmnet_jax.geometry.png import save_png
-from tmnet_jax.geometry.render import contact_sheet
+from tmnet_jax.geometry.render import RenderOptions, contact_sheet
 from tmnet_jax.inference import load_run
 from tmnet_jax.inference.shapes import sample_name, structure_record
 from tmnet_jax.pipeline.labels import caption
@@ -96,8 +96,7 @@ def generate(
     seed: int = 0,
     options: SamplingOptions = SamplingOptions(),
     vgg16: str | Path | None = None,
-    views: int = 12,
-    size: int = 256,
+    render: RenderOptions = RenderOptions(),
     batch: int = DEFAULT_BATCH_SHAPES,
     progress: bool = True,
 ) -> dict[str, Any]:
@@ -113,7 +112,7 @@ def generate(
         t0 = time.perf_counter()
         results = run.generate_batch(list(range(start, min(num, start + batch))), seed, options)
         for result in results:
-            write_textured(out / result.name, result, views, size)
+            write_textured(out / result.name, result, render.views, render.size)
             samples.append(result.geometry)
             transparent.append(result.record)
             textures = {p: t["patches"] for p, t in result.textures.items()}

@@ -17,6 +17,7 @@ from __future__ import annotations
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -64,6 +65,18 @@ class Guide:
             "silhouette_iou": round(self.iou, 4),
             "parts_seen": int(len({int(p) for p in np.unique(self.part_ids)} - {-1})),
         }
+
+
+@dataclass(frozen=True)
+class GuideOptions:
+    """A guide image request of `tmnet texture`: image (None: unguided), its camera file (None: estimated from
+    the shape's silhouette), best: list the results most similar to the image first, lpips: an LPIPS model
+    (`tmnet_jax.models.lpips.load_lpips`) to rank and score by (None: masked SSIM)."""
+
+    image: str | Path | None = None
+    camera: str | Path | None = None
+    best: bool = False
+    lpips: Any = None
 
 
 def _on_white(rgba: np.ndarray) -> np.ndarray:

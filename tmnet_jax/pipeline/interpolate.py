@@ -16,7 +16,7 @@ import numpy as np
 
 from tmnet_jax.errors import ShapeError
 from tmnet_jax.geometry.png import save_png
-from tmnet_jax.geometry.render import contact_sheet
+from tmnet_jax.geometry.render import RenderOptions, contact_sheet
 from tmnet_jax.inference import load_run
 from tmnet_jax.pipeline.results import gallery_item, preview_index, write_gallery, write_summary, write_textured
 from tmnet_jax.progress import Progress
@@ -29,8 +29,7 @@ def interpolate_shapes(
     steps: int,
     out: str | Path,
     *,
-    views: int = 12,
-    size: int = 256,
+    render: RenderOptions = RenderOptions(),
     progress: bool = True,
 ) -> dict[str, Any]:
     """Write `steps` shapes from a (t = 0) to b (t = 1) into `out` (see the module docstring); returns the summary."""
@@ -43,7 +42,7 @@ def interpolate_shapes(
     bar = Progress(steps, label="interpolate", enabled=progress)
     for k, t in enumerate(np.linspace(0.0, 1.0, steps)):
         result = ends.at(k, t)
-        images = write_textured(out / result.name, result, views, size)
+        images = write_textured(out / result.name, result, render.views, render.size)
         previews.append(images[preview_index(len(images))])
         names.append(result.name)
         items.append(gallery_item(result.name, f"t = {t:.2f}"))

@@ -364,6 +364,7 @@ class Reproduction:
     def write_study_kit(self, run: Path, data: Dataset, test: list[str]) -> None:
         """WORKDIR/table-4/study/: a fooling-rate page pairing renders of the test shapes' ground truth with
         `tmnet texture` results on the same shapes."""
+        from tmnet_jax.geometry.render import RenderOptions
         from tmnet_jax.pipeline.study import write_study
         from tmnet_jax.pipeline.texture import texture_shape
 
@@ -376,10 +377,8 @@ class Reproduction:
             if not link.exists():
                 link.symlink_to((raw / name).resolve(), target_is_directory=True)
             if not any(fake.glob(f"{name}_*")):
-                size = self.scale.evaluation.size
-                texture_shape(
-                    run, raw / name, self.scale.study_textures, fake / name, views=1, size=size, progress=False
-                )
+                render = RenderOptions(views=1, size=self.scale.evaluation.size)
+                texture_shape(run, raw / name, self.scale.study_textures, fake / name, render=render, progress=False)
         flat = base / "study_generated"
         flat.mkdir(exist_ok=True)
         for result in sorted(fake.glob("*/*/preview.png")):

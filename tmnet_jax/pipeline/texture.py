@@ -30,9 +30,11 @@ from tmnet_jax.eval.diversity import pairwise_diversity
 from tmnet_jax.eval.render_compare import render_lpips
 from tmnet_jax.geometry.image_metrics import masked_ssim
 from tmnet_jax.geometry.png import save_png
+from tmnet_jax.geometry.render import RenderOptions
 from tmnet_jax.geometry.textured import TexturedMesh
 from tmnet_jax.inference import load_run
 from tmnet_jax.pipeline.guided import (
+    GuideOptions,
     check_guided_run,
     guide_view,
     prepare_guide,
@@ -53,17 +55,15 @@ def texture_shape(
     seed: int = 0,
     options: SamplingOptions = SamplingOptions(),
     vgg16: str | Path | None = None,
-    views: int = 12,
-    size: int = 256,
-    image: str | Path | None = None,
-    camera: str | Path | None = None,
-    best: bool = False,
-    lpips=None,
+    render: RenderOptions = RenderOptions(),
+    guide_options: GuideOptions | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Sample `num` textures for the shape in `shape_dir` into `out` (see the module docstring); returns the summary.
-    image, camera, best, lpips: the guide image (see the module docstring), followed with classifier-free guidance
-    of strength `options.guidance`; every input is checked before anything is written."""
+    guide_options: the guide image (see the module docstring; None: unguided), followed with classifier-free
+    guidance of strength `options.guidance`; every input is checked before anything is written."""
+    g = guide_options or GuideOptions()
+    image, camera, best, lpips = g.image, g.camera, g.best, g.lpips
     if num < 1:
         raise ShapeError(f"--num must be at least 1, got {num}")
     if image is None and (camera is not None or best):
@@ -87,7 +87,7 @@ def texture_shape(
         t1 = time.perf_counter()
         crops = None if guide is None else guide.crops
         result = run.texture_one(shape, k, seed, options, crops)
-        renders.append(write_textured(out / result.name, result, views, size))
+        renders.append(write_textured(out / result.name, result, render.views, render.size))
         transparent.append(result.record)
         names.append(result.name)
         item = gallery_item(result.name, f"texture {k}")

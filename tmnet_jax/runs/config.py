@@ -236,8 +236,8 @@ def _between(low, high, open_high=False):
 
 # Valid values of each field, by the dataclass that holds it (PixelSNAILConfig checks its own in
 # __post_init__). docs/training.md lists them.
-RULES: dict[str, dict[str, tuple[str, Any]]] = {
-    "RunConfig": {
+RULES: dict[type, dict[str, tuple[str, Any]]] = {
+    RunConfig: {
         "name": ("a non-empty name", lambda v: len(v.strip()) > 0),
         "category": _one_of("chair", "table", "car", "plane"),
         "l": _between(8, 2048),
@@ -246,7 +246,7 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "others_priors": _one_of(*OTHERS_PRIORS),
         "texture_vaes": _one_of(*TEXTURE_VAES),
     },
-    "StageConfig": {
+    StageConfig: {
         "batch_size": _POSITIVE,
         "steps": _POSITIVE,
         "seed": _SEED,
@@ -256,7 +256,7 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "eval_every": _NON_NEGATIVE,
         "patience": _NON_NEGATIVE,
     },
-    "OptimizerConfig": {
+    OptimizerConfig: {
         "name": _one_of("adam", "adamw"),
         "learning_rate": _POSITIVE_REAL,
         "schedule": _one_of("constant", "cosine"),
@@ -264,7 +264,7 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "clip_norm": _NON_NEGATIVE,
         "weight_decay": _NON_NEGATIVE,
     },
-    "PartVAEConfig": {
+    PartVAEConfig: {
         "conv": _one_of("sdm", "graph"),
         "graph_self_weight": _POSITIVE_REAL,
         "activation": _one_of("tanh", "relu"),
@@ -274,7 +274,7 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "kl_weight": _NON_NEGATIVE,
         "kl_anneal_steps": _NON_NEGATIVE,
     },
-    "SPVAEConfig": {
+    SPVAEConfig: {
         "hidden": _SIZES,
         "latent": _POSITIVE,
         "negative_slope": _NON_NEGATIVE,
@@ -286,7 +286,7 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "mu_activation": _one_of("none", "sigmoid"),
         "output_activation": _one_of("none", "tanh"),
     },
-    "TextureVAEConfig": {
+    TextureVAEConfig: {
         "layout": _one_of("patches", "atlas"),
         "channels": _one_of(3, 4),
         "hidden": _SIZES,
@@ -303,7 +303,7 @@ RULES: dict[str, dict[str, tuple[str, Any]]] = {
         "dead_threshold": _NON_NEGATIVE,
         "dead_fraction": _between(0.0, 1.0),
     },
-    "ImageConditionConfig": {
+    ImageConditionConfig: {
         "views": _POSITIVE,
         "blank_views": _NON_NEGATIVE,
         "size": _between(16, 1024),
@@ -346,7 +346,7 @@ def _type_error(value, kind) -> str | None:
 
 
 def _check(obj, where: str) -> None:
-    rules = RULES.get(type(obj).__name__, {})
+    rules = RULES.get(type(obj), {})
     for name, kind in _field_types(type(obj)).items():
         value, key = getattr(obj, name), f"{where}{name}"
         if is_dataclass(kind):
