@@ -20,7 +20,8 @@ from tmnet_jax.fileio import atomic_write_json
 from tmnet_jax.geometry.box import template_box
 from tmnet_jax.geometry.export import box_part_mesh
 from tmnet_jax.inference.shapes import TexturedShape
-from tmnet_jax.pipeline.info import describe, info_lines
+from tmnet_jax.pipeline.info import describe
+from tmnet_jax.pipeline.info_text import info_lines
 from tmnet_jax.pipeline.results import gallery_item, write_gallery, write_summary, write_textured
 from tmnet_jax.runs.layout import RunLayout
 

@@ -10,7 +10,8 @@ from tmnet_jax.cli.common import run_folder
 
 def _info(args: argparse.Namespace) -> int:
     from tmnet_jax.fileio import dumps_json
-    from tmnet_jax.pipeline.info import describe, info_lines
+    from tmnet_jax.pipeline.info import describe
+    from tmnet_jax.pipeline.info_text import info_lines
 
     info = describe(args.path)
     print(dumps_json(info) if args.json else "\n".join(info_lines(info)))
