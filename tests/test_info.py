@@ -139,6 +139,19 @@ def test_info_on_a_demo_output_describes_each_thing_in_it(run_parent, prepared_t
     assert any(line.split() == ["notes/", "a", "folder", "tmnet", "did", "not", "write"] for line in lines)
 
 
+def test_info_on_the_shipped_runs_demo_output(prepared_tables, results_folder, tmp_path):
+    """`tmnet demo` on a shipped run keeps no run folder in its OUT: its summary.json says it is a demo."""
+    demo = tmp_path / "out"
+    shutil.copytree(prepared_tables.root, demo / "dataset")
+    shutil.copytree(results_folder, demo / "generated")
+    summary = {"out": str(demo), "run": "demo-chair", "workdir": "/x/demo_chair", "category": "table"}
+    atomic_write_json(demo / "summary.json", summary | {"gallery": str(demo / "index.html"), "total_seconds": 88.0})
+    info = describe(demo)
+    assert info["kind"] == "demo" and info["run"] == "demo-chair"
+    assert info_lines(info)[0] == f"{demo}: demo output: table, the shipped run demo-chair, 88 s in all"
+    assert {c["name"]: c["kind"] for c in info["children"]}["generated"] == "results"
+
+
 def test_info_on_another_folder_is_one_line_with_a_hint(run_parent, tmp_path):
     rc, lines = run_cli("info", run_parent)
     assert rc == 2 and lines == [f"tmnet: error: {run_parent}: not a run folder; did you mean {run_parent / 'run'}?"]

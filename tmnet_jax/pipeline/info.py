@@ -74,7 +74,8 @@ def kind_of(root: str | Path) -> str | None:
     """Which of KINDS a folder is, None when none, from what it holds (no file but a summary.json is read). A demo
     is tested first: it holds a summary.json like results."""
     root = Path(root)
-    if is_run_folder(root / DEMO_RUN) and (root / DEMO_DATASET / MANIFEST).is_file():
+    has_run = is_run_folder(root / DEMO_RUN) or _is_demo_summary(_results_summary(root))
+    if has_run and (root / DEMO_DATASET / MANIFEST).is_file():
         return "demo"
     if is_run_folder(root):
         return "run"
@@ -85,6 +86,11 @@ def kind_of(root: str | Path) -> str | None:
     if _raw_shape_folders(root):
         return "raw"
     return None
+
+
+def _is_demo_summary(summary: dict[str, Any] | None) -> bool:
+    """Whether a summary.json is the demo's (the demo on a shipped run keeps no run folder in its OUT)."""
+    return isinstance(summary, dict) and {"out", "gallery", "workdir"} <= set(summary)
 
 
 def _describe(root: Path) -> dict[str, Any] | None:
@@ -394,6 +400,7 @@ def describe_demo(root: str | Path) -> dict[str, Any]:
         "path": str(root),
         "category": summary.get("category"),
         "config": summary.get("config"),
+        "run": summary.get("run"),
         "overrides": summary.get("overrides", []),
         "shapes": summary.get("shapes"),
         "total_seconds": summary.get("total_seconds"),

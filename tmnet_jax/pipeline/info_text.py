@@ -44,6 +44,8 @@ def headline(info: dict[str, Any]) -> str:
         return text + (f", from the run {info['run']}" if info["run"] else "")
     if kind == "demo":
         text = f"demo output: {info['category'] or 'category not recorded'}"
+        if info.get("run"):
+            text += f", the shipped run {info['run']}"
         if info["config"]:
             text += f", config {info['config']}"
         if is_number(info["total_seconds"]):
