@@ -135,7 +135,7 @@ def evaluate_image_guided(
     sheet_shapes shapes, a row each: the guide, the k guided results, the k unguided ones (all in the guide's
     view). config: k = config.guided_k samples per shape, config.seed, config.sampling (its guidance: the guided
     samples' classifier-free guidance strength, 0: plain conditional sampling)."""
-    textures, k, seed = run._need_textures(), config.guided_k, config.seed
+    textures, k, seed = run.require_textures(), config.guided_k, config.seed
     reference_of, source = reference_parts(dataset, reference)
     latents = run_latents(textures, run.workdir)
     rows, guided, unguided, cameras, tiles = [], [], [], [], []

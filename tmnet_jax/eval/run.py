@@ -301,7 +301,7 @@ def evaluate_run(
     inception = load_fid_inception(fid_weights) if fid_weights is not None else None
     reference_of, source = reference_shapes(dataset, reference)
     run = load_run(workdir, vgg16=vgg16)
-    textures = run._need_textures()
+    textures = run.require_textures()
     protocol = RenderProtocol(config.views, config.size)
     test = dataset.split("test")[: config.max_shapes or None]
     report: dict[str, Any] = {"workdir": str(workdir), "data": str(dataset.root), "split": "test"}

@@ -56,7 +56,8 @@ class Run:
     def part_names(self) -> tuple[str, ...]:
         return tuple(self.category.parts)
 
-    def _need_textures(self) -> TextureModel:
+    def require_textures(self) -> TextureModel:
+        """The run's TextureModel; TmnetError naming the missing texture stages when it has none."""
         if self.textures is None:
             layout = RunLayout(self.workdir)
             missing = [s for s in texture_stages(layout, self.geometry.config) if not layout.has_stage(s)]
@@ -86,7 +87,7 @@ class Run:
         """Which present parts take another's texture: mirror partners (target -> source) with the seed part always
         a source (in a pair that holds the seed part, the partner takes the seed's texture), and every part whose
         prior was not trained (a per-part prior without training data) takes the seed's."""
-        assert self.textures is not None  # called after _need_textures
+        assert self.textures is not None  # called after require_textures
         seed = self.textures.plan.seed
         out = {(s if t == seed else t): (t if t == seed else s) for t, s in shared.items()}
         out = {t: s for t, s in out.items() if self.textures.has_prior(s) or s == seed}
@@ -118,7 +119,7 @@ class Run:
     ) -> list[TexturedShape]:
         """Textured shapes ks of `seed`, their textures drawn together (every shape's seed part in one batch per
         level, then all their other parts): each equals `generate_one(k)`, whatever it is batched with."""
-        textures = self._need_textures()
+        textures = self.require_textures()
         samples, vectors, shared = [], [], []
         for k in ks:
             z = self.geometry.sample_latents(1, seed=seed, temperature=options.geometry_temperature, start=k)
@@ -197,7 +198,7 @@ class Run:
         """Texture k of a given shape (texture key fold_in(key(seed), k)), on the shape's own boxes; guide: the
         part crops (n, S, S, 4) of a guide image for a run with image-guided priors (None: unguided), followed
         with classifier-free guidance of strength `options.guidance` (0: plain conditional sampling)."""
-        textures = self._need_textures()
+        textures = self.require_textures()
         vectors = geometry_vectors(
             textures.config.prior_geometry, shape.exists, shape.latents, shape.features, shape.structure
         )
