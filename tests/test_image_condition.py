@@ -262,7 +262,7 @@ def test_texture_with_a_guide_image_writes_the_guide_and_ranks_results(prepared_
     from tmnet_jax.cli import main
     from tmnet_jax.cli.common import GUIDANCE_DEFAULT
     from tmnet_jax.geometry.cameras import read_camera, view_angle_error, write_camera
-    from tmnet_jax.sampling.textures import DEFAULT_GUIDANCE
+    from tmnet_jax.sampling.options import DEFAULT_GUIDANCE
 
     run, _ = guided_run
     camera = orbit_camera(35.0, 20.0, 3.0)
