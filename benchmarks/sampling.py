@@ -55,7 +55,8 @@ from flax import nnx
 
 from tmnet_jax.fileio import atomic_write_json, dumps_json
 from tmnet_jax.models.pixelsnail import PRESETS, PixelSNAIL, from_preset, param_count
-from tmnet_jax.sampling.prior import cached, sample
+from tmnet_jax.sampling import cached
+from tmnet_jax.sampling.prior import sample
 
 NARROW = dict(channel=64, res_channel=64, n_block=2, n_res_block=2)
 WHOLE_LOOP_POSITIONS = 64

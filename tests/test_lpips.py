@@ -59,7 +59,7 @@ def test_a_missing_weights_file_is_one_line(tmp_path):
 
 
 def test_pairwise_lpips_of_renders(tmp_path):
-    from tmnet_jax.pipeline.texture import pairwise_lpips
+    from tmnet_jax.eval.diversity import pairwise_lpips
 
     np.savez(tmp_path / "lpips.npz", **{k: random_weight(k, s, 3) for k, s in weight_shapes().items()})
     model = load_lpips(tmp_path / "lpips.npz")
