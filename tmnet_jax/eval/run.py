@@ -66,7 +66,7 @@ from tmnet_jax.runs.layout import RunLayout, prior_stage
 from tmnet_jax.runs.restore import load_prior
 from tmnet_jax.runs.sources import prior_sources
 from tmnet_jax.sampling.options import SamplingOptions
-from tmnet_jax.sampling.textures import geometry_vectors, textured_parts
+from tmnet_jax.sampling.textures import textured_parts
 
 LPIPS_MISSING = "no LPIPS weights: pass --lpips WEIGHTS.npz (VGG16 + LPIPS v0.1 heads, see docs/evaluation.md)"
 FID_MISSING = (
@@ -126,15 +126,12 @@ def texturing_diversity(
     their mean pairwise LPIPS (Table 4's measure)."""
     textures, k, seed = run.textures, config.diversity_k, config.seed
     views, size = config.views, config.diversity_render_size
-    latents = RunLayout(run.workdir).read_part_latents()
-    kind = textures.config.prior_geometry
+    latents = run_latents(textures, run.workdir)
     values, perceptual = [], []
     bar = Progress(len(names), label="diversity", enabled=progress)
     for name in names:
         g = dataset.geometry(name)
-        exists = g["exists"].astype(bool)
-        features = dataset.normalizer.normalize(g["features"]).astype(np.float32)
-        vectors = geometry_vectors(kind, exists, latents[name], features, g["structure"])
+        vectors = shape_vectors(textures, dataset, latents, name)
         renders = []
         for j in range(k):
             key = jax.random.fold_in(jax.random.key(seed), j)
